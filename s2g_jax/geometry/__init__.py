@@ -1,0 +1,67 @@
+"""Geometry core: cameras and back-projection (Eq. 2-4), point-to-segment distances,
+Kabsch 2D/3D and SE(2) errors (Eq. 14-16), platen unfolding, skeleton refinement (Eq. 13)."""
+
+from s2g_jax.geometry.camera import (
+    Camera,
+    backproject_depth,
+    backproject_segments,
+    compact,
+    fuse_point_clouds,
+    fuse_segments,
+    look_at,
+    make_camera,
+    pixels_to_world,
+    project,
+    sample_depth,
+    stack_cameras,
+)
+from s2g_jax.geometry.distance import (
+    candidate_edges,
+    candidate_sq_distance,
+    edge_lengths,
+    edge_sq_distances,
+    masked_mean,
+    mean_vertex_to_edge_distance,
+    nearest_edge_sq_distance,
+    point_segment_sq_distance,
+    safe_sqrt,
+)
+from s2g_jax.geometry.kabsch import RigidFit, kabsch_2d, kabsch_3d, rot2, se2_error
+from s2g_jax.geometry.platen import Platen, unfold_to_platen, wrap_onto_platen
+from s2g_jax.geometry.refine import RefineParams, RefineResult, refine_skeleton, refinement_energy
+
+__all__ = [
+    "Camera",
+    "Platen",
+    "RefineParams",
+    "RefineResult",
+    "RigidFit",
+    "backproject_depth",
+    "backproject_segments",
+    "candidate_edges",
+    "candidate_sq_distance",
+    "compact",
+    "edge_lengths",
+    "edge_sq_distances",
+    "fuse_point_clouds",
+    "fuse_segments",
+    "kabsch_2d",
+    "kabsch_3d",
+    "look_at",
+    "make_camera",
+    "masked_mean",
+    "mean_vertex_to_edge_distance",
+    "nearest_edge_sq_distance",
+    "pixels_to_world",
+    "point_segment_sq_distance",
+    "project",
+    "refine_skeleton",
+    "refinement_energy",
+    "rot2",
+    "safe_sqrt",
+    "sample_depth",
+    "se2_error",
+    "stack_cameras",
+    "unfold_to_platen",
+    "wrap_onto_platen",
+]
