@@ -33,9 +33,10 @@ def unfold_to_platen(points: jax.Array, platen: Platen, top_tol: float = 1e-3) -
     """Map 3D garment points onto the platen's top plane (2D, metres).
 
     A point at or above the top surface (z >= -top_tol) is projected straight down.
-    A point below it is rotated about the nearest edge of the top rectangle into the
-    plane, on the outside of that edge: its distance to the edge line is kept, so a
-    strip of cloth hanging over an edge is laid back out flat. A point below the top
+    A point below it is rotated into the plane about the edge line of the top
+    rectangle that it lies farthest beyond, to the outside of that edge: its distance
+    to the line and its coordinate along it are kept, so cloth hanging over an edge
+    is laid back out flat. A point below the top
     whose footprint lies inside the rectangle (the back panel, under the board) is
     also rotated about its nearest edge, which maps it outside the board; such points
     are not meant for planar registration.
@@ -57,17 +58,14 @@ def unfold_to_platen(points: jax.Array, platen: Platen, top_tol: float = 1e-3) -
     hy = jnp.asarray(platen.width) / 2
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
     depth = jnp.maximum(-z, 0.0)
-    # Distance to each of the four edge lines (as 3D lines on the top plane) and the
-    # unfolded position across that edge. Edges along x sit at y = +-hy, those along y
-    # at x = +-hx; positions along the edge are clamped to the edge's extent.
-    cx = jnp.clip(x, -hx, hx)
-    cy = jnp.clip(y, -hy, hy)
-    # signed offset beyond each edge (negative = inside the footprint)
+    # Offset beyond each of the four edge lines (negative = inside the footprint):
+    # y = +hy, y = -hy, x = +hx, x = -hx. The point hangs from the edge it lies
+    # farthest beyond; its distance to that edge line is the unfolding radius and
+    # its coordinate along the edge is kept.
     off = jnp.stack([y - hy, -y - hy, x - hx, -x - hx], axis=-1)  # (N, 4)
-    along = jnp.stack([x - cx, x - cx, y - cy, y - cy], axis=-1)  # past the edge's ends
-    dist = jnp.sqrt(off**2 + depth[:, None] ** 2 + along**2)
-    nearest = jnp.argmin(dist, axis=-1)
-    r = jnp.take_along_axis(jnp.sqrt(off**2 + depth[:, None] ** 2), nearest[:, None], -1)[:, 0]
+    nearest = jnp.argmax(off, axis=-1)
+    o = jnp.take_along_axis(off, nearest[:, None], -1)[:, 0]
+    r = jnp.sqrt(o**2 + depth**2)
     unf_x = jnp.stack([x, x, hx + r, -hx - r], axis=-1)
     unf_y = jnp.stack([hy + r, -hy - r, y, y], axis=-1)
     ux = jnp.take_along_axis(unf_x, nearest[:, None], -1)[:, 0]
@@ -82,8 +80,9 @@ def wrap_onto_platen(
     """Lay a flat garment layout onto the platen (the inverse of `unfold_to_platen`).
 
     The flat layout has the garment centred on the board. Front-layer points over the
-    board stay on the top surface; those beyond an edge hang straight down from it
-    (by their distance past the edge), ``layer_gap`` outside the board. Back-layer
+    board stay on the top surface; those beyond an edge hang straight down from the
+    edge they overhang most (by their distance past it), ``layer_gap`` outside the
+    board. Back-layer
     points over the board lie under it (z = -thickness); beyond an edge they hang
     down on the board's side, meeting the front layer at the bottom of the fold.
 
@@ -110,6 +109,8 @@ def wrap_onto_platen(
     use_y = over_y >= over_x
     depth = jnp.maximum(over_x, over_y)
     gap = jnp.where(on_back, 0.0, layer_gap) * (depth > 0)
+    # Hang from the edge it overhangs most; a point past a corner hangs at the corner
+    # (so unfolding recovers only its larger overhang).
     wx = jnp.clip(x, -hx, hx) + jnp.where(use_y, 0.0, jnp.sign(x) * gap)
     wy = jnp.clip(y, -hy, hy) + jnp.where(use_y, jnp.sign(y) * gap, 0.0)
     top = jnp.where(on_back, -jnp.asarray(platen.thickness), 0.0)
