@@ -32,14 +32,14 @@ class Platen:
 def unfold_to_platen(points: jax.Array, platen: Platen, top_tol: float = 1e-3) -> jax.Array:
     """Map 3D garment points onto the platen's top plane (2D, metres).
 
-    A point at or above the top surface (z >= -top_tol) is projected straight down.
-    A point below it is rotated into the plane about the edge line of the top
-    rectangle that it lies farthest beyond, to the outside of that edge: its distance
-    to the line and its coordinate along it are kept, so cloth hanging over an edge
-    is laid back out flat. A point below the top
-    whose footprint lies inside the rectangle (the back panel, under the board) is
-    also rotated about its nearest edge, which maps it outside the board; such points
-    are not meant for planar registration.
+    A point over the board (inside the top rectangle) and above the board's mid-plane
+    is projected straight down, as is any point at or above the top surface
+    (z >= -top_tol). A point hanging past an edge below the top is rotated into the
+    plane about the edge line it lies farthest beyond, to the outside of that edge:
+    its distance to the line and its coordinate along it are kept, so cloth hanging
+    over an edge is laid back out flat. A point under the board (inside the rectangle, below its
+    mid-plane: the back panel) is also rotated about its nearest edge, which maps it
+    outside the board; such points are not meant for planar registration.
 
     Args:
         points: (N, 3) float, world coordinates.
@@ -70,8 +70,13 @@ def unfold_to_platen(points: jax.Array, platen: Platen, top_tol: float = 1e-3) -
     unf_y = jnp.stack([hy + r, -hy - r, y, y], axis=-1)
     ux = jnp.take_along_axis(unf_x, nearest[:, None], -1)[:, 0]
     uy = jnp.take_along_axis(unf_y, nearest[:, None], -1)[:, 0]
-    on_top = z >= -top_tol
-    return jnp.stack([jnp.where(on_top, x, ux), jnp.where(on_top, y, uy)], axis=-1)
+    # Rotate what hangs past an edge below the top, and what lies under the board
+    # (below its mid-plane); project everything else (on or above the board, or a
+    # few millimetres of estimation noise below its top surface).
+    hanging = (o > 0) & (z < -top_tol)
+    under = (o <= 0) & (z < -0.5 * jnp.asarray(platen.thickness))
+    flat = ~(hanging | under)
+    return jnp.stack([jnp.where(flat, x, ux), jnp.where(flat, y, uy)], axis=-1)
 
 
 def wrap_onto_platen(

@@ -1,0 +1,157 @@
+"""Geometry demo: the T-shirt skeleton on the platen, a synthetic observation of it, a
+perturbed raw estimate refined with Eq. 13, and the per-region SE(2) errors of the
+unfolded skeleton. Writes a report and a picture.
+
+    python -m s2g_jax.demo --out outputs/demo
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from s2g_jax import tshirt_skeleton
+from s2g_jax.geometry import (
+    Platen,
+    kabsch_2d,
+    mean_vertex_to_edge_distance,
+    refine_skeleton,
+    se2_error,
+    unfold_to_platen,
+)
+from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation
+
+
+def region_errors(sk, x_cur, x_goal, platen):
+    """(R, 3) SE(2) error [tx, ty, theta] mapping each unfolded current region onto the goal."""
+    cur = unfold_to_platen(x_cur, platen)
+    goal = unfold_to_platen(x_goal, platen)
+    fits = jax.vmap(lambda idx, m: kabsch_2d(cur[idx], goal[idx], m.astype(cur.dtype)))(
+        sk.region_vertices, sk.region_mask
+    )
+    return jax.vmap(se2_error)(fits), fits.valid
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("outputs/demo"))
+    ap.add_argument("--size", default="M", choices=["S", "M", "L", "XL"])
+    ap.add_argument("--long-sleeve", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-plot", action="store_true")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    platen = Platen()
+    sk = tshirt_skeleton(args.size, long_sleeve=args.long_sleeve, platen=platen)
+    k_obs, k_pert = jax.random.split(jax.random.PRNGKey(args.seed))
+    obs = sample_skeleton_observation(
+        k_obs, sk.template, sk.edges, sk.edge_category, 2048, 64, surface_spread=0.01, noise=0.001
+    )
+    x_raw = perturb_skeleton(k_pert, sk.template, rigid=0.006, local=0.002)
+    refine = jax.jit(
+        lambda x, o: refine_skeleton(
+            x, sk.edges, o["points"], o["point_mask"], o["segments"], o["segment_mask"]
+        )
+    )
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(refine(x_raw, obs))
+    t_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(refine(x_raw, obs))
+    t_run = time.perf_counter() - t0
+
+    def seam_dist(x):
+        ends = obs["segments"].reshape(-1, 3)
+        return float(mean_vertex_to_edge_distance(ends, x, sk.edges))
+
+    e_raw, _ = region_errors(sk, x_raw, sk.template, platen)
+    e_ref, valid = region_errors(sk, res.x, sk.template, platen)
+    report = {
+        "garment": f"{args.size} {'long' if args.long_sleeve else 'short'} sleeve",
+        "vertices": sk.num_vertices,
+        "edges": sk.num_edges,
+        "device": jax.devices()[0].platform,
+        "refine_ms_first_call_incl_compile": round(1e3 * t_first, 1),
+        "refine_ms": round(1e3 * t_run, 2),
+        "energy": [float(res.energy_initial), float(res.energy_final)],
+        "seam_endpoint_to_skeleton_mm": [1e3 * seam_dist(x_raw), 1e3 * seam_dist(res.x)],
+        "mv2e_to_truth_mm": [
+            1e3 * float(mean_vertex_to_edge_distance(x_raw, sk.template, sk.edges)),
+            1e3 * float(mean_vertex_to_edge_distance(res.x, sk.template, sk.edges)),
+        ],
+        "region_se2_error_raw_mm_mrad": {
+            r: [round(1e3 * float(v), 2) for v in e]
+            for r, e in zip(sk.region_names, e_raw, strict=True)
+        },
+        "region_se2_error_refined_mm_mrad": {
+            r: [round(1e3 * float(v), 2) for v in e]
+            for r, e in zip(sk.region_names, e_ref, strict=True)
+        },
+        "regions_valid": [bool(v) for v in valid],
+    }
+    (args.out / "report.json").write_text(json.dumps(report, indent=2))
+    print(json.dumps(report, indent=2))
+    if not args.no_plot:
+        plot(sk, obs, x_raw, res.x, platen, args.out / "skeleton.png")
+        print(f"picture: {args.out / 'skeleton.png'}")
+    return report
+
+
+def plot(sk, obs, x_raw, x_ref, platen, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    edges = np.asarray(sk.edges)
+    fig = plt.figure(figsize=(13, 5.5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    pts = np.asarray(obs["points"])[::4]
+    ax.scatter(*pts.T, s=1, c="0.7", label="observed points")
+    for name, x, c in (
+        ("template / truth", sk.template, "g"),
+        ("raw", x_raw, "r"),
+        ("refined", x_ref, "b"),
+    ):
+        x = np.asarray(x)
+        for i, (a, b) in enumerate(edges):
+            ax.plot(*x[[a, b]].T, c=c, lw=1, label=name if i == 0 else None)
+    hx, hy = float(platen.length) / 2, float(platen.width) / 2
+    ax.plot([-hx, hx, hx, -hx, -hx], [-hy, -hy, hy, hy, -hy], [0] * 5, "k-", lw=1.5)
+    ax.set_title("skeleton on the platen (m)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_box_aspect((1.2, 1, 0.5))
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.add_patch(plt.Rectangle((-hx, -hy), 2 * hx, 2 * hy, fill=False, ec="k"))
+    colors = plt.cm.tab10(np.arange(len(sk.region_names)))
+    for x, style in ((sk.template, "o"), (x_ref, "x")):
+        u = np.asarray(unfold_to_platen(jnp.asarray(x), platen))
+        for r, name in enumerate(sk.region_names):
+            idx = sk.region(name)
+            ax2.plot(
+                u[idx, 0],
+                u[idx, 1],
+                style,
+                c=colors[r],
+                ms=5,
+                label=f"{name} ({'goal' if style == 'o' else 'refined'})",
+            )
+    ax2.set_aspect("equal")
+    ax2.set_title("control regions unfolded onto the platen plane")
+    ax2.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
