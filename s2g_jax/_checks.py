@@ -38,15 +38,5 @@ def check_shape(name: str, x, shape: Sequence[int | str | None]) -> dict[str, in
     return bound
 
 
-def check_same(sizes: Sequence[tuple[str, int]]) -> None:
-    """Raise if named sizes from different arrays disagree.
-
-    Example: check_same([("points N", 5), ("mask N", 5)]).
-    """
-    if len({s for _, s in sizes}) > 1:
-        listed = ", ".join(f"{n}={s}" for n, s in sizes)
-        raise ValueError(f"inconsistent sizes: {listed}")
-
-
 def _fmt(shape: Sequence[int | str | None]) -> str:
     return "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
