@@ -318,8 +318,9 @@ def fuse_segments(
     check_shape("depths", depths, (shp["K"], None, None))
     seg, ok = jax.vmap(backproject_segments)(cams, depths, segments_uv, segment_masks)
     flat_ok = ok.reshape(-1)
-    seg_out, mask = compact(seg.reshape(-1, 2, 3), flat_ok, num_segments)
-    cat_out, _ = compact(categories.reshape(-1), flat_ok, num_segments)
+    idx, mask = compact(jnp.arange(flat_ok.shape[0]), flat_ok, num_segments)
+    seg_out = jnp.where(mask[:, None, None], seg.reshape(-1, 2, 3)[idx], 0.0)
+    cat_out = jnp.where(mask, categories.reshape(-1)[idx], 0)
     return seg_out, cat_out.astype(jnp.int32), mask
 
 
