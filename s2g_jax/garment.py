@@ -72,9 +72,15 @@ SIZES: dict[str, TShirtSize] = {
 }
 
 
-def hps_x(platen_length: float, margin: float = 0.015) -> float:
-    """Flat-layout x of the high point of shoulder: just inside the board's +x end."""
-    return platen_length / 2 - margin
+def hps_x(platen_length: float, size: TShirtSize, margin: float = 0.005) -> float:
+    """Flat-layout x of the high point of shoulder (HPS) in the aligned pose.
+
+    The shoulder seams lie just past the board's +x end (the shoulder point
+    ``margin`` beyond it), so that front and back meet over the end of the board
+    rather than on its top: a seam on the top would tie the back layer through the
+    board.
+    """
+    return platen_length / 2 + size.shoulder_drop + margin
 
 
 def sleeve_corners(
@@ -106,3 +112,44 @@ def shoulder_point(size: TShirtSize, side: int, x_hps: float) -> np.ndarray:
 def underarm_point(size: TShirtSize, side: int, x_hps: float) -> np.ndarray:
     """Flat position of the underarm point (side seam meets armhole and sleeve seam)."""
     return np.array([x_hps - size.shoulder_drop - size.armhole_depth, side * size.half_chest / 2])
+
+
+# ----------------------------------------------------------------- seam curves (flat)
+# Each curve maps a parameter t in [0, 1] (array, any shape) to flat xy (..., 2). The
+# skeleton's landmarks and the simulator's mesh boundaries are both sampled from
+# these, so the two agree exactly.
+
+
+def neckline(size: TShirtSize, t: np.ndarray, front: bool, x_hps: float) -> np.ndarray:
+    """Neckline from HPS right (t=0) through the centre (t=1/2) to HPS left (t=1).
+
+    Half an ellipse: half-width ``neck_width / 2`` across, depth the front or back
+    neck drop along -x.
+    """
+    t = np.asarray(t, np.float64)
+    drop = size.front_neck_drop if front else size.back_neck_drop
+    phi = np.pi * t
+    return np.stack([x_hps - drop * np.sin(phi), -size.neck_width / 2 * np.cos(phi)], -1)
+
+
+def armhole(size: TShirtSize, side: int, t: np.ndarray, x_hps: float, bulge: float = 0.02):
+    """Armhole seam from the shoulder point (t=0) to the underarm point (t=1).
+
+    A straight line bowed ``bulge`` metres toward the body centre line.
+    """
+    t = np.asarray(t, np.float64)[..., None]
+    sp = shoulder_point(size, side, x_hps)
+    ua = underarm_point(size, side, x_hps)
+    inward = np.array([0.0, side * bulge])
+    return sp + t * (ua - sp) - np.sin(np.pi * t) * inward
+
+
+def hem_corner(size: TShirtSize, side: int, x_hps: float) -> np.ndarray:
+    """Flat position of a hem corner (side seam meets hem)."""
+    return np.array([x_hps - size.body_length, side * size.half_chest / 2])
+
+
+def segment(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Straight seam from a (t=0) to b (t=1)."""
+    t = np.asarray(t, np.float64)[..., None]
+    return np.asarray(a) + t * (np.asarray(b) - np.asarray(a))

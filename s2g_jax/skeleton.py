@@ -9,7 +9,6 @@ landmarks).
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Mapping, Sequence
 
 import jax
@@ -214,22 +213,22 @@ def tshirt_flat_layout(
     """The T-shirt skeleton in the flat layout: names, flat xy (V, 2), on_back (V,),
     edges, edge categories and regions. See `tshirt_skeleton`."""
     sz = garment.SIZES[size] if isinstance(size, str) else size
-    xh = garment.hps_x(platen_length)
+    xh = garment.hps_x(platen_length, sz)
     b = _Builder()
     side_tag = {1: "L", -1: "R"}
 
     # Neckline loop (rib): HPS_L -> front -> HPS_R -> back -> HPS_L.
     hps = {s: b.vertex(f"hps_{side_tag[s]}", (xh, s * sz.neck_width / 2)) for s in (1, -1)}
 
-    def neck_pt(phi: float, drop: float, s: int) -> tuple[float, float]:
-        return (xh - drop * math.sin(phi), s * sz.neck_width / 2 * math.cos(phi))
+    def neck_pt(t: float, front: bool) -> np.ndarray:
+        return garment.neckline(sz, t, front, xh)
 
-    f_l = b.vertex("neck_front_L", neck_pt(math.pi / 4, sz.front_neck_drop, 1))
-    f_c = b.vertex("neck_front_C", neck_pt(math.pi / 2, sz.front_neck_drop, 1))
-    f_r = b.vertex("neck_front_R", neck_pt(math.pi / 4, sz.front_neck_drop, -1))
-    k_r = b.vertex("neck_back_R", neck_pt(math.pi / 4, sz.back_neck_drop, -1), back=True)
-    k_c = b.vertex("neck_back_C", neck_pt(math.pi / 2, sz.back_neck_drop, 1), back=True)
-    k_l = b.vertex("neck_back_L", neck_pt(math.pi / 4, sz.back_neck_drop, 1), back=True)
+    f_l = b.vertex("neck_front_L", neck_pt(0.75, True))
+    f_c = b.vertex("neck_front_C", neck_pt(0.5, True))
+    f_r = b.vertex("neck_front_R", neck_pt(0.25, True))
+    k_r = b.vertex("neck_back_R", neck_pt(0.25, False), back=True)
+    k_c = b.vertex("neck_back_C", neck_pt(0.5, False), back=True)
+    k_l = b.vertex("neck_back_L", neck_pt(0.75, False), back=True)
     b.chain([hps[1], f_l, f_c, f_r, hps[-1], k_r, k_c, k_l, hps[1]], RIB)
 
     sp, ua, corner, arm_front, sleeve = {}, {}, {}, {}, {}
@@ -244,16 +243,13 @@ def tshirt_flat_layout(
         b.chain([hps[s], mid, sp[s]], OVERLOCK)
         # Armhole loop (overlock): shoulder -> front curve -> underarm -> back curve.
         ua[s] = b.vertex(f"underarm_{t}", p_ua)
-        curve = [
-            p_sp + f * (p_ua - p_sp) - np.array([0.0, s * 0.02 * math.sin(math.pi * f)])
-            for f in (1 / 3, 2 / 3)
-        ]
+        curve = [garment.armhole(sz, s, f, xh) for f in (1 / 3, 2 / 3)]
         af = [b.vertex(f"armhole_front_{t}{i}", c) for i, c in enumerate(curve)]
         ab = [b.vertex(f"armhole_back_{t}{i}", c, back=True) for i, c in enumerate(curve)]
         arm_front[s] = af
         b.chain([sp[s], *af, ua[s], *ab[::-1], sp[s]], OVERLOCK)
         # Side seam (overlock): underarm -> 3 mids -> hem corner.
-        p_corner = np.array([xh - sz.body_length, s * sz.half_chest / 2])
+        p_corner = garment.hem_corner(sz, s, xh)
         sides = [
             b.vertex(f"side_{t}{i}", p_ua + f * (p_corner - p_ua))
             for i, f in enumerate((0.25, 0.5, 0.75))

@@ -1,1 +1,67 @@
-"""Placeholder: filled in by its own issue."""
+"""Simulator: procedural T-shirt mesh, XPBD cloth, the bimanual VS087 cell in MJX,
+dressed initial states and batched rollouts."""
+
+from s2g_jax.sim.arms import CellLayout, cell_mjcf, min_jerk, solve_ik, tool_pose
+from s2g_jax.sim.cloth import (
+    ClothModel,
+    ClothParams,
+    ClothState,
+    Pins,
+    board_distance,
+    build_cloth,
+    cloth_step,
+    kinetic_energy,
+    stretch_ratio,
+)
+from s2g_jax.sim.dress import Grasp, dress, dressed_positions, grasp_vertices, random_offset, settle
+from s2g_jax.sim.scene import (
+    MoveReport,
+    Scene,
+    SceneState,
+    Workspace,
+    command_move,
+    init_state,
+    make_scene,
+    observe,
+    rollout,
+    scene_step,
+)
+from s2g_jax.sim.tshirt_mesh import PANELS, Seam, TShirtMesh, mesh_edges, tshirt_mesh
+
+__all__ = [
+    "PANELS",
+    "CellLayout",
+    "ClothModel",
+    "ClothParams",
+    "ClothState",
+    "Grasp",
+    "MoveReport",
+    "Pins",
+    "Scene",
+    "SceneState",
+    "Seam",
+    "TShirtMesh",
+    "Workspace",
+    "board_distance",
+    "build_cloth",
+    "cell_mjcf",
+    "cloth_step",
+    "command_move",
+    "dress",
+    "dressed_positions",
+    "grasp_vertices",
+    "init_state",
+    "kinetic_energy",
+    "make_scene",
+    "mesh_edges",
+    "min_jerk",
+    "observe",
+    "random_offset",
+    "rollout",
+    "scene_step",
+    "settle",
+    "solve_ik",
+    "stretch_ratio",
+    "tool_pose",
+    "tshirt_mesh",
+]

@@ -1,0 +1,390 @@
+"""XPBD cloth on a generic triangle mesh, in pure JAX.
+
+Constraints are distances: every mesh edge (stretch; the triangle diagonals of the
+structured pattern grids also resist shear) and, for every pair of triangles sharing
+an edge, the two opposite vertices (bending). They are graph-coloured once so that
+each colour is solved in parallel without conflicts (Gauss-Seidel across colours,
+one pass per substep, the "small steps" form of XPBD). Collisions with the platen box
+and the table are resolved by projection with a position-based Coulomb friction, and
+the two garment layers are kept apart where the board does not separate them (see
+`ClothModel.layer_pairs`). Pinned vertices follow kinematic targets (the grippers).
+
+One world: ``cloth_step(model, params, state, pins, dt) -> state``; vmap over worlds.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from s2g_jax._checks import check_shape
+from s2g_jax.geometry.platen import Platen
+
+
+@struct.dataclass
+class ClothModel:
+    """Static cloth topology and rest state (build with `build_cloth`).
+
+    Attributes:
+        inv_mass: (V,) float32, inverse vertex masses (1/kg).
+        con_idx: (C, M, 2) int32, constraint vertex pairs per colour (padded).
+        con_rest: (C, M) float32, rest distances (m).
+        con_bend: (C, M) bool, True for bending constraints, False for stretch.
+        con_valid: (C, M) bool, False on padding.
+        layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
+            outside the board the outer one is kept ``layer_gap`` farther from it.
+        faces: (F, 3) int32, triangles (for rendering and area).
+    """
+
+    inv_mass: jax.Array
+    con_idx: jax.Array
+    con_rest: jax.Array
+    con_bend: jax.Array
+    con_valid: jax.Array
+    layer_pairs: jax.Array
+    faces: jax.Array
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.inv_mass.shape[0])
+
+
+@struct.dataclass
+class ClothParams:
+    """Traced cloth and contact parameters (defaults: cotton jersey on an aluminium board).
+
+    Attributes:
+        stretch_compliance: () XPBD compliance of edges (m/N); 0 is inextensible.
+        bend_compliance: () compliance of bending pairs (m/N); large is limp.
+        damping: () linear velocity damping rate (1/s).
+        gravity: (3,) m/s^2.
+        friction: () Coulomb coefficient against board and table.
+        thickness: () collision margin kept between cloth and solids (m).
+        edge_radius: () rounding of the board's edges (m).
+        layer_gap: () minimum separation of the two layers off the board (m).
+        platen: board dimensions (top at z = 0).
+        table_z: () height of the table top (m).
+        max_speed: () vertex speeds are clamped to this (m/s), a safety net.
+    """
+
+    stretch_compliance: jax.Array | float = 1e-7
+    bend_compliance: jax.Array | float = 1.0
+    damping: jax.Array | float = 1.0
+    gravity: jax.Array = struct.field(default_factory=lambda: jnp.array([0.0, 0.0, -9.81]))
+    friction: jax.Array | float = 0.4
+    thickness: jax.Array | float = 0.003
+    edge_radius: jax.Array | float = 0.005
+    layer_gap: jax.Array | float = 0.003
+    platen: Platen = struct.field(default_factory=Platen)
+    table_z: jax.Array | float = -0.75
+    max_speed: jax.Array | float = 5.0
+
+
+@struct.dataclass
+class ClothState:
+    """Positions x (V, 3) and velocities v (V, 3) of the cloth vertices (m, m/s)."""
+
+    x: jax.Array
+    v: jax.Array
+
+
+@struct.dataclass
+class Pins:
+    """Kinematically driven vertices.
+
+    Attributes:
+        index: (K,) int32, pinned vertex ids.
+        target: (K, 3) float, where each pinned vertex must be at the end of the step.
+        active: (K,) bool, False releases a pin (the vertex moves freely).
+    """
+
+    index: jax.Array
+    target: jax.Array
+    active: jax.Array
+
+
+def build_cloth(
+    rest: np.ndarray,
+    faces: np.ndarray,
+    density: float = 0.17,
+    layer_pairs: np.ndarray | None = None,
+) -> ClothModel:
+    """Build the constraint set of a triangle mesh from its rest shape.
+
+    Args:
+        rest: (V, 2) or (V, 3) rest positions (m); a flat pattern may be 2D.
+        faces: (F, 3) int triangles.
+        density: areal density (kg/m^2); vertex mass is a third of its faces' area.
+        layer_pairs: (P, 2) int (outer, inner) pairs or None.
+
+    Raises ValueError on a vertex in no face, a zero-area face or bad indices.
+
+    Example:
+        >>> xy = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
+        >>> build_cloth(xy, np.array([[0, 1, 2], [0, 2, 3]])).con_idx.shape[-1]
+        2
+    """
+    rest = np.asarray(rest, np.float64)
+    if rest.ndim != 2 or rest.shape[1] not in (2, 3):
+        raise ValueError(f"rest must have shape (V, 2|3), got {rest.shape}")
+    if rest.shape[1] == 2:
+        rest = np.concatenate([rest, np.zeros((len(rest), 1))], 1)
+    faces = np.asarray(faces, np.int64)
+    nv = len(rest)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= nv:
+        raise ValueError("faces must be (F, 3) vertex ids in range")
+    p = rest[faces]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    if np.any(area < 1e-12):
+        raise ValueError(f"{int(np.sum(area < 1e-12))} faces have zero area")
+    mass = np.zeros(nv)
+    np.add.at(mass, faces.ravel(), np.repeat(area / 3 * density, 3))
+    if np.any(mass == 0):
+        raise ValueError("some vertices belong to no face")
+
+    # Stretch: unique edges. Bending: opposite vertices of triangle pairs.
+    half = np.concatenate([faces[:, [0, 1, 2]], faces[:, [1, 2, 0]], faces[:, [2, 0, 1]]])
+    key = np.sort(half[:, :2], axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, opp = key[order], half[order, 2]
+    stretch = np.unique(key, axis=0)
+    same = np.all(key[1:] == key[:-1], axis=1)
+    i = np.nonzero(same)[0]
+    bend_edge, c, d = key[i], opp[i], opp[i + 1]
+    keep = c != d
+    bend_edge, c, d = bend_edge[keep], c[keep], d[keep]
+    bend = np.stack([c, d], 1)
+    bend_rest = _unfolded_distance(rest, bend_edge, c, d)
+    stretch_rest = np.linalg.norm(rest[stretch[:, 0]] - rest[stretch[:, 1]], axis=1)
+
+    pairs = np.concatenate([stretch, bend])
+    rest_len = np.concatenate([stretch_rest, bend_rest])
+    is_bend = np.concatenate([np.zeros(len(stretch), bool), np.ones(len(bend), bool)])
+    colour = _greedy_colouring(pairs, nv)
+    n_col = int(colour.max()) + 1
+    m = int(np.bincount(colour).max())
+    idx = np.zeros((n_col, m, 2), np.int32)
+    rl = np.zeros((n_col, m), np.float32)
+    bd = np.zeros((n_col, m), bool)
+    valid = np.zeros((n_col, m), bool)
+    for k in range(n_col):
+        sel = np.nonzero(colour == k)[0]
+        idx[k, : len(sel)] = pairs[sel]
+        rl[k, : len(sel)] = rest_len[sel]
+        bd[k, : len(sel)] = is_bend[sel]
+        valid[k, : len(sel)] = True
+    lp = np.zeros((0, 2), np.int32) if layer_pairs is None else np.asarray(layer_pairs, np.int32)
+    return ClothModel(
+        inv_mass=jnp.asarray(1.0 / mass, jnp.float32),
+        con_idx=jnp.asarray(idx),
+        con_rest=jnp.asarray(rl),
+        con_bend=jnp.asarray(bd),
+        con_valid=jnp.asarray(valid),
+        layer_pairs=jnp.asarray(lp.reshape(-1, 2)),
+        faces=jnp.asarray(faces, jnp.int32),
+    )
+
+
+def _unfolded_distance(rest: np.ndarray, edge: np.ndarray, c: np.ndarray, d: np.ndarray):
+    """Distance of c and d with their two triangles unfolded flat about the shared edge.
+
+    Seams fold the pattern onto itself (front over back), so the rest distance of a
+    bending pair is taken with the hinge open (dihedral 180 degrees), not as stitched.
+    """
+    a, b = rest[edge[:, 0]], rest[edge[:, 1]]
+    e = b - a
+    e = e / np.linalg.norm(e, axis=1, keepdims=True)
+
+    def split(p):
+        s = np.sum((p - a) * e, axis=1)
+        h = np.linalg.norm(p - a - s[:, None] * e, axis=1)
+        return s, h
+
+    sc, hc = split(rest[c])
+    sd, hd = split(rest[d])
+    return np.sqrt((sc - sd) ** 2 + (hc + hd) ** 2)
+
+
+def _greedy_colouring(pairs: np.ndarray, nv: int) -> np.ndarray:
+    """Colour constraints so that no two of one colour share a vertex."""
+    used: list[set[int]] = [set() for _ in range(nv)]
+    colour = np.empty(len(pairs), np.int64)
+    for n, (i, j) in enumerate(pairs.tolist()):
+        taken = used[i] | used[j]
+        k = 0
+        while k in taken:
+            k += 1
+        colour[n] = k
+        used[i].add(k)
+        used[j].add(k)
+    return colour
+
+
+def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
+    """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep)."""
+    alpha = jnp.asarray(params.stretch_compliance) / h**2
+    alpha_b = jnp.asarray(params.bend_compliance) / h**2
+
+    def colour(x, k):
+        idx, rest = model.con_idx[k], model.con_rest[k]
+        i, j = idx[:, 0], idx[:, 1]
+        d = x[i] - x[j]
+        dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-18)
+        n = d / dist[:, None]
+        wi, wj = w[i], w[j]
+        a = jnp.where(model.con_bend[k], alpha_b, alpha)
+        dl = -(dist - rest) / (wi + wj + a + 1e-12)
+        dl = jnp.where(model.con_valid[k], dl, 0.0)
+        x = x.at[i].add((wi * dl)[:, None] * n)
+        x = x.at[j].add(-(wj * dl)[:, None] * n)
+        return x, None
+
+    x, _ = jax.lax.scan(colour, x, jnp.arange(model.con_idx.shape[0]))
+    return x
+
+
+def _separate_layers(model: ClothModel, params: ClothParams, x, w):
+    """Keep the outer layer at least layer_gap outside the inner one, off the board."""
+    if model.layer_pairs.shape[0] == 0:
+        return x
+    o, i = model.layer_pairs[:, 0], model.layer_pairs[:, 1]
+    mid = 0.5 * (x[o] + x[i])
+    lo, hi = _box(params)
+    away = mid - jnp.clip(mid, lo, hi)
+    dist = jnp.linalg.norm(away, axis=-1)
+    n = away / jnp.maximum(dist, 1e-9)[:, None]
+    c = jnp.sum((x[o] - x[i]) * n, -1) - jnp.asarray(params.layer_gap)
+    active = (dist > jnp.asarray(params.thickness)) & (c < 0)
+    wsum = w[o] + w[i]
+    # A gentle push, at most one cloth thickness per substep: the normal is only a
+    # proxy (from the pair's midpoint), so a large correction could throw a vertex
+    # through the board.
+    push = jnp.minimum(-c, jnp.asarray(params.thickness))
+    corr = jnp.where(active & (wsum > 0), push / jnp.maximum(wsum, 1e-12), 0.0)
+    x = x.at[o].add((w[o] * corr)[:, None] * n)
+    return x.at[i].add(-(w[i] * corr)[:, None] * n)
+
+
+def _box(params: ClothParams) -> tuple[jax.Array, jax.Array]:
+    pl = params.platen
+    hx, hy, th = jnp.asarray(pl.length) / 2, jnp.asarray(pl.width) / 2, jnp.asarray(pl.thickness)
+    zero = jnp.zeros_like(hx)
+    return jnp.stack([-hx, -hy, -th]), jnp.stack([hx, hy, zero])
+
+
+def board_distance(params: ClothParams, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Signed distance (N,) to the board, a box with edges rounded by edge_radius,
+    and the outward unit normal (N, 3) of its nearest surface point."""
+    lo, hi = _box(params)
+    c, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    rho = jnp.minimum(jnp.asarray(params.edge_radius), 0.9 * jnp.min(half))
+    rel = p - c
+    sgn = jnp.where(rel >= 0, 1.0, -1.0)
+    d = jnp.abs(rel) - (half - rho)
+    out = jnp.maximum(d, 0.0)
+    out_len = jnp.sqrt(jnp.sum(out * out, -1))
+    deepest = jnp.max(d, -1)
+    sdf = out_len + jnp.minimum(deepest, 0.0) - rho
+    n_out = sgn * out / jnp.maximum(out_len, 1e-12)[:, None]
+    n_in = sgn * jax.nn.one_hot(jnp.argmax(d, -1), 3, dtype=p.dtype)
+    return sdf, jnp.where((out_len > 1e-9)[:, None], n_out, n_in)
+
+
+def _collide(params: ClothParams, x, x_prev, w):
+    """Push vertices to at least ``thickness`` from the board and the table, with friction.
+
+    The contact plane is the board's tangent plane at the point nearest to where the
+    vertex was at the start of the substep (if it was outside), so a fast vertex
+    cannot tunnel through the thin board to its far side.
+    """
+    r = jnp.asarray(params.thickness)
+    sdf_p, n_p = board_distance(params, x_prev)
+    sdf_x, n_x = board_distance(params, x)
+    use_prev = (sdf_p > 0)[:, None]
+    n = jnp.where(use_prev, n_p, n_x)
+    cp = jnp.where(use_prev, x_prev - sdf_p[:, None] * n_p, x - sdf_x[:, None] * n_x)
+    d_box = r - jnp.sum((x - cp) * n, -1)
+    d_box = jnp.where(sdf_x < r, jnp.maximum(d_box, 0.0), 0.0)
+    d_tab = jnp.maximum(jnp.asarray(params.table_z) + r - x[:, 2], 0.0)
+    n = jnp.where((d_tab > d_box)[:, None], jnp.array([0.0, 0.0, 1.0]), n)
+    d = jnp.maximum(d_box, d_tab) * (w > 0)
+    x = x + d[:, None] * n
+    # Position-based Coulomb friction on this substep's tangential motion.
+    dp = x - x_prev
+    tang = dp - jnp.sum(dp * n, -1, keepdims=True) * n
+    tl = jnp.linalg.norm(tang, axis=-1)
+    mu_d = jnp.asarray(params.friction) * d
+    scale = jnp.where(tl <= mu_d, 1.0, mu_d / jnp.maximum(tl, 1e-12))
+    return x - jnp.where((d > 0)[:, None], scale[:, None] * tang, 0.0)
+
+
+def cloth_step(
+    model: ClothModel,
+    params: ClothParams,
+    state: ClothState,
+    pins: Pins,
+    dt: jax.Array | float = 1 / 240,
+    num_substeps: int = 4,
+) -> ClothState:
+    """Advance the cloth by dt seconds in ``num_substeps`` XPBD substeps (static).
+
+    Pinned vertices move on a straight line from where they are to their targets
+    over the step and are not moved by constraints or collisions.
+
+    Args:
+        model, params: from `build_cloth` / `ClothParams`.
+        state: x, v (V, 3).
+        pins: kinematic targets at the end of the step.
+        dt: () step length (s).
+
+    Returns:
+        The new state.
+
+    Example:
+        >>> state = cloth_step(model, ClothParams(), state, pins)  # doctest: +SKIP
+    """
+    nv = model.num_vertices
+    check_shape("state.x", state.x, (nv, 3))
+    k = check_shape("pins.index", pins.index, ("K",))["K"]
+    check_shape("pins.target", pins.target, (k, 3))
+    h = jnp.asarray(dt) / num_substeps
+    pinned = jnp.zeros((nv,), bool).at[pins.index].max(pins.active)
+    w = jnp.where(pinned, 0.0, model.inv_mass)
+    start = state.x[pins.index]
+    g = jnp.asarray(params.gravity)
+    decay = jnp.exp(-jnp.asarray(params.damping) * h)
+
+    def substep(carry, s):
+        x, v = carry
+        v = jnp.where(pinned[:, None], 0.0, (v + h * g) * decay)
+        speed = jnp.linalg.norm(v, axis=-1, keepdims=True)
+        v = v * jnp.minimum(1.0, jnp.asarray(params.max_speed) / jnp.maximum(speed, 1e-12))
+        x_prev = x
+        x = x + h * v
+        frac = (s + 1.0) / num_substeps
+        pin_pos = start + frac * (pins.target - start)
+        x = x.at[pins.index].set(jnp.where(pins.active[:, None], pin_pos, x[pins.index]))
+        x = _solve_distances(model, params, x, w, h)
+        x = _separate_layers(model, params, x, w)
+        x = _collide(params, x, x_prev, w)
+        v = (x - x_prev) / h
+        return (x, v), None
+
+    (x, v), _ = jax.lax.scan(substep, (state.x, state.v), jnp.arange(num_substeps))
+    return ClothState(x=x, v=v)
+
+
+def stretch_ratio(model: ClothModel, x: jax.Array) -> jax.Array:
+    """() largest relative elongation of any stretch constraint, (|d| - rest) / rest."""
+    i, j = model.con_idx[..., 0], model.con_idx[..., 1]
+    d = jnp.linalg.norm(x[i] - x[j], axis=-1)
+    r = (d - model.con_rest) / jnp.maximum(model.con_rest, 1e-9)
+    return jnp.max(jnp.where(model.con_valid & ~model.con_bend, r, -jnp.inf))
+
+
+def kinetic_energy(model: ClothModel, v: jax.Array) -> jax.Array:
+    """() kinetic energy of the free vertices (J)."""
+    m = 1.0 / model.inv_mass
+    return 0.5 * jnp.sum(m * jnp.sum(v * v, -1))

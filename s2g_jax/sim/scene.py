@@ -1,0 +1,261 @@
+"""The coupled cell: MJX arms + XPBD T-shirt, stepped together; batched rollouts.
+
+One step: the grippers' Cartesian waypoints advance along their fifth-order
+interpolation, differential IK turns them into joint position commands, MJX advances
+the arms, and the cloth is stepped with the held hem vertices following the tool
+points (the shirt's pull on the arms is neglected: it weighs ~0.15 kg against
+position-controlled arms). ``scene_step(scene, params, state) -> state`` is one
+world; vmap over worlds, jit at the boundary.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from s2g_jax.sim.arms import TOOL_ROTATION, CellLayout, cell_mjcf, min_jerk, solve_ik
+from s2g_jax.sim.cloth import ClothModel, ClothParams, ClothState, build_cloth, cloth_step
+from s2g_jax.sim.dress import Grasp
+from s2g_jax.sim.tshirt_mesh import TShirtMesh
+
+
+@struct.dataclass
+class Workspace:
+    """Axis-aligned box the tool points must stay in (m), and the largest
+    displacement one command may ask for (m). Traced."""
+
+    lower: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.50, -0.42, -0.25]))
+    upper: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.22, 0.42, 0.08]))
+    max_step: jax.Array | float = 0.05
+
+
+@struct.dataclass
+class Scene:
+    """Everything static about a simulated cell (build with `make_scene`).
+
+    Attributes:
+        mjx_model: the arms and fixtures on the device.
+        cloth: the garment's constraint model.
+        bases: (2, 3) arm base positions (left, right).
+        skeleton_ids: (Vs,) int32 mesh vertex of each skeleton vertex.
+        feature_faces: (4, 3) int32 vertex ids of the faces holding the feature points.
+        feature_bary: (4, 3) barycentric weights of the feature points.
+        tool_sites: static (left, right) MuJoCo site ids of the tool points.
+        layout: static cell layout.
+        ik_iters: static IK iterations per step.
+        arm_substeps: static MJX steps per scene step.
+    """
+
+    mjx_model: mjx.Model
+    cloth: ClothModel
+    bases: jax.Array
+    skeleton_ids: jax.Array
+    feature_faces: jax.Array
+    feature_bary: jax.Array
+    tool_sites: tuple[int, int] = struct.field(pytree_node=False)
+    layout: CellLayout = struct.field(pytree_node=False)
+    ik_iters: int = struct.field(pytree_node=False, default=3)
+    arm_substeps: int = struct.field(pytree_node=False, default=1)
+
+
+@struct.dataclass
+class SceneState:
+    """State of one simulated world.
+
+    Attributes:
+        data: MJX data of the arms.
+        cloth: cloth positions and velocities.
+        grasp: held vertices and their offsets from the tool points.
+        q_cmd: (12,) joint position commands (left arm first).
+        move_from, move_to: (2, 3) start and goal of the current Cartesian move.
+        move_time, move_duration: () time into the current move and its length (s).
+        time: () simulated time (s).
+    """
+
+    data: mjx.Data
+    cloth: ClothState
+    grasp: Grasp
+    q_cmd: jax.Array
+    move_from: jax.Array
+    move_to: jax.Array
+    move_time: jax.Array
+    move_duration: jax.Array
+    time: jax.Array
+
+    def tool_points(self, scene: Scene) -> jax.Array:
+        """(2, 3) the grippers' tool points now (m)."""
+        return self.data.site_xpos[jnp.asarray(scene.tool_sites)]
+
+
+def make_scene(
+    mesh: TShirtMesh, layout: CellLayout = CellLayout(), ik_iters: int = 3, arm_substeps: int = 1
+) -> Scene:
+    """Compile the cell's MJCF and the shirt's cloth model."""
+    m = mujoco.MjModel.from_xml_string(cell_mjcf(layout))
+    sites = tuple(
+        mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n) for n in ("left_tool", "right_tool")
+    )
+    return Scene(
+        mjx_model=mjx.put_model(m),
+        cloth=build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs),
+        bases=jnp.asarray(layout.bases, jnp.float32),
+        skeleton_ids=jnp.asarray(mesh.skeleton_ids),
+        feature_faces=jnp.asarray(mesh.faces[mesh.feature_faces]),
+        feature_bary=jnp.asarray(mesh.feature_bary, jnp.float32),
+        tool_sites=sites,
+        layout=layout,
+        ik_iters=ik_iters,
+        arm_substeps=arm_substeps,
+    )
+
+
+#: A comfortable arm posture to start IK from (elbow up, wrist level).
+IK_SEED = np.array([0.0, -0.5, 2.4, 0.0, -0.4, 0.0])
+
+
+def arm_ik(scene: Scene, q0: jax.Array, targets: jax.Array, num_iters: int):
+    """IK of both arms for tool points (2, 3): (q (12,), position errors (2,))."""
+    q0 = q0.reshape(2, 6)
+    R = jnp.asarray(TOOL_ROTATION, jnp.float32)
+    solve = functools.partial(solve_ik, tool_length=scene.layout.tool_length, num_iters=num_iters)
+    q, err = jax.vmap(lambda q, b, t: solve(q, b, t, R))(q0, scene.bases, targets)
+    return q.reshape(12), err
+
+
+def init_state(
+    scene: Scene, cloth: ClothState, grasp: Grasp, tool: jax.Array
+) -> tuple[SceneState, jax.Array]:
+    """Arms posed (by IK) with their tool points at ``tool`` (2, 3), at rest.
+
+    Returns the state and the IK position error per arm (m).
+    """
+    seed = jnp.asarray(np.concatenate([IK_SEED, IK_SEED]), jnp.float32)
+    q, err = arm_ik(scene, seed, tool, num_iters=60)
+    data = mjx.make_data(scene.mjx_model)
+    data = data.replace(qpos=q, ctrl=q)
+    data = mjx.forward(scene.mjx_model, data)
+    zero = jnp.zeros((), jnp.float32)
+    st = SceneState(data, cloth, grasp, q, tool, tool, zero, zero, zero)
+    return st, err
+
+
+@struct.dataclass
+class MoveReport:
+    """What `command_move` did: clipped (2,) bool per arm, per_step_clipped (2,) bool."""
+
+    clipped: jax.Array
+    per_step_clipped: jax.Array
+
+
+def command_move(
+    state: SceneState,
+    scene: Scene,
+    displacement: jax.Array,
+    duration: jax.Array | float,
+    workspace: Workspace = Workspace(),
+    valid: jax.Array | bool = True,
+) -> tuple[SceneState, MoveReport]:
+    """Start a smooth Cartesian move of both tools by displacement (2, 3) (m).
+
+    The displacement is clipped to ``workspace.max_step`` per arm and the goal to the
+    workspace box; a non-finite displacement, or ``valid=False``, starts no motion.
+    The move begins from where the current one is now (its interpolated waypoint).
+    """
+    disp = jnp.asarray(displacement, jnp.float32)
+    ok = jnp.asarray(valid) & jnp.all(jnp.isfinite(disp))
+    disp = jnp.where(ok, disp, 0.0)
+    norm = jnp.linalg.norm(disp, axis=-1, keepdims=True)
+    scale = jnp.minimum(1.0, jnp.asarray(workspace.max_step) / jnp.maximum(norm, 1e-12))
+    per_step = scale[:, 0] < 1.0
+    here = _waypoint(state)
+    goal_raw = here + disp * scale
+    goal = jnp.clip(goal_raw, workspace.lower, workspace.upper)
+    clipped = jnp.any(goal != goal_raw, axis=-1)
+    state = state.replace(
+        move_from=here,
+        move_to=goal,
+        move_time=jnp.zeros((), jnp.float32),
+        move_duration=jnp.asarray(duration, jnp.float32),
+    )
+    return state, MoveReport(clipped=clipped | ~ok, per_step_clipped=per_step)
+
+
+def _waypoint(state: SceneState) -> jax.Array:
+    s = min_jerk(state.move_time, state.move_duration)
+    return state.move_from + s * (state.move_to - state.move_from)
+
+
+def scene_step(
+    scene: Scene,
+    params: ClothParams,
+    state: SceneState,
+    num_substeps: int = 4,
+) -> SceneState:
+    """Advance one world by one timestep of the cell (``scene.layout.timestep``)."""
+    dt = scene.layout.timestep
+    st = state.replace(move_time=state.move_time + dt, time=state.time + dt)
+    q_cmd, _ = arm_ik(scene, state.q_cmd, _waypoint(st), scene.ik_iters)
+    data = state.data.replace(ctrl=q_cmd)
+    for _ in range(scene.arm_substeps):
+        data = mjx.step(scene.mjx_model, data)
+    tool = data.site_xpos[jnp.asarray(scene.tool_sites)]
+    cloth = cloth_step(
+        scene.cloth,
+        params,
+        state.cloth,
+        state.grasp.pins(tool),
+        dt * scene.arm_substeps,
+        num_substeps,
+    )
+    return st.replace(data=data, cloth=cloth, q_cmd=q_cmd)
+
+
+def observe(scene: Scene, state: SceneState) -> dict[str, jax.Array]:
+    """Ground truth of one world: skeleton (Vs, 3), feature points (4, 3), tools (2, 3)."""
+    x = state.cloth.x
+    feats = jnp.einsum("fk,fkd->fd", scene.feature_bary, x[scene.feature_faces])
+    return {
+        "skeleton": x[scene.skeleton_ids],
+        "features": feats,
+        "tools": state.tool_points(scene),
+    }
+
+
+def rollout(
+    scene: Scene,
+    params: ClothParams,
+    state: SceneState,
+    policy,
+    num_records: int,
+    steps_per_record: int,
+    num_substeps: int = 4,
+) -> tuple[SceneState, dict[str, jax.Array]]:
+    """Run ``num_records * steps_per_record`` steps (static), recording every
+    ``steps_per_record`` steps; jit/vmap-safe.
+
+    Args:
+        policy: ``policy(state, k) -> state``, called before each recorded block k
+            (e.g. to `command_move`); it must be a pure function.
+
+    Returns:
+        The final state and a dict of stacked records: ``observe`` fields plus the
+        mesh positions ``x`` (num_records, V, 3) and ``time``.
+    """
+
+    def block(state, k):
+        state = policy(state, k)
+        state = jax.lax.fori_loop(
+            0, steps_per_record, lambda _, s: scene_step(scene, params, s, num_substeps), state
+        )
+        rec = observe(scene, state)
+        rec["x"] = state.cloth.x
+        rec["time"] = state.time
+        return state, rec
+
+    return jax.lax.scan(block, state, jnp.arange(num_records))

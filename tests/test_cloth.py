@@ -1,0 +1,165 @@
+"""XPBD cloth: constraint set, contact, friction against Coulomb's law, pins, jit/vmap."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from s2g_jax.sim.cloth import (
+    ClothParams,
+    ClothState,
+    Pins,
+    board_distance,
+    build_cloth,
+    cloth_step,
+    kinetic_energy,
+    stretch_ratio,
+)
+
+
+def grid(n: int, size: float):
+    u = np.linspace(-size / 2, size / 2, n)
+    xy = np.stack(np.meshgrid(u, u, indexing="xy"), -1).reshape(-1, 2)
+    f = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a, b, c, d = j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i
+            f += [(a, b, c), (a, c, d)]
+    return xy, np.asarray(f)
+
+
+def run(model, params, state, pins, steps, **kw):
+    step = jax.jit(lambda s: cloth_step(model, params, s, pins, **kw))
+    for _ in range(steps):
+        state = step(state)
+    return state
+
+
+def test_constraints_cover_edges_and_bends_once_without_conflicts():
+    xy, f = grid(5, 0.2)
+    model = build_cloth(xy, f)
+    idx = np.asarray(model.con_idx)
+    valid = np.asarray(model.con_valid)
+    for k in range(idx.shape[0]):
+        used = idx[k][valid[k]].ravel()
+        assert len(used) == len(set(used.tolist())), "a vertex appears twice in one colour"
+    pairs = {tuple(sorted(p)) for p in idx[valid].tolist()}
+    edges = {
+        tuple(sorted(e)) for t in f.tolist() for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))
+    }
+    # brute force: opposite vertices of every pair of faces sharing an edge
+    bends = set()
+    for i in range(len(f)):
+        for j in range(i + 1, len(f)):
+            shared = set(f[i]) & set(f[j])
+            if len(shared) == 2:
+                bends.add(tuple(sorted((set(f[i]) - shared) | (set(f[j]) - shared))))
+    assert pairs == edges | bends
+    assert valid.sum() == len(edges | bends)
+    rest = np.asarray(model.con_rest)[valid]
+    i, j = idx[valid][:, 0], idx[valid][:, 1]
+    np.testing.assert_allclose(rest, np.linalg.norm(xy[i] - xy[j], axis=1), rtol=1e-6)
+    mass = 1 / np.asarray(model.inv_mass)
+    assert mass.sum() == pytest.approx(0.17 * 0.2 * 0.2, rel=1e-5)
+
+
+def test_board_distance_against_brute_force(rng):
+    params = ClothParams(edge_radius=0.005)
+    p = rng.uniform([-0.35, -0.2, -0.06], [0.35, 0.2, 0.04], (300, 3))
+    sdf, n = board_distance(params, jnp.asarray(p, jnp.float32))
+    # brute force: distance to a dense sampling of the inner (shrunk) box, minus the radius
+    lo, hi = np.array([-0.29, -0.14, -0.02]) + 0.005, np.array([0.29, 0.14, 0.0]) - 0.005
+    g = [np.linspace(lo[i], hi[i], k) for i, k in enumerate((291, 141, 11))]
+    q = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3)
+    outside = np.any((p < lo) | (p > hi), axis=1)
+    for k in np.nonzero(outside)[0][:60]:
+        d = np.sqrt(np.min(np.sum((q - p[k]) ** 2, 1))) - 0.005
+        assert abs(float(sdf[k]) - d) < 2e-3
+        # the normal points from the nearest surface point to p
+        near = q[np.argmin(np.sum((q - p[k]) ** 2, 1))]
+        if d > 0.01:  # far enough for the sampled direction to be sharp
+            v = (p[k] - near) / np.linalg.norm(p[k] - near)
+            assert np.dot(np.asarray(n[k]), v) > 0.98
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(n), axis=1), 1.0, atol=1e-5)
+
+
+def test_hanging_cloth_stays_finite_inextensible_and_comes_to_rest():
+    xy, f = grid(7, 0.3)
+    model = build_cloth(xy, f)
+    x = np.stack([xy[:, 0], np.zeros(len(xy)), xy[:, 1] + 0.9], 1)  # hanging in the xz plane
+    state = ClothState(jnp.asarray(x, jnp.float32), jnp.zeros((len(x), 3)))
+    top = np.argsort(-x[:, 2])[:2]
+    pins = Pins(jnp.asarray(top), jnp.asarray(x[top], jnp.float32), jnp.ones(2, bool))
+    params = ClothParams()
+    energies = []
+    for _ in range(6):
+        state = run(model, params, state, pins, 80)
+        energies.append(float(kinetic_energy(model, state.v)))
+        assert np.all(np.isfinite(np.asarray(state.x)))
+    assert float(stretch_ratio(model, state.x)) < 0.05
+    assert energies[-1] < 1e-6 and max(energies) < 0.05
+    np.testing.assert_allclose(np.asarray(state.x[top]), x[top], atol=1e-6)
+
+
+def test_draped_cloth_never_inside_board_or_table():
+    xy, f = grid(9, 0.5)
+    model = build_cloth(xy, f)
+    x = np.concatenate([xy, np.full((len(xy), 1), 0.05)], 1)
+    state = ClothState(jnp.asarray(x, jnp.float32), jnp.zeros((len(x), 3)))
+    pins = Pins(jnp.zeros(1, jnp.int32), jnp.zeros((1, 3)), jnp.zeros(1, bool))
+    params = ClothParams(table_z=-0.1)
+    for _ in range(4):
+        state = run(model, params, state, pins, 60)
+        sdf, _ = board_distance(params, state.x)
+        assert float(jnp.min(sdf)) > 0.003 - 1e-4
+        assert float(jnp.min(state.x[:, 2])) >= -0.1 + 0.003 - 1e-5
+    # it drapes: the middle rests on the board, the overhang hangs down its sides
+    mid = np.argmin(np.linalg.norm(xy, axis=1))
+    assert float(state.x[mid, 2]) == pytest.approx(0.003, abs=1e-3)
+    assert float(jnp.min(state.x[:, 2])) < -0.05
+
+
+@pytest.mark.parametrize("mu", [0.3, 0.6])
+def test_sliding_stops_at_coulomb_distance(mu):
+    # A small sheet sliding on the board at v0 stops after v0^2 / (2 mu g).
+    xy, f = grid(4, 0.06)
+    model = build_cloth(xy, f)
+    x = np.concatenate([xy, np.full((len(xy), 1), 0.003)], 1)
+    v0 = 0.4
+    v = np.tile([v0, 0.0, 0.0], (len(x), 1))
+    state = ClothState(jnp.asarray(x, jnp.float32), jnp.asarray(v, jnp.float32))
+    pins = Pins(jnp.zeros(1, jnp.int32), jnp.zeros((1, 3)), jnp.zeros(1, bool))
+    params = ClothParams(friction=mu, damping=0.0)
+    state = run(model, params, state, pins, 120, num_substeps=8)
+    travelled = float(jnp.mean(state.x[:, 0] - x[:, 0]))
+    expected = v0**2 / (2 * mu * 9.81)
+    assert travelled == pytest.approx(expected, rel=0.25)
+    assert float(jnp.max(jnp.abs(state.v))) < 1e-3
+
+
+def test_jit_and_vmap_match_plain_call(rng):
+    xy, f = grid(4, 0.1)
+    model = build_cloth(xy, f)
+    params = ClothParams()
+    x = np.concatenate([xy, np.full((len(xy), 1), 0.02)], 1)
+    xs = jnp.asarray(x[None] + rng.normal(0, 0.002, (3, *x.shape)), jnp.float32)
+    pins = Pins(jnp.array([0]), jnp.asarray(x[:1] + 0.01, jnp.float32), jnp.array([True]))
+
+    def step(xi):
+        return cloth_step(model, params, ClothState(xi, jnp.zeros_like(xi)), pins).x
+
+    plain = jnp.stack([step(xi) for xi in xs])
+    np.testing.assert_allclose(jax.jit(step)(xs[0]), plain[0], atol=1e-6)
+    np.testing.assert_allclose(jax.vmap(step)(xs), plain, atol=1e-6)
+
+
+def test_bad_input():
+    xy, f = grid(3, 0.1)
+    with pytest.raises(ValueError, match="zero area"):
+        build_cloth(xy, np.array([[0, 1, 2], [0, 0, 1]]))
+    with pytest.raises(ValueError, match="faces"):
+        build_cloth(xy, np.array([[0, 1, 99]]))
+    model = build_cloth(xy, f)
+    pins = Pins(jnp.array([0]), jnp.zeros((1, 3)), jnp.array([True]))
+    with pytest.raises(ValueError, match=r"state\.x"):
+        cloth_step(model, ClothParams(), ClothState(jnp.zeros((4, 3)), jnp.zeros((4, 3))), pins)

@@ -1,0 +1,78 @@
+"""The coupled cell on a coarse shirt: dressing, IK-posed arms, tracked moves, safe commands."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from s2g_jax.sim import scene as sc
+from s2g_jax.sim.cloth import ClothParams, board_distance
+from s2g_jax.sim.dress import dress, grasp_vertices, random_offset
+from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+
+
+@pytest.fixture(scope="module")
+def world():
+    mesh = tshirt_mesh("M", spacing=0.07)
+    scene = sc.make_scene(mesh, ik_iters=2)
+    params = ClothParams()
+    g = grasp_vertices(mesh)
+
+    @jax.jit
+    def start(key):
+        off = random_offset(key)
+        cloth, grasp, tool = dress(scene.cloth, params, mesh, g, off, free_steps=30, held_steps=30)
+        return sc.init_state(scene, cloth, grasp, tool)
+
+    return mesh, scene, params, start
+
+
+def test_dressed_state_is_on_the_board_and_held(world):
+    _, scene, params, start = world
+    state, ik_err = start(jax.random.PRNGKey(0))
+    assert float(jnp.max(ik_err)) < 1e-3
+    x = state.cloth.x
+    assert np.all(np.isfinite(np.asarray(x)))
+    sdf, _ = board_distance(params, x)
+    assert float(jnp.min(sdf)) > 0.0
+    obs = sc.observe(scene, state)
+    # The printed feature points lie on the board's top surface.
+    assert np.all(np.abs(np.asarray(obs["features"][:, 2]) - 0.003) < 0.003)
+    # Held vertices sit at the tool points plus their grasp offsets.
+    pins = state.grasp.pins(state.tool_points(scene))
+    np.testing.assert_allclose(x[pins.index], pins.target, atol=2e-3)
+
+
+def test_move_is_tracked_and_bad_commands_do_not_move(world):
+    mesh, scene, params, start = world
+    state, _ = start(jax.random.PRNGKey(1))
+    tool0 = np.asarray(state.tool_points(scene))
+    disp = jnp.array([[-0.02, 0.01, 0.0], [-0.02, 0.01, 0.0]])
+
+    def policy_for(d):
+        def policy(s, k):
+            return jax.lax.cond(
+                k == 0, lambda s: sc.command_move(s, scene, d, 0.5)[0], lambda s: s, s
+            )
+
+        return policy
+
+    run = jax.jit(lambda s, d: sc.rollout(scene, params, s, policy_for(d), 4, 40))
+    final, rec = run(state, disp)
+    np.testing.assert_allclose(final.tool_points(scene), tool0 + np.asarray(disp), atol=1e-3)
+    assert np.all(np.isfinite(np.asarray(rec["x"])))
+    assert rec["x"].shape == (4, mesh.num_vertices, 3)
+    # The shirt followed the pull: the hem-end feature points moved toward -x.
+    assert float(jnp.mean(rec["features"][-1, :, 0] - rec["features"][0, :, 0])) < 0.0
+
+    # NaN command: no motion, reported.
+    s2, rep = sc.command_move(state, scene, jnp.full((2, 3), jnp.nan), 0.5)
+    assert bool(jnp.all(rep.clipped))
+    np.testing.assert_allclose(s2.move_to, s2.move_from)
+    # Too large and outside the workspace: clipped per step and to the box, reported.
+    s3, rep = sc.command_move(state, scene, jnp.array([[-0.5, 0, 0], [0, 0, 0.02]]), 0.5)
+    step = np.linalg.norm(np.asarray(s3.move_to - s3.move_from), axis=1)
+    assert step[0] <= 0.05 + 1e-6 and bool(rep.per_step_clipped[0])
+    assert not bool(rep.per_step_clipped[1])
+    ws = sc.Workspace()
+    assert np.all(np.asarray(s3.move_to) >= np.asarray(ws.lower) - 1e-6)
