@@ -21,7 +21,9 @@ def world():
     @jax.jit
     def start(key):
         off = random_offset(key)
-        cloth, grasp, tool = dress(scene.cloth, params, mesh, g, off, free_steps=30, held_steps=30)
+        cloth, grasp, tool = dress(
+            scene.cloth, params, mesh, g, off, free_steps=30, held_steps=30, num_substeps=4
+        )
         return sc.init_state(scene, cloth, grasp, tool)
 
     return mesh, scene, params, start
@@ -57,7 +59,7 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world):
 
         return policy
 
-    run = jax.jit(lambda s, d: sc.rollout(scene, params, s, policy_for(d), 4, 40))
+    run = jax.jit(lambda s, d: sc.rollout(scene, params, s, policy_for(d), 4, 40, num_substeps=4))
     final, rec = run(state, disp)
     np.testing.assert_allclose(final.tool_points(scene), tool0 + np.asarray(disp), atol=1e-3)
     assert np.all(np.isfinite(np.asarray(rec["x"])))

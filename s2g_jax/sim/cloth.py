@@ -33,6 +33,10 @@ class ClothModel:
         con_rest: (C, M) float32, rest distances (m).
         con_bend: (C, M) bool, True for bending constraints, False for stretch.
         con_valid: (C, M) bool, False on padding.
+        con_slot: (C, V) int32, the constraint of each colour that moves each vertex
+            (M where none does): updates are gathers, not scatters.
+        con_sign: (C, V) float32, +1 if the vertex is that constraint's first end,
+            -1 if its second, 0 if none.
         layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
             outside the board the outer one is kept ``layer_gap`` farther from it.
         faces: (F, 3) int32, triangles (for rendering and area).
@@ -43,6 +47,8 @@ class ClothModel:
     con_rest: jax.Array
     con_bend: jax.Array
     con_valid: jax.Array
+    con_slot: jax.Array
+    con_sign: jax.Array
     layer_pairs: jax.Array
     faces: jax.Array
 
@@ -169,12 +175,18 @@ def build_cloth(
     rl = np.zeros((n_col, m), np.float32)
     bd = np.zeros((n_col, m), bool)
     valid = np.zeros((n_col, m), bool)
+    slot = np.full((n_col, nv), m, np.int32)
+    sign = np.zeros((n_col, nv), np.float32)
     for k in range(n_col):
         sel = np.nonzero(colour == k)[0]
         idx[k, : len(sel)] = pairs[sel]
         rl[k, : len(sel)] = rest_len[sel]
         bd[k, : len(sel)] = is_bend[sel]
         valid[k, : len(sel)] = True
+        slot[k, pairs[sel, 0]] = np.arange(len(sel))
+        slot[k, pairs[sel, 1]] = np.arange(len(sel))
+        sign[k, pairs[sel, 0]] = 1.0
+        sign[k, pairs[sel, 1]] = -1.0
     lp = np.zeros((0, 2), np.int32) if layer_pairs is None else np.asarray(layer_pairs, np.int32)
     return ClothModel(
         inv_mass=jnp.asarray(1.0 / mass, jnp.float32),
@@ -182,6 +194,8 @@ def build_cloth(
         con_rest=jnp.asarray(rl),
         con_bend=jnp.asarray(bd),
         con_valid=jnp.asarray(valid),
+        con_slot=jnp.asarray(slot),
+        con_sign=jnp.asarray(sign),
         layer_pairs=jnp.asarray(lp.reshape(-1, 2)),
         faces=jnp.asarray(faces, jnp.int32),
     )
@@ -237,9 +251,8 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
         a = jnp.where(model.con_bend[k], alpha_b, alpha)
         dl = -(dist - rest) / (wi + wj + a + 1e-12)
         dl = jnp.where(model.con_valid[k], dl, 0.0)
-        x = x.at[i].add((wi * dl)[:, None] * n)
-        x = x.at[j].add(-(wj * dl)[:, None] * n)
-        return x, None
+        corr = jnp.concatenate([dl[:, None] * n, jnp.zeros((1, 3), x.dtype)])
+        return x + (w * model.con_sign[k])[:, None] * corr[model.con_slot[k]], None
 
     x, _ = jax.lax.scan(colour, x, jnp.arange(model.con_idx.shape[0]))
     return x
@@ -326,9 +339,12 @@ def cloth_step(
     state: ClothState,
     pins: Pins,
     dt: jax.Array | float = 1 / 240,
-    num_substeps: int = 4,
+    num_substeps: int = 8,
 ) -> ClothState:
     """Advance the cloth by dt seconds in ``num_substeps`` XPBD substeps (static).
+
+    Eight substeps per 1/240 s keep stretch near 2 % on a draped and dragged
+    square (experiments/cloth_vs_flex.py); four run twice as fast at about 7 %.
 
     Pinned vertices move on a straight line from where they are to their targets
     over the step and are not moved by constraints or collisions.

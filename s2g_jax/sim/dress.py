@@ -95,7 +95,7 @@ def dress(
     free_steps: int = 120,
     held_steps: int = 120,
     dt: jax.Array | float = 1 / 240,
-    num_substeps: int = 4,
+    num_substeps: int = 8,
 ) -> tuple[ClothState, Grasp, jax.Array]:
     """A dressed, settled shirt: cloth state, grasp and tool points (2, 3).
 
@@ -125,7 +125,7 @@ def settle(
     pins: Pins,
     num_steps: int,
     dt: jax.Array | float = 1 / 240,
-    num_substeps: int = 4,
+    num_substeps: int = 8,
 ) -> ClothState:
     """Let the cloth drape for num_steps steps with the pins held (static count)."""
 

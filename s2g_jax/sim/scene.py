@@ -195,7 +195,7 @@ def scene_step(
     scene: Scene,
     params: ClothParams,
     state: SceneState,
-    num_substeps: int = 4,
+    num_substeps: int = 8,
 ) -> SceneState:
     """Advance one world by one timestep of the cell (``scene.layout.timestep``)."""
     dt = scene.layout.timestep
@@ -234,7 +234,7 @@ def rollout(
     policy,
     num_records: int,
     steps_per_record: int,
-    num_substeps: int = 4,
+    num_substeps: int = 8,
 ) -> tuple[SceneState, dict[str, jax.Array]]:
     """Run ``num_records * steps_per_record`` steps (static), recording every
     ``steps_per_record`` steps; jit/vmap-safe.

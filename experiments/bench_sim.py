@@ -1,0 +1,146 @@
+"""Simulator throughput: the T-shirt cloth, the MJX arms, and the coupled cell.
+
+For each batch size (worlds simulated at once with vmap), times a jit-compiled
+``lax.scan`` of steps after a warm-up call and prints env-steps/s (and
+vertex-substeps/s for the cloth). Ratios between rows come from the same run.
+
+    python experiments/bench_sim.py --envs 1 64 1024 4096 --steps 48
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from s2g_jax.sim import (
+    ClothParams,
+    cloth_step,
+    dress,
+    grasp_vertices,
+    init_state,
+    make_scene,
+    scene_step,
+    tshirt_mesh,
+)
+
+
+@dataclasses.dataclass
+class Config:
+    envs: tuple[int, ...] = (1, 64, 1024, 4096)
+    steps: int = 48  # steps per timed call (1/240 s each)
+    repeats: int = 3
+    substeps: int = 8
+    size: str = "M"
+    parts: tuple[str, ...] = ("cloth", "arms", "coupled")
+    out: str = ""
+
+
+def _time(fn, *args, repeats: int) -> float:
+    jax.block_until_ready(fn(*args))
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main(cfg: Config) -> list[dict]:
+    mesh = tshirt_mesh(cfg.size)
+    scene = make_scene(mesh)
+    params = ClothParams()
+    g = grasp_vertices(mesh)
+    cloth0, grasp, tool = jax.jit(
+        lambda o: dress(scene.cloth, params, mesh, g, o, free_steps=48, held_steps=48)
+    )(jnp.zeros(3))
+    state0, _ = jax.jit(lambda: init_state(scene, cloth0, grasp, tool))()
+    nv = mesh.num_vertices
+    pins = grasp.pins(tool)
+
+    def scan(step, x):
+        return jax.lax.scan(lambda s, _: (step(s), None), x, None, length=cfg.steps)[0]
+
+    def cloth_one(c):
+        return scan(lambda s: cloth_step(scene.cloth, params, s, pins, 1 / 240, cfg.substeps), c)
+
+    def arms_one(d):
+        return scan(lambda s: mjx.step(scene.mjx_model, s), d)
+
+    def coupled_one(st):
+        return scan(lambda s: scene_step(scene, params, s, cfg.substeps), st)
+
+    cloth_run = jax.jit(lambda c: jax.vmap(cloth_one)(c).x)
+    arms_run = jax.jit(lambda d: jax.vmap(arms_one)(d).qpos)
+    coupled_run = jax.jit(lambda st: jax.vmap(coupled_one)(st).cloth.x)
+    rows = []
+    for n in cfg.envs:
+        batch = jax.tree.map(lambda a, n=n: jnp.broadcast_to(a, (n, *a.shape)), state0)
+        if "cloth" in cfg.parts:
+            rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
+            rows.append(
+                {
+                    "part": "cloth",
+                    "envs": n,
+                    "env_steps_s": rate,
+                    "vertex_substeps_s": rate * nv * cfg.substeps,
+                }
+            )
+        if "arms" in cfg.parts:
+            data = batch.data.replace(ctrl=batch.data.ctrl + 0.05)
+            rate = n * cfg.steps / _time(arms_run, data, repeats=cfg.repeats)
+            rows.append({"part": "arms", "envs": n, "env_steps_s": rate})
+        if "coupled" in cfg.parts:
+            rate = n * cfg.steps / _time(coupled_run, batch, repeats=cfg.repeats)
+            rows.append(
+                {
+                    "part": "coupled",
+                    "envs": n,
+                    "env_steps_s": rate,
+                    "vertex_substeps_s": rate * nv * cfg.substeps,
+                    # 1000 worlds x 30 s at 240 steps/s, at this batch's rate
+                    "s_for_1000x30s": 1000 * 30 * 240 / rate,
+                }
+            )
+    dev = jax.devices()[0]
+    print(
+        f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}, "
+        f"{nv} cloth vertices, {cfg.substeps} substeps per 1/240 s step"
+    )
+    head = ("part", "envs", "env-steps/s", "vertex-substeps/s", "1000x30s (s)")
+    print(f"{head[0]:8s} {head[1]:>6s} {head[2]:>14s} {head[3]:>18s} {head[4]:>13s}")
+    for r in rows:
+        vs = f"{r['vertex_substeps_s']:.3e}" if "vertex_substeps_s" in r else "-"
+        t30 = f"{r['s_for_1000x30s']:.1f}" if "s_for_1000x30s" in r else "-"
+        print(f"{r['part']:8s} {r['envs']:6d} {r['env_steps_s']:14.4g} {vs:>18s} {t30:>13s}")
+    if cfg.out:
+        os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
+        with open(cfg.out, "w") as f:
+            json.dump({"device": str(dev), "jax": jax.__version__, "rows": rows}, f, indent=1)
+    return rows
+
+
+def parse(argv=None) -> Config:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--envs", type=int, nargs="+", default=list(Config.envs))
+    p.add_argument("--steps", type=int, default=Config.steps)
+    p.add_argument("--repeats", type=int, default=Config.repeats)
+    p.add_argument("--substeps", type=int, default=Config.substeps)
+    p.add_argument("--size", default=Config.size, choices=["S", "M", "L", "XL"])
+    p.add_argument("--parts", nargs="+", default=list(Config.parts), choices=list(Config.parts))
+    p.add_argument("--out", default="", help="write the rows as JSON here")
+    a = p.parse_args(argv)
+    return Config(tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.out)
+
+
+if __name__ == "__main__":
+    main(parse())
