@@ -80,9 +80,16 @@ def main(cfg: Config) -> list[dict]:
     cloth_run = jax.jit(lambda c: jax.vmap(cloth_one)(c).x)
     arms_run = jax.jit(lambda d: jax.vmap(arms_one)(d).qpos)
     coupled_run = jax.jit(lambda st: jax.vmap(coupled_one)(st).cloth.x)
+    # Worlds are split over all local devices (GPUs, or CPU "devices" with
+    # XLA_FLAGS=--xla_force_host_platform_device_count=<cores>).
+    devices = jax.devices()
+    mesh_env = jax.sharding.Mesh(np.array(devices), ("env",))
     rows = []
     for n in cfg.envs:
         batch = jax.tree.map(lambda a, n=n: jnp.broadcast_to(a, (n, *a.shape)), state0)
+        if n % len(devices) == 0 and len(devices) > 1:
+            shard = jax.sharding.NamedSharding(mesh_env, jax.sharding.PartitionSpec("env"))
+            batch = jax.device_put(batch, shard)
         if "cloth" in cfg.parts:
             rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
             rows.append(

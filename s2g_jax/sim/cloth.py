@@ -222,15 +222,28 @@ def _unfolded_distance(rest: np.ndarray, edge: np.ndarray, c: np.ndarray, d: np.
 
 
 def _greedy_colouring(pairs: np.ndarray, nv: int) -> np.ndarray:
-    """Colour constraints so that no two of one colour share a vertex."""
+    """Colour constraints so that no two of one colour share a vertex, with colours
+    of nearly equal size (each colour is padded to the largest, so balance is speed).
+
+    Greedy in a fixed pseudo-random order; each constraint takes the least-filled
+    colour that neither of its vertices uses yet, opening a new colour only when
+    all are taken.
+    """
+    order = np.random.default_rng(0).permutation(len(pairs))
     used: list[set[int]] = [set() for _ in range(nv)]
+    sizes: list[int] = []
     colour = np.empty(len(pairs), np.int64)
-    for n, (i, j) in enumerate(pairs.tolist()):
+    for n in order.tolist():
+        i, j = int(pairs[n, 0]), int(pairs[n, 1])
         taken = used[i] | used[j]
-        k = 0
-        while k in taken:
-            k += 1
+        free = [k for k in range(len(sizes)) if k not in taken]
+        if free:
+            k = min(free, key=sizes.__getitem__)
+        else:
+            k = len(sizes)
+            sizes.append(0)
         colour[n] = k
+        sizes[k] += 1
         used[i].add(k)
         used[j].add(k)
     return colour
@@ -309,17 +322,13 @@ def _collide(params: ClothParams, x, x_prev, w):
     """Push vertices to at least ``thickness`` from the board and the table, with friction.
 
     The contact plane is the board's tangent plane at the point nearest to where the
-    vertex was at the start of the substep (if it was outside), so a fast vertex
-    cannot tunnel through the thin board to its far side.
+    vertex was at the start of the substep, so a fast vertex cannot tunnel through
+    the thin board to its far side.
     """
     r = jnp.asarray(params.thickness)
-    sdf_p, n_p = board_distance(params, x_prev)
-    sdf_x, n_x = board_distance(params, x)
-    use_prev = (sdf_p > 0)[:, None]
-    n = jnp.where(use_prev, n_p, n_x)
-    cp = jnp.where(use_prev, x_prev - sdf_p[:, None] * n_p, x - sdf_x[:, None] * n_x)
-    d_box = r - jnp.sum((x - cp) * n, -1)
-    d_box = jnp.where(sdf_x < r, jnp.maximum(d_box, 0.0), 0.0)
+    sdf_p, n = board_distance(params, x_prev)
+    cp = x_prev - sdf_p[:, None] * n  # nearest board point; from inside, the nearest face
+    d_box = jnp.maximum(r - jnp.sum((x - cp) * n, -1), 0.0)
     d_tab = jnp.maximum(jnp.asarray(params.table_z) + r - x[:, 2], 0.0)
     n = jnp.where((d_tab > d_box)[:, None], jnp.array([0.0, 0.0, 1.0]), n)
     d = jnp.maximum(d_box, d_tab) * (w > 0)
