@@ -1,0 +1,246 @@
+"""Deformation-aware hierarchical visual servo (Eq. 14-20, Algorithm 1) as pure functions.
+
+Pieces, each for one world (vmap for batches):
+
+- `regional_errors`: every control region of the current and desired skeletons is
+  unfolded onto the platen plane and registered with 2D Kabsch; e_r = (t_x, t_y,
+  theta_z) moves the current region onto the desired one.
+- `compensate` (Eq. 17), `adaptive_gain` (Eq. 18), `arm_displacements` (Eq. 20).
+- `servo_update`: one tick of Algorithm 1's two loops written as a state machine,
+  so a closed loop can run inside `lax.while_loop` / `lax.scan`. Each tick takes the
+  latest regional errors and returns the bimanual command and why (a reason code).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from s2g_jax._checks import check_shape
+from s2g_jax.geometry.kabsch import kabsch_2d, rot2, se2_error
+from s2g_jax.geometry.platen import Platen, unfold_to_platen
+
+#: Reason codes of `ServoInfo.reason`.
+MOVING, ALIGNED, MAX_LOOPS, INVALID_ESTIMATE, DEGENERATE_REGION = 0, 1, 2, 3, 4
+REASONS = ("moving", "aligned", "max_loops", "invalid_estimate", "degenerate_region")
+
+
+@struct.dataclass
+class ServoParams:
+    """Controller gains and tolerances (traced, so sweeps do not recompile).
+
+    Attributes:
+        k_min: () gain for large errors. k_max: () gain for small errors.
+        epsilon: (3,) transition scale of the adaptive gain (m, m, rad).
+        tolerance: (3,) per-component tolerance of a region's error (m, m, rad).
+        max_regional_loops: () int, the outer loop stops after this many regional
+            PBVS loops (Algorithm 1 with the paper's 10).
+        max_inner_ticks: () int, an inner loop gives its region up after this many
+            commands (the paper's inner loop has no limit; a region that cannot be
+            corrected would otherwise hold the servo forever).
+    """
+
+    k_min: jax.Array | float = 0.4
+    k_max: jax.Array | float = 0.9
+    epsilon: jax.Array = struct.field(default_factory=lambda: jnp.array([0.005, 0.005, 0.01]))
+    tolerance: jax.Array = struct.field(default_factory=lambda: jnp.array([0.002, 0.002, 0.005]))
+    max_regional_loops: jax.Array | int = 10
+    max_inner_ticks: jax.Array | int = 25
+
+
+def regional_errors(
+    current: jax.Array,
+    desired: jax.Array,
+    region_vertices: jax.Array,
+    region_mask: jax.Array,
+    platen: Platen,
+) -> tuple[jax.Array, jax.Array]:
+    """Per-region SE(2) error that moves the current skeleton onto the desired one.
+
+    Args:
+        current, desired: (V, 3) skeleton vertices (m).
+        region_vertices, region_mask: (R, M) from `Skeleton`.
+        platen: the board (for unfolding).
+
+    Returns:
+        errors (R, 3) = (t_x, t_y, theta_z) with desired ~ R(theta) current + t in the
+        unfolded plane, and valid (R,) bool (False for a degenerate or non-finite
+        region; its error is then 0).
+
+    Example:
+        >>> e, ok = regional_errors(x, x_star, sk.region_vertices, sk.region_mask, Platen())
+    """
+    nv = check_shape("current", current, ("V", 3))["V"]
+    check_shape("desired", desired, (nv, 3))
+    cur2 = unfold_to_platen(current, platen)
+    des2 = unfold_to_platen(desired, platen)
+
+    def one(idx, mask):
+        fit = kabsch_2d(cur2[idx], des2[idx], mask.astype(cur2.dtype))
+        return se2_error(fit), fit.valid
+
+    return jax.vmap(one)(region_vertices, region_mask)
+
+
+def compensate(error: jax.Array, p_ctrl: jax.Array) -> jax.Array:
+    """Eq. 17: express the region's correction as a rotation about the control point.
+
+    error (3,) = (t_x, t_y, theta); p_ctrl (2,) -> e' (3,) with
+    t' = t - (I - R(theta)) p_ctrl, so that R(theta) (p - p_ctrl) + p_ctrl + t' equals
+    R(theta) p + t for every p.
+    """
+    R = rot2(error[2])
+    t = error[:2] - (jnp.eye(2, dtype=error.dtype) - R) @ p_ctrl
+    return jnp.concatenate([t, error[2:]])
+
+
+def adaptive_gain(
+    e_comp: jax.Array, k_min: jax.Array, k_max: jax.Array, epsilon: jax.Array
+) -> jax.Array:
+    """Eq. 18: (Delta t_x, Delta t_y, Delta theta) = K(e') e', gain per component
+    k_min + (k_max - k_min) eps / (|e'| + eps): near k_max for small errors, k_min
+    for large ones."""
+    eps = jnp.asarray(epsilon)
+    k = k_min + (k_max - k_min) * eps / (jnp.abs(e_comp) + eps)
+    return k * e_comp
+
+
+def arm_displacements(delta: jax.Array, p_arms: jax.Array, p_ctrl: jax.Array) -> jax.Array:
+    """Eq. 20: planar displacement (2, 2) of the two grasps for the increment
+    delta (3,) = (Delta t_x, Delta t_y, Delta theta) about p_ctrl (2,); p_arms (2, 2)."""
+    R = rot2(delta[2])
+    return delta[:2] + (p_arms - p_ctrl) @ (R - jnp.eye(2, dtype=delta.dtype)).T
+
+
+def within_tolerance(errors: jax.Array, tolerance: jax.Array) -> jax.Array:
+    """(R,) bool, every component of each region's error within tolerance."""
+    return jnp.all(jnp.abs(errors) <= tolerance, axis=-1)
+
+
+@struct.dataclass
+class ServoState:
+    """Where Algorithm 1 is.
+
+    Attributes:
+        region: () int32, the region being corrected by the inner loop, -1 when
+            the outer loop is scanning.
+        regional_loops: () int32, inner loops started so far.
+        inner_ticks: () int32, commands sent in the current inner loop.
+        done: () bool, the servo has stopped (aligned or out of loops).
+        stop_reason: () int32, ALIGNED or MAX_LOOPS once done, else MOVING.
+        ticks: () int32, servo iterations so far.
+    """
+
+    region: jax.Array
+    regional_loops: jax.Array
+    inner_ticks: jax.Array
+    done: jax.Array
+    stop_reason: jax.Array
+    ticks: jax.Array
+
+
+def init_servo() -> ServoState:
+    """A servo that has not started: scanning, no loops, not done."""
+    i = jnp.zeros((), jnp.int32)
+    return ServoState(
+        region=i - 1,
+        regional_loops=i,
+        inner_ticks=i,
+        done=jnp.zeros((), bool),
+        stop_reason=i,
+        ticks=i,
+    )
+
+
+@struct.dataclass
+class ServoInfo:
+    """What one tick did. reason: () int (see `REASONS`); region: () int, the region
+    commanded (-1 if none); errors: (R, 3) the errors used; e_comp: (3,) the
+    compensated error of the commanded region."""
+
+    reason: jax.Array
+    region: jax.Array
+    errors: jax.Array
+    e_comp: jax.Array
+
+
+def servo_update(
+    params: ServoParams,
+    state: ServoState,
+    errors: jax.Array,
+    errors_valid: jax.Array,
+    estimate_valid: jax.Array | bool,
+    p_arms: jax.Array,
+) -> tuple[ServoState, jax.Array, ServoInfo]:
+    """One servo tick of Algorithm 1 for fresh regional errors.
+
+    The outer loop corrects the first region out of tolerance; its inner loop keeps
+    commanding that region until it is within tolerance, then the outer loop scans
+    again from the first region. The servo stops when every region is valid and
+    within tolerance (ALIGNED) or when a new inner loop would exceed
+    ``max_regional_loops`` (MAX_LOOPS). A degenerate region counts as not aligned;
+    when it is the one to correct, the tick commands nothing (DEGENERATE_REGION) and
+    the next tick, with a fresh estimate, tries again. A flagged or non-finite
+    estimate commands nothing and changes no state (INVALID_ESTIMATE).
+
+    Args:
+        params: gains and tolerances.
+        state: from `init_servo` or the previous tick.
+        errors: (R, 3) regional errors; errors_valid: (R,) bool.
+        estimate_valid: () bool, False if the skeleton estimate is flagged.
+        p_arms: (2, 2) grasp positions in the plane (m), left arm first.
+
+    Returns:
+        (new state, displacement (2, 2) of the two grasps in the plane (m), info);
+        the displacement is zero unless the reason is MOVING.
+    """
+    n_r = check_shape("errors", errors, ("R", 3))["R"]
+    check_shape("errors_valid", errors_valid, (n_r,))
+    check_shape("p_arms", p_arms, (2, 2))
+    finite = jnp.all(jnp.isfinite(errors)) & jnp.all(jnp.isfinite(p_arms))
+    est_ok = jnp.asarray(estimate_valid) & finite
+    err = jnp.where(finite, errors, 0.0)
+    ok_r = within_tolerance(err, params.tolerance) & errors_valid
+    out_of_tol = ~ok_r
+    aligned = ~jnp.any(out_of_tol)
+    # Inner loop carries on with its region while that region is out of tolerance;
+    # otherwise the outer loop picks the first region out of tolerance.
+    staying = (
+        (state.region >= 0)
+        & out_of_tol[jnp.maximum(state.region, 0)]
+        & (state.inner_ticks < params.max_inner_ticks)
+    )
+    region = jnp.where(staying, state.region, jnp.argmax(out_of_tol)).astype(jnp.int32)
+    starts_loop = ~staying & ~aligned
+    out_of_loops = starts_loop & (state.regional_loops >= params.max_regional_loops)
+    degenerate = ~errors_valid[region]
+
+    live = ~state.done & est_ok
+    stop_aligned = live & aligned
+    stop_loops = live & ~aligned & out_of_loops
+    move = live & ~aligned & ~out_of_loops & ~degenerate
+    reason = jnp.select(
+        [state.done, ~est_ok, stop_aligned, stop_loops, degenerate],
+        [state.stop_reason, INVALID_ESTIMATE, ALIGNED, MAX_LOOPS, DEGENERATE_REGION],
+        MOVING,
+    ).astype(jnp.int32)
+
+    p_ctrl = jnp.mean(p_arms, axis=0)
+    e_comp = compensate(err[region], p_ctrl)
+    delta = adaptive_gain(e_comp, params.k_min, params.k_max, params.epsilon)
+    disp = jnp.where(move, arm_displacements(delta, p_arms, p_ctrl), 0.0)
+
+    done = state.done | stop_aligned | stop_loops
+    new = ServoState(
+        region=jnp.where(move, region, jnp.where(live & aligned, -1, state.region)),
+        regional_loops=state.regional_loops + (move & starts_loop).astype(jnp.int32),
+        inner_ticks=jnp.where(
+            move, jnp.where(starts_loop, 1, state.inner_ticks + 1), state.inner_ticks
+        ).astype(jnp.int32),
+        done=done,
+        stop_reason=jnp.where(state.done, state.stop_reason, jnp.where(done, reason, MOVING)),
+        ticks=state.ticks + 1,
+    )
+    info = ServoInfo(reason=reason, region=jnp.where(move, region, -1), errors=err, e_comp=e_comp)
+    return new, disp, info

@@ -1,0 +1,201 @@
+"""Servo: Eq. 14-20 against float64 NumPy, Algorithm 1 on a rigid garment, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from s2g_jax.geometry import Platen
+from s2g_jax.servo import (
+    ALIGNED,
+    DEGENERATE_REGION,
+    INVALID_ESTIMATE,
+    MAX_LOOPS,
+    MOVING,
+    ServoParams,
+    adaptive_gain,
+    arm_displacements,
+    compensate,
+    init_servo,
+    regional_errors,
+    servo_update,
+)
+from s2g_jax.skeleton import tshirt_skeleton
+
+SK = tshirt_skeleton("M")
+FLAT = np.asarray(SK.template).copy()
+FLAT[:, 2] = 0.0  # every region lies on the board's top: unfolding is a projection
+
+
+def rot(th):
+    return np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+
+
+def move_plane(x, th, t, about=np.zeros(2)):
+    y = x.copy()
+    y[:, :2] = (x[:, :2] - about) @ rot(th).T + about + t
+    return y
+
+
+def kabsch_np(p, q):
+    """float64 SVD Kabsch (independent of the closed form): q ~ R p + t."""
+    cp, cq = p.mean(0), q.mean(0)
+    u, _, vt = np.linalg.svd((p - cp).T @ (q - cq))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    R = vt.T @ np.diag([1.0, d]) @ u.T
+    return R, cq - R @ cp
+
+
+def test_rigid_motion_gives_back_its_se2_error(rng):
+    for _ in range(10):
+        th, t = rng.uniform(-0.2, 0.2), rng.uniform(-0.05, 0.05, 2)
+        desired = FLAT
+        current = move_plane(desired, th, t)
+        e, ok = regional_errors(
+            jnp.asarray(current, jnp.float32),
+            jnp.asarray(desired, jnp.float32),
+            SK.region_vertices,
+            SK.region_mask,
+            Platen(),
+        )
+        assert bool(jnp.all(ok))
+        # current = R desired + t  =>  desired = R^T current - R^T t
+        expect_t = -rot(th).T @ t
+        np.testing.assert_allclose(np.asarray(e[:, 2]), -th, atol=2e-5)
+        np.testing.assert_allclose(np.asarray(e[:, :2]), np.tile(expect_t, (4, 1)), atol=2e-5)
+
+
+def test_regional_errors_match_float64_svd_kabsch(rng):
+    desired = np.asarray(SK.template, np.float64)
+    current = move_plane(desired, 0.05, np.array([0.01, -0.02])) + rng.normal(
+        0, 0.003, desired.shape
+    )
+    e, _ = regional_errors(
+        jnp.asarray(current), jnp.asarray(desired), SK.region_vertices, SK.region_mask, Platen()
+    )
+    from s2g_jax.geometry import unfold_to_platen
+
+    c2 = np.asarray(unfold_to_platen(jnp.asarray(current), Platen()), np.float64)
+    d2 = np.asarray(unfold_to_platen(jnp.asarray(desired), Platen()), np.float64)
+    for r, name in enumerate(SK.region_names):
+        idx = SK.region(name)
+        R, t = kabsch_np(c2[idx], d2[idx])
+        np.testing.assert_allclose(np.asarray(e[r, :2]), t, atol=1e-5)
+        assert float(e[r, 2]) == pytest.approx(np.arctan2(R[1, 0], R[0, 0]), abs=1e-5)
+
+
+def test_compensation_rotates_about_the_control_point(rng):
+    for _ in range(10):
+        e = np.array([*rng.uniform(-0.05, 0.05, 2), rng.uniform(-0.3, 0.3)])
+        c = rng.uniform(-0.5, 0.5, 2)
+        ec = np.asarray(compensate(jnp.asarray(e), jnp.asarray(c)), np.float64)
+        p = rng.uniform(-0.5, 0.5, (5, 2))
+        R = rot(e[2])
+        np.testing.assert_allclose(p @ R.T + e[:2], (p - c) @ R.T + c + ec[:2], atol=1e-6)
+        assert ec[2] == pytest.approx(e[2])
+
+
+def test_adaptive_gain_formula_and_limits(rng):
+    e = rng.normal(0, 0.01, (20, 3))
+    eps = np.array([0.005, 0.005, 0.01])
+    got = jax.vmap(lambda x: adaptive_gain(x, 0.3, 0.9, jnp.asarray(eps)))(jnp.asarray(e))
+    want = (0.3 + 0.6 * eps / (np.abs(e) + eps)) * e
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-9)
+    tiny, huge = jnp.full(3, 1e-9), jnp.full(3, 1e3)
+    assert np.allclose(adaptive_gain(tiny, 0.3, 0.9, eps) / tiny, 0.9, atol=1e-4)
+    assert np.allclose(adaptive_gain(huge, 0.3, 0.9, eps) / huge, 0.3, atol=1e-4)
+
+
+def test_arm_displacements_are_a_rigid_motion_about_the_control_point(rng):
+    for _ in range(10):
+        p = rng.uniform(-0.5, 0.5, (2, 2))
+        c = p.mean(0)
+        d = np.array([*rng.uniform(-0.02, 0.02, 2), rng.uniform(-0.1, 0.1)])
+        got = np.asarray(arm_displacements(jnp.asarray(d), jnp.asarray(p), jnp.asarray(c)))
+        want = (p - c) @ rot(d[2]).T + c + d[:2] - p
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        # the grasps keep their distance
+        q = p + got
+        assert np.linalg.norm(q[0] - q[1]) == pytest.approx(np.linalg.norm(p[0] - p[1]), abs=1e-6)
+
+
+def _rigid_loop(params, th, t, max_ticks=200):
+    """Servo a rigid flat garment held at two hem points until the servo stops."""
+    desired = jnp.asarray(FLAT, jnp.float32)
+    hem = [SK.vertex_index("hem_front_0"), SK.vertex_index("hem_front_2")]
+
+    def cond(c):
+        return ~c[2].done & (c[2].ticks < max_ticks)
+
+    def body(c):
+        x, arms, s = c
+        e, ok = regional_errors(x, desired, SK.region_vertices, SK.region_mask, Platen())
+        s, disp, _ = servo_update(params, s, e, ok, True, arms)
+        # The rigid garment follows the planar rigid motion of its two grasps.
+        a0, a1 = arms, arms + disp
+        ang = jnp.arctan2(*(a1[0] - a1[1])[::-1]) - jnp.arctan2(*(a0[0] - a0[1])[::-1])
+        c0, c1 = a0.mean(0), a1.mean(0)
+        cs, sn = jnp.cos(ang), jnp.sin(ang)
+        R = jnp.array([[cs, -sn], [sn, cs]])
+        xy = (x[:, :2] - c0) @ R.T + c1
+        return x.at[:, :2].set(xy), a1, s
+
+    c, sn = jnp.cos(th), jnp.sin(th)
+    x0 = desired.at[:, :2].set(desired[:, :2] @ jnp.array([[c, -sn], [sn, c]]).T + t)
+    arms0 = x0[jnp.asarray(hem), :2]
+    x, _, s = jax.lax.while_loop(cond, body, (x0, arms0, init_servo()))
+    e, _ = regional_errors(x, desired, SK.region_vertices, SK.region_mask, Platen())
+    return s, e
+
+
+def test_loop_converges_on_a_rigid_garment(rng):
+    params = ServoParams()
+    run = jax.jit(jax.vmap(lambda th, t: _rigid_loop(params, th, t)))
+    th = jnp.asarray(rng.uniform(-0.17, 0.17, 8), jnp.float32)
+    t = jnp.asarray(rng.uniform(-0.05, 0.05, (8, 2)), jnp.float32)
+    s, e = run(th, t)
+    assert bool(jnp.all(s.done)) and bool(jnp.all(s.stop_reason == ALIGNED))
+    assert bool(jnp.all(jnp.abs(e) <= params.tolerance + 1e-6))
+    assert int(jnp.max(s.regional_loops)) <= 10
+
+
+def test_zero_gain_stops_after_max_loops():
+    params = ServoParams(k_min=0.0, k_max=0.0, max_inner_ticks=3)
+    s, _ = jax.jit(lambda: _rigid_loop(params, 0.1, jnp.array([0.02, 0.0])))()
+    assert bool(s.done) and int(s.stop_reason) == MAX_LOOPS and int(s.regional_loops) == 10
+
+
+def test_bad_estimates_and_degenerate_regions_do_not_move():
+    params = ServoParams()
+    arms = jnp.array([[-0.3, 0.1], [-0.3, -0.1]])
+    e = jnp.array([[0.01, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    ok = jnp.ones(4, bool)
+    s0 = init_servo()
+    s, d, info = servo_update(params, s0, e, ok, True, arms)
+    assert int(info.reason) == MOVING and float(jnp.abs(d).max()) > 0
+    for bad_e, est in ((e.at[0, 0].set(jnp.nan), True), (e, False)):
+        s, d, info = servo_update(params, s0, bad_e, ok, est, arms)
+        assert int(info.reason) == INVALID_ESTIMATE and float(jnp.abs(d).max()) == 0.0
+        assert bool(jnp.all(jnp.isfinite(d))) and int(s.regional_loops) == 0
+    s, d, info = servo_update(params, s0, e, ok, True, arms.at[0, 0].set(jnp.inf))
+    assert int(info.reason) == INVALID_ESTIMATE and float(jnp.abs(d).max()) == 0.0
+    # A degenerate region (all its vertices at one point) is flagged, not aligned.
+    x = jnp.asarray(FLAT, jnp.float32)
+    x = x.at[SK.region_vertices[0]].set(x[SK.region_vertices[0][0]])
+    e2, ok2 = regional_errors(x, jnp.asarray(FLAT), SK.region_vertices, SK.region_mask, Platen())
+    assert not bool(ok2[0]) and bool(jnp.all(ok2[1:])) and bool(jnp.all(jnp.isfinite(e2)))
+    s, d, info = servo_update(params, s0, e2, ok2, True, arms)
+    assert int(info.reason) == DEGENERATE_REGION and float(jnp.abs(d).max()) == 0.0
+    assert not bool(s.done)
+
+
+def test_wrong_shapes_raise():
+    with pytest.raises(ValueError, match="p_arms"):
+        servo_update(
+            ServoParams(),
+            init_servo(),
+            jnp.zeros((4, 3)),
+            jnp.ones(4, bool),
+            True,
+            jnp.zeros((3, 2)),
+        )
