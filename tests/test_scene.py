@@ -78,3 +78,36 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world):
     assert not bool(rep.per_step_clipped[1])
     ws = sc.Workspace()
     assert np.all(np.asarray(s3.move_to) >= np.asarray(ws.lower) - 1e-6)
+
+
+def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world):
+    from s2g_jax.servo import ALIGNED, ServoParams
+    from s2g_jax.sim.closed_loop import TrialConfig, feature_rmse_xy, servo_trial
+    from s2g_jax.skeleton import tshirt_skeleton
+
+    _, scene, params, start = world
+    state, _ = start(jax.random.PRNGKey(3))
+    desired = sc.observe(scene, state)
+    cfg = TrialConfig(estimate_noise=0.0)
+    sk = tshirt_skeleton("M")
+    run = jax.jit(
+        lambda s: servo_trial(
+            scene,
+            sk,
+            params,
+            ServoParams(),
+            cfg,
+            s,
+            desired["skeleton"],
+            jax.random.PRNGKey(0),
+            2,
+            10,
+            num_substeps=4,
+        )
+    )
+    final, servo, rec = run(state)
+    assert bool(servo.done) and int(servo.stop_reason) == ALIGNED
+    assert np.all(np.asarray(rec["reason"]) == ALIGNED) and np.all(np.asarray(rec["region"]) == -1)
+    # No motion was commanded: the tools stayed where they were.
+    np.testing.assert_allclose(final.tool_points(scene), state.tool_points(scene), atol=1e-5)
+    assert float(feature_rmse_xy(rec["features"][-1], desired["features"])) < 1e-3

@@ -81,7 +81,7 @@ def test_feature_points_on_front_panel():
     assert np.allclose(m.feature_bary.sum(1), 1.0)
     p = m.feature_points(m.flat)
     side = np.linalg.norm(p[0] - p[1])
-    assert side == pytest.approx(0.20)
+    assert side == pytest.approx(0.16)
 
 
 def test_pattern_dimensions_are_inputs():

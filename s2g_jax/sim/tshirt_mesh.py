@@ -205,7 +205,7 @@ def tshirt_mesh(
     long_sleeve: bool = False,
     spacing: float = 0.03,
     platen_length: float = 0.58,
-    print_size: float = 0.20,
+    print_size: float = 0.16,
     print_center_below_hps: float = 0.25,
 ) -> TShirtMesh:
     """Build the T-shirt mesh from its pattern measurements.
