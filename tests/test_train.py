@@ -1,0 +1,105 @@
+"""Training: loss goes down, a killed run resumes to the same curve, 2-device data
+parallel gives the same losses, evaluation metrics are finite."""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from s2g_jax.skeleton import tshirt_skeleton
+from s2g_jax.train import TrainConfig, evaluate, make_model, synthetic_batch_fn, train
+
+SK = tshirt_skeleton("M")
+TINY = dict(width=16, heads=2, transformer_layers=1, gat_layers=1, batch_size=4, log_every=1)
+
+
+def batches():
+    return synthetic_batch_fn(SK, 4, num_points=64, num_segments=8)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    cfg = TrainConfig(steps=6, checkpoint_every=2, out_dir=str(out), **TINY)
+    return train(cfg, SK, batches(), progress=False)[1]
+
+
+def test_resume_after_kill_gives_the_same_loss_curve(tmp_path, full_run):
+    full = full_run
+    cfg_b = TrainConfig(steps=6, checkpoint_every=2, out_dir=str(tmp_path / "b"), **TINY)
+    train(cfg_b, SK, batches(), stop_after=3, progress=False)  # "killed" after step 3
+    state, rest = train(cfg_b, SK, batches(), progress=False)  # resumes from step 2
+    assert [r["step"] for r in rest] == [3, 4, 5, 6]
+    with open(os.path.join(cfg_b.out_dir, "metrics.jsonl")) as f:
+        logged = [json.loads(line) for line in f]
+    assert [r["step"] for r in logged] == [1, 2, 3, 4, 5, 6]
+    np.testing.assert_allclose(
+        [r["loss"] for r in logged], [r["loss"] for r in full], rtol=1e-6, atol=1e-9
+    )
+    assert int(state.step) == 6
+
+
+def test_loss_decreases_and_evaluation_is_finite(tmp_path):
+    cfg = TrainConfig(
+        steps=30, checkpoint_every=30, learning_rate=3e-3, out_dir=str(tmp_path), **TINY
+    )
+    state, rows = train(cfg, SK, batches(), progress=False)
+    first = np.mean([r["loss"] for r in rows[:5]])
+    last = np.mean([r["loss"] for r in rows[-5:]])
+    assert last < 0.7 * first
+    model = make_model(cfg, SK)
+    src = batches()
+    m = evaluate(model, state.params, [src(jax.random.PRNGKey(100 + i)) for i in range(2)])
+    assert all(np.isfinite(v) and v >= 0 for v in m.values())
+
+
+SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import jax
+    jax.config.update("jax_platforms", "cpu")
+    from s2g_jax.skeleton import tshirt_skeleton
+    from s2g_jax.train import TrainConfig, synthetic_batch_fn, train
+    sk = tshirt_skeleton("M")
+    cfg = TrainConfig(steps=6, checkpoint_every=2, out_dir=sys.argv[1], width=16, heads=2,
+                      transformer_layers=1, gat_layers=1, batch_size=4, log_every=1)
+    _, rows = train(cfg, sk, synthetic_batch_fn(sk, 4, num_points=64, num_segments=8),
+                    progress=False)
+    refused = False
+    if jax.device_count() > 1:
+        try:
+            train(TrainConfig(steps=1, batch_size=3, out_dir=sys.argv[1] + "x"), sk,
+                  synthetic_batch_fn(sk, 3, num_points=64, num_segments=8), progress=False)
+        except ValueError as e:
+            refused = "divide" in str(e)
+    out = {"devices": jax.device_count(), "loss": [r["loss"] for r in rows], "refused": refused}
+    print(json.dumps(out))
+    """
+)
+
+
+def test_two_device_data_parallel_matches_one_device(tmp_path, full_run):
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        JAX_PLATFORMS="cpu",
+        JAX_COMPILATION_CACHE_DIR=os.path.join(tempfile.gettempdir(), "s2g_jax_test_cache"),
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(tmp_path / "d2")],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2
+    np.testing.assert_allclose(out["loss"], [r["loss"] for r in full_run], rtol=1e-4)
+    # a batch that does not split over the devices is refused with a clear error
+    assert out["refused"]
