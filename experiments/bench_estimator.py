@@ -1,0 +1,109 @@
+"""Estimator speed: the network alone, and network + Eq. 13 refinement, in frames/s at
+batch 1 and a large batch; plus training throughput (samples/s) of one step.
+
+Untrained weights (speed does not depend on them), the design's sizes: width 128,
+4 heads, 2 Transformer and 3 GAT layers, 2048 points, 64 segments, 50 refinement
+iterations with candidate edges. One table from one run.
+
+    python experiments/bench_estimator.py --batch 256 --repeats 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import jax
+import numpy as np
+
+from s2g_jax.geometry import refine_skeleton
+from s2g_jax.skeleton import tshirt_skeleton
+from s2g_jax.train import (
+    INPUTS,
+    TrainConfig,
+    init_state,
+    make_model,
+    make_train_step,
+    synthetic_batch_fn,
+)
+
+
+@dataclasses.dataclass
+class Config:
+    batch: int = 256
+    train_batch: int = 64
+    num_points: int = 2048
+    num_segments: int = 64
+    num_iters: int = 50
+    repeats: int = 5
+
+
+def _best(fn, *args, repeats: int) -> float:
+    jax.block_until_ready(fn(*args))
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def main(cfg: Config) -> list[dict]:
+    sk = tshirt_skeleton("M")
+    tcfg = TrainConfig(batch_size=cfg.train_batch)
+    model = make_model(tcfg, sk)
+    src = synthetic_batch_fn(sk, cfg.batch, cfg.num_points, cfg.num_segments)
+    big = src(jax.random.PRNGKey(0))
+    state = init_state(tcfg, model, big)
+    params = state.params
+
+    def net(*a):
+        return model.apply(params, *a)
+
+    def full(p, pm, s, sc, sm):
+        x = model.apply(params, p, pm, s, sc, sm)
+        return refine_skeleton(x, sk.edges, p, pm, s, sm, num_iters=cfg.num_iters).x
+
+    rows = []
+    for name, f in (("network", net), ("network + refinement", full)):
+        fb = jax.jit(jax.vmap(f))
+        for n in (1, cfg.batch):
+            args = [big[k][:n] for k in INPUTS]
+            t = _best(fb, *args, repeats=cfg.repeats)
+            rows.append({"what": name, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    step = make_train_step(tcfg, model)
+    tb = synthetic_batch_fn(sk, cfg.train_batch, cfg.num_points, cfg.num_segments)(
+        jax.random.PRNGKey(1)
+    )
+
+    def one_step(s, b):
+        return step(s, b)[1]["loss"]
+
+    t = _best(one_step, state, tb, repeats=cfg.repeats)
+    rows.append(
+        {
+            "what": "train step",
+            "batch": cfg.train_batch,
+            "ms": 1e3 * t,
+            "frames_s": cfg.train_batch / t,
+        }
+    )
+    dev = jax.devices()[0]
+    print(f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}")
+    print(f"{'what':22s} {'batch':>6s} {'ms/call':>10s} {'frames/s':>12s}")
+    for r in rows:
+        print(f"{r['what']:22s} {r['batch']:6d} {r['ms']:10.2f} {r['frames_s']:12.1f}")
+    return rows
+
+
+def parse(argv=None) -> Config:
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
+    for f in dataclasses.fields(Config):
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
+    return Config(**vars(p.parse_args(argv)))
+
+
+if __name__ == "__main__":
+    main(parse())
