@@ -40,7 +40,6 @@ class Config:
     substeps: int = 8
     size: str = "M"
     parts: tuple[str, ...] = ("cloth", "arms", "coupled")
-    update: str = "gather"  # cloth colour updates: gather or scatter
     out: str = ""
 
 
@@ -57,7 +56,6 @@ def _time(fn, *args, repeats: int) -> float:
 def main(cfg: Config) -> list[dict]:
     mesh = tshirt_mesh(cfg.size)
     scene = make_scene(mesh)
-    scene = scene.replace(cloth=scene.cloth.replace(update=cfg.update))
     params = ClothParams()
     g = grasp_vertices(mesh)
     cloth0, grasp, tool = jax.jit(
@@ -121,7 +119,7 @@ def main(cfg: Config) -> list[dict]:
     dev = jax.devices()[0]
     print(
         f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}, "
-        f"{nv} cloth vertices, {cfg.substeps} substeps per 1/240 s step, {cfg.update} updates"
+        f"{nv} cloth vertices, {cfg.substeps} substeps per 1/240 s step"
     )
     head = ("part", "envs", "env-steps/s", "vertex-substeps/s", "1000x30s (s)")
     print(f"{head[0]:8s} {head[1]:>6s} {head[2]:>14s} {head[3]:>18s} {head[4]:>13s}")
@@ -146,12 +144,9 @@ def parse(argv=None) -> Config:
     p.add_argument("--substeps", type=int, default=Config.substeps)
     p.add_argument("--size", default=Config.size, choices=["S", "M", "L", "XL"])
     p.add_argument("--parts", nargs="+", default=list(Config.parts), choices=list(Config.parts))
-    p.add_argument("--update", default=Config.update, choices=["gather", "scatter"])
     p.add_argument("--out", default="", help="write the rows as JSON here")
     a = p.parse_args(argv)
-    return Config(
-        tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.update, a.out
-    )
+    return Config(tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.out)
 
 
 if __name__ == "__main__":

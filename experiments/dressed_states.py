@@ -27,6 +27,7 @@ from s2g_jax.sim import (
     board_distance,
     build_cloth,
     dress,
+    edge_stretch,
     grasp_vertices,
     kinetic_energy,
     random_offset,
@@ -43,14 +44,6 @@ class Config:
     free_steps: int = 120
     held_steps: int = 120
     out: str = "outputs/dressed"
-
-
-def edge_stretch(model, x: np.ndarray) -> np.ndarray:
-    idx = np.asarray(model.con_idx).reshape(-1, 2)
-    rest = np.asarray(model.con_rest).ravel()
-    ok = (np.asarray(model.con_valid) & ~np.asarray(model.con_bend)).ravel()
-    d = np.linalg.norm(x[idx[ok, 0]] - x[idx[ok, 1]], axis=1)
-    return d / rest[ok] - 1
 
 
 def picture(mesh, x: np.ndarray, path: str, title: str) -> None:
@@ -91,7 +84,8 @@ def main(cfg: Config) -> list[dict]:
             off = random_offset(sub) if t else jnp.zeros(3)
             state, _, _ = run(off)
             x = np.asarray(state.x)
-            r = edge_stretch(model, x)
+            r = np.asarray(edge_stretch(model, state.x)).ravel()
+            r = r[np.isfinite(r)]
             sdf = np.asarray(board_distance(params, state.x)[0])
             feat = mesh.feature_points(x)
             rows.append(

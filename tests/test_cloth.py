@@ -163,15 +163,3 @@ def test_bad_input():
     pins = Pins(jnp.array([0]), jnp.zeros((1, 3)), jnp.array([True]))
     with pytest.raises(ValueError, match=r"state\.x"):
         cloth_step(model, ClothParams(), ClothState(jnp.zeros((4, 3)), jnp.zeros((4, 3))), pins)
-
-
-def test_scatter_and_gather_updates_agree():
-    xy, f = grid(5, 0.2)
-    model = build_cloth(xy, f)
-    x = np.concatenate([xy, np.full((len(xy), 1), 0.05)], 1)
-    x = x + np.random.default_rng(1).normal(0, 0.003, x.shape)
-    state = ClothState(jnp.asarray(x, jnp.float32), jnp.zeros((len(x), 3)))
-    pins = Pins(jnp.array([0]), jnp.asarray(x[:1], jnp.float32), jnp.array([True]))
-    a = cloth_step(model, ClothParams(), state, pins).x
-    b = cloth_step(model.replace(update="scatter"), ClothParams(), state, pins).x
-    np.testing.assert_allclose(a, b, atol=1e-6)

@@ -10,6 +10,7 @@ from s2g_jax.sim.cloth import (
     board_distance,
     build_cloth,
     cloth_step,
+    edge_stretch,
     kinetic_energy,
     stretch_ratio,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "command_move",
     "dress",
     "dressed_positions",
+    "edge_stretch",
     "grasp_vertices",
     "init_state",
     "kinetic_energy",

@@ -40,9 +40,6 @@ class ClothModel:
         layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
             outside the board the outer one is kept ``layer_gap`` farther from it.
         faces: (F, 3) int32, triangles (for rendering and area).
-        update: static, how each colour applies its corrections: "gather" (every
-            vertex reads its constraint's correction) or "scatter" (each constraint
-            writes its two vertices; indices are unique within a colour).
     """
 
     inv_mass: jax.Array
@@ -54,7 +51,6 @@ class ClothModel:
     con_sign: jax.Array
     layer_pairs: jax.Array
     faces: jax.Array
-    update: str = struct.field(pytree_node=False, default="gather")
 
     @property
     def num_vertices(self) -> int:
@@ -268,10 +264,6 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
         a = jnp.where(model.con_bend[k], alpha_b, alpha)
         dl = -(dist - rest) / (wi + wj + a + 1e-12)
         dl = jnp.where(model.con_valid[k], dl, 0.0)
-        if model.update == "scatter":
-            c = dl[:, None] * n
-            x = x.at[i].add(wi[:, None] * c, unique_indices=True)
-            return x.at[j].add(-wj[:, None] * c, unique_indices=True), None
         corr = jnp.concatenate([dl[:, None] * n, jnp.zeros((1, 3), x.dtype)])
         return x + (w * model.con_sign[k])[:, None] * corr[model.con_slot[k]], None
 
@@ -409,12 +401,18 @@ def cloth_step(
     return ClothState(x=x, v=v)
 
 
-def stretch_ratio(model: ClothModel, x: jax.Array) -> jax.Array:
-    """() largest relative elongation of any stretch constraint, (|d| - rest) / rest."""
+def edge_stretch(model: ClothModel, x: jax.Array) -> jax.Array:
+    """Relative elongation (|d| - rest) / rest of every stretch constraint, (C, M),
+    -inf on padding and bending constraints."""
     i, j = model.con_idx[..., 0], model.con_idx[..., 1]
     d = jnp.linalg.norm(x[i] - x[j], axis=-1)
     r = (d - model.con_rest) / jnp.maximum(model.con_rest, 1e-9)
-    return jnp.max(jnp.where(model.con_valid & ~model.con_bend, r, -jnp.inf))
+    return jnp.where(model.con_valid & ~model.con_bend, r, -jnp.inf)
+
+
+def stretch_ratio(model: ClothModel, x: jax.Array) -> jax.Array:
+    """() largest relative elongation of any stretch constraint."""
+    return jnp.max(edge_stretch(model, x))
 
 
 def kinetic_energy(model: ClothModel, v: jax.Array) -> jax.Array:
