@@ -20,8 +20,8 @@ import numpy as np
 class HoughConfig:
     """Settings of the line extractor (pixels). The defaults were chosen on rendered
     cell views (experiments/observation_paths.py): 99 % of the points along the
-    extracted segments lie within 5 mm of their seam and 85 % of the visible seam
-    length is found.
+    extracted segments lie within 5 mm of their seam and 86 % of the visible seam
+    length is found (noise off, wrapped and dressed shirts).
 
     Attributes:
         threshold: accumulator votes a line needs.
@@ -30,9 +30,9 @@ class HoughConfig:
         theta_step: angular resolution (rad).
     """
 
-    threshold: int = 5
-    min_length: float = 5.0
-    max_gap: float = 3.0
+    threshold: int = 4
+    min_length: float = 3.0
+    max_gap: float = 2.0
     theta_step: float = np.pi / 180
 
 

@@ -5,7 +5,7 @@
   S by Eq. 2-4 (`observation_from_images`, also the real cell's front end).
 * **Fast path** (training batches on the fly, all in JAX): render the views at a
   lower resolution, back-project the masked depth as above, and take as seam segments
-  the pieces of the seam polylines (about 4-5 cm each) that a view sees, cut to their
+  the pieces of the seam polylines (about 2.5 cm each, like the Hough segments) that a view sees, cut to their
   visible part and back-projected through the same depth map.
 
 Both paths share the randomization (`Randomization`): viewpoint clipping, random

@@ -67,7 +67,7 @@ class GarmentGeometry:
 def garment_geometry(
     mesh: TShirtMesh,
     sample_spacing: float = 0.002,
-    piece_length: float = 0.05,
+    piece_length: float = 0.025,
     num_faces: int | None = None,
     num_samples: int | None = None,
     num_pieces: int | None = None,
