@@ -57,7 +57,7 @@ def test_extractor_finds_drawn_lines_with_their_categories(rng):
 
 
 def test_extractor_empty_image_and_bad_input():
-    seg, cat, ok = extract_seam_segments(np.zeros((20, 30), np.int32), 3, 8)
+    seg, _cat, ok = extract_seam_segments(np.zeros((20, 30), np.int32), 3, 8)
     assert seg.shape == (8, 2, 2) and not ok.any()
     with pytest.raises(ValueError, match="2D"):
         extract_seam_segments(np.zeros((2, 20, 30), np.int32), 3, 8)
@@ -77,7 +77,7 @@ def wrapped():
 
 
 def test_image_path_seams_are_accurate_and_complete(wrapped):
-    mesh, x, geo = wrapped
+    _mesh, x, geo = wrapped
     obs, views = image_observation(
         jax.random.PRNGKey(0),
         make_rig(),
@@ -102,7 +102,7 @@ def test_image_path_seams_are_accurate_and_complete(wrapped):
 
 
 def test_fast_path_statistics_match_the_image_path(wrapped):
-    mesh, x, geo = wrapped
+    _mesh, x, geo = wrapped
     key = jax.random.PRNGKey(3)
     img, _ = image_observation(
         key, make_rig(), x, geo, cell_solids(), no_randomization(), 2048, 64, 3
@@ -131,20 +131,14 @@ def test_fast_path_statistics_match_the_image_path(wrapped):
 
 
 def test_nothing_in_view_gives_empty_flagged_observation(wrapped):
-    mesh, x, geo = wrapped
+    _mesh, x, geo = wrapped
     far = x + jnp.array([0.0, 0.0, 50.0])  # beyond every camera's far plane
-    obs = fast_observation(
-        jax.random.PRNGKey(0),
-        make_rig(scale=0.25),
-        far,
-        geo,
-        cell_solids(),
-        Randomization(),
-        256,
-        16,
-        3,
-        tile=8,
-    )
+    rig = make_rig(scale=0.25)
+    obs = jax.jit(
+        lambda k: fast_observation(
+            k, rig, far, geo, cell_solids(), Randomization(), 256, 16, 3, tile=8
+        )
+    )(jax.random.PRNGKey(0))
     assert not np.asarray(obs["point_mask"]).any()
     assert not np.asarray(obs["segment_mask"]).any()
     for v in obs.values():

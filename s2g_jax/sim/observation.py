@@ -5,8 +5,8 @@
   S by Eq. 2-4 (`observation_from_images`, also the real cell's front end).
 * **Fast path** (training batches on the fly, all in JAX): render the views at a
   lower resolution, back-project the masked depth as above, and take as seam segments
-  the pieces of the seam polylines (about 2.5 cm each, like the Hough segments) that a view sees, cut to their
-  visible part and back-projected through the same depth map.
+  the pieces of the seam polylines (about 2.5 cm each, like the Hough segments) that
+  a view sees, cut to their visible part and back-projected through the same depth.
 
 Both paths share the randomization (`Randomization`): viewpoint clipping, random
 occluders, depth noise and holes, calibration error, seam segment dropping, endpoint
