@@ -1,0 +1,113 @@
+"""Data sets: deterministic, resumable, checksummed shards and the batch source."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from s2g_jax.sim.batches import observation_batch_fn
+from s2g_jax.sim.dataset import (
+    CorruptShardError,
+    Dataset,
+    GenerateConfig,
+    generate,
+    plan_shards,
+)
+
+TINY = GenerateConfig(
+    counts={"train": 6, "test": 2, "unseen": 2},
+    shard_size=2,
+    spacing=0.08,
+    free_steps=4,
+    held_steps=4,
+    move_steps=2,
+    num_substeps=2,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("ds"))
+    generate(TINY, root, progress=False)
+    return root
+
+
+def test_plan_covers_counts_and_rotates_garments():
+    plans = plan_shards(GenerateConfig(counts={"train": 1001, "unseen": 10}, shard_size=100))
+    train = [p for p in plans if p.split == "train"]
+    assert sum(p.count for p in train) == 1001 and len(train) == 11
+    assert len({p.garment for p in train}) == 4
+    assert {p.garment for p in plans if p.split == "unseen"} <= {"XL-short", "L-long"}
+    assert len({p.index for p in plans}) == len(plans)
+    with pytest.raises(ValueError, match="unknown split"):
+        GenerateConfig(counts={"bogus": 3})
+
+
+def test_generated_shards_are_sound_and_resume_gives_the_same_bytes(tiny, tmp_path):
+    ds = Dataset(tiny)
+    assert ds.verify() == []
+    assert len(ds.manifest["shards"]) == len(plan_shards(TINY))
+    a = ds.load_shard(ds.shards("train")[0])
+    assert a["x"].shape[0] == 2 and a["skeleton"].shape[1:] == (a["skeleton"].shape[1], 3)
+    assert np.all(np.isfinite(a["x"]))
+    # an interrupted run (2 shards, then a kill) resumed gives identical shards
+    part = str(tmp_path / "part")
+    generate(TINY, part, progress=False, stop_after=2)
+    assert len(Dataset(part).manifest["shards"]) == 2
+    generate(TINY, part, progress=False)
+    full, resumed = Dataset(tiny).manifest["shards"], Dataset(part).manifest["shards"]
+    assert [s["sha256"] for s in full] == [s["sha256"] for s in resumed]
+    # a different config is refused, not mixed in
+    with pytest.raises(ValueError, match="different config"):
+        generate(
+            GenerateConfig(counts={"train": 2}, shard_size=2, spacing=0.08), part, progress=False
+        )
+
+
+def test_corrupt_truncated_or_missing_shards_are_reported_with_their_path(tiny, tmp_path):
+    root = str(tmp_path / "copy")
+    os.makedirs(root)
+    for f in os.listdir(tiny):
+        with open(os.path.join(tiny, f), "rb") as src, open(os.path.join(root, f), "wb") as dst:
+            dst.write(src.read())
+    ds = Dataset(root)
+    s0, s1, s2 = ds.shards("train")[:3]
+    p0 = os.path.join(root, s0["file"])
+    data = bytearray(open(p0, "rb").read())
+    data[len(data) // 2] ^= 0xFF
+    open(p0, "wb").write(bytes(data))
+    p1 = os.path.join(root, s1["file"])
+    open(p1, "wb").write(open(p1, "rb").read()[:100])
+    os.remove(os.path.join(root, s2["file"]))
+    for s, what in ((s0, "checksum"), (s1, "checksum"), (s2, "missing")):
+        with pytest.raises(CorruptShardError, match=what) as e:
+            ds.load_shard(s)
+        assert s["file"] in str(e.value)
+    assert len(ds.verify()) == 3
+    with pytest.raises(CorruptShardError):
+        ds.load_split("train")
+    # rerunning generate rewrites exactly the bad shards
+    generate(TINY, root, progress=False)
+    assert Dataset(root).verify() == []
+    with open(os.path.join(root, "manifest.json"), "w") as f:
+        f.write("{not json")
+    with pytest.raises(CorruptShardError, match="manifest"):
+        Dataset(root)
+    with pytest.raises(FileNotFoundError, match="s2g generate"):
+        Dataset(str(tmp_path / "nothing"))
+
+
+def test_batch_source_yields_finite_training_batches(tiny):
+    ds = Dataset(tiny)
+    fn = observation_batch_fn(ds, "train", 3, num_points=128, num_segments=16, scale=0.15, tile=8)
+    b = fn(jax.random.PRNGKey(0))
+    assert b["points"].shape == (3, 128, 3) and b["segments"].shape == (3, 16, 2, 3)
+    assert b["x_gt"].shape[0] == 3
+    for v in b.values():
+        assert np.all(np.isfinite(np.asarray(v)))
+    assert np.asarray(b["point_mask"]).sum() > 100
+    b2 = fn(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(b["points"], b2["points"])
+    assert json.loads(json.dumps(ds.config)) == ds.config
