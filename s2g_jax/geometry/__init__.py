@@ -29,9 +29,11 @@ from s2g_jax.geometry.distance import (
 from s2g_jax.geometry.kabsch import RigidFit, kabsch_2d, kabsch_3d, rot2, se2_error
 from s2g_jax.geometry.platen import Platen, unfold_to_platen, wrap_onto_platen
 from s2g_jax.geometry.refine import RefineParams, RefineResult, refine_skeleton, refinement_energy
+from s2g_jax.geometry.seam_lines import HoughConfig, extract_seam_segments
 
 __all__ = [
     "Camera",
+    "HoughConfig",
     "Platen",
     "RefineParams",
     "RefineResult",
@@ -43,6 +45,7 @@ __all__ = [
     "compact",
     "edge_lengths",
     "edge_sq_distances",
+    "extract_seam_segments",
     "fuse_point_clouds",
     "fuse_segments",
     "kabsch_2d",

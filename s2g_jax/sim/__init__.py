@@ -1,7 +1,10 @@
 """Simulator: procedural T-shirt mesh, XPBD cloth, the bimanual VS087 cell in MJX,
-dressed initial states and batched rollouts."""
+dressed initial states, batched rollouts, RGB-D rendering, observations with domain
+randomization, and data sets."""
 
 from s2g_jax.sim.arms import CellLayout, cell_mjcf, min_jerk, solve_ik, tool_pose
+from s2g_jax.sim.batches import observation_batch_fn
+from s2g_jax.sim.cameras import CELL_CAMERAS, CameraRig, CameraSpec, SensorModel, make_rig
 from s2g_jax.sim.cloth import (
     ClothModel,
     ClothParams,
@@ -14,7 +17,23 @@ from s2g_jax.sim.cloth import (
     kinetic_energy,
     stretch_ratio,
 )
+from s2g_jax.sim.dataset import CorruptShardError, Dataset, GenerateConfig, generate
 from s2g_jax.sim.dress import Grasp, dress, dressed_positions, grasp_vertices, random_offset, settle
+from s2g_jax.sim.observation import (
+    Randomization,
+    fast_observation,
+    image_observation,
+    no_randomization,
+    observation_from_images,
+)
+from s2g_jax.sim.render import (
+    GarmentGeometry,
+    Solids,
+    Views,
+    cell_solids,
+    garment_geometry,
+    render_views,
+)
 from s2g_jax.sim.scene import (
     MoveReport,
     Scene,
@@ -30,35 +49,56 @@ from s2g_jax.sim.scene import (
 from s2g_jax.sim.tshirt_mesh import PANELS, Seam, TShirtMesh, mesh_edges, tshirt_mesh
 
 __all__ = [
+    "CELL_CAMERAS",
     "PANELS",
+    "CameraRig",
+    "CameraSpec",
     "CellLayout",
     "ClothModel",
     "ClothParams",
     "ClothState",
+    "CorruptShardError",
+    "Dataset",
+    "GarmentGeometry",
+    "GenerateConfig",
     "Grasp",
     "MoveReport",
     "Pins",
+    "Randomization",
     "Scene",
     "SceneState",
     "Seam",
+    "SensorModel",
+    "Solids",
     "TShirtMesh",
+    "Views",
     "Workspace",
     "board_distance",
     "build_cloth",
     "cell_mjcf",
+    "cell_solids",
     "cloth_step",
     "command_move",
     "dress",
     "dressed_positions",
     "edge_stretch",
+    "fast_observation",
+    "garment_geometry",
+    "generate",
     "grasp_vertices",
+    "image_observation",
     "init_state",
     "kinetic_energy",
+    "make_rig",
     "make_scene",
     "mesh_edges",
     "min_jerk",
+    "no_randomization",
+    "observation_batch_fn",
+    "observation_from_images",
     "observe",
     "random_offset",
+    "render_views",
     "rollout",
     "scene_step",
     "settle",
