@@ -16,7 +16,7 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+from _timing import median_time  # experiments/_timing.py
 
 from s2g_jax.sim.batches import gripper_solids
 from s2g_jax.sim.cameras import make_rig
@@ -36,22 +36,12 @@ class Config:
     size: str = "M"
 
 
-def _median_time(fn, *args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
-
-
 def main(cfg: Config) -> list[dict]:
     gcfg = GenerateConfig()
     mesh = tshirt_mesh(cfg.size, spacing=gcfg.spacing)
     sim = _simulate(gcfg, mesh, 0.02)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.gen_batch)
-    t_gen = _median_time(sim, keys, repeats=max(1, cfg.repeats - 1))
+    t_gen = median_time(sim, keys, repeats=max(1, cfg.repeats - 1))
     states = sim(keys)
     rows = [
         {
@@ -76,7 +66,7 @@ def main(cfg: Config) -> list[dict]:
             )
         )(ks, xs, tools)
 
-    t_obs = _median_time(synth, jax.random.PRNGKey(1), xs, tools, repeats=cfg.repeats)
+    t_obs = median_time(synth, jax.random.PRNGKey(1), xs, tools, repeats=cfg.repeats)
     rows.append({"job": f"fast observations (scale {cfg.scale}, batch {cfg.obs_batch})",
                  "samples/s": cfg.obs_batch / t_obs})  # fmt: skip
 

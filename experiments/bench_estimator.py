@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 
 import jax
-import numpy as np
+from _timing import median_time  # experiments/_timing.py
 
 from s2g_jax.geometry import refine_skeleton
 from s2g_jax.skeleton import tshirt_skeleton
@@ -39,16 +38,6 @@ class Config:
     repeats: int = 5
 
 
-def _best(fn, *args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
-
-
 def main(cfg: Config) -> list[dict]:
     sk = tshirt_skeleton("M")
     tcfg = TrainConfig(batch_size=cfg.train_batch)
@@ -70,7 +59,7 @@ def main(cfg: Config) -> list[dict]:
         fb = jax.jit(jax.vmap(f))
         for n in (1, cfg.batch):
             args = [big[k][:n] for k in INPUTS]
-            t = _best(fb, *args, repeats=cfg.repeats)
+            t = median_time(fb, *args, repeats=cfg.repeats)
             rows.append({"what": name, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     step = make_train_step(tcfg, model)
     tb = synthetic_batch_fn(sk, cfg.train_batch, cfg.num_points, cfg.num_segments)(
@@ -80,7 +69,7 @@ def main(cfg: Config) -> list[dict]:
     def one_step(s, b):
         return step(s, b)[1]["loss"]
 
-    t = _best(one_step, state, tb, repeats=cfg.repeats)
+    t = median_time(one_step, state, tb, repeats=cfg.repeats)
     rows.append(
         {
             "what": "train step",
