@@ -18,6 +18,15 @@ import os
 import sys
 
 
+def _flag(s: str) -> bool:
+    """A true/false command-line value."""
+    if s.lower() in ("1", "true", "yes"):
+        return True
+    if s.lower() in ("0", "false", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {s!r}")
+
+
 def _train_parser(sub) -> None:
     from s2g_jax.train import TrainConfig
 
@@ -27,7 +36,7 @@ def _train_parser(sub) -> None:
         if isinstance(f.default, bool):
             p.add_argument(
                 flag,
-                type=lambda s: s.lower() in ("1", "true", "yes"),
+                type=_flag,
                 default=f.default,
                 help=f"true/false (default {f.default})",
             )
@@ -97,8 +106,9 @@ def _generate_parser(sub) -> None:
     for f in dataclasses.fields(GenerateConfig):
         if f.name == "counts":
             continue
+        kind = _flag if isinstance(f.default, bool) else type(f.default)
         p.add_argument(
-            "--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
+            "--" + f.name.replace("_", "-"), type=kind, default=f.default,
             help=f"(default {f.default})",
         )  # fmt: skip
 

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from s2g_jax.sim.batches import observation_batch_fn
+from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
 from s2g_jax.sim.dataset import (
     CorruptShardError,
     Dataset,
@@ -111,3 +111,19 @@ def test_batch_source_yields_finite_training_batches(tiny):
     b2 = fn(jax.random.PRNGKey(0))
     np.testing.assert_array_equal(b["points"], b2["points"])
     assert json.loads(json.dumps(ds.config)) == ds.config
+
+
+def test_stored_observations_are_served_and_their_absence_is_explained(tiny, tmp_path):
+    with pytest.raises(ValueError, match="no stored observations"):
+        stored_batch_fn(Dataset(tiny), "train", 2)
+    root = str(tmp_path / "obs")
+    cfg = GenerateConfig(
+        counts={"train": 2}, shard_size=2, spacing=0.08, free_steps=2, held_steps=2,
+        move_steps=0, num_substeps=1, store_observations=True,
+    )  # fmt: skip
+    generate(cfg, root, progress=False)
+    fn = stored_batch_fn(Dataset(root), "train", 4)
+    b = fn(jax.random.PRNGKey(0))
+    assert b["points"].shape == (4, 2048, 3) and b["segments"].shape == (4, 64, 2, 3)
+    assert np.asarray(b["point_mask"]).any()
+    assert np.all(np.isfinite(np.asarray(b["points"])))

@@ -1,4 +1,5 @@
-"""Training batches synthesised on the fly from stored garment states.
+"""Training batches: synthesised on the fly from stored garment states, or drawn from
+observations stored with them (``s2g generate --store-observations true``).
 
 `observation_batch_fn(dataset, split, batch_size, ...)` returns a pure ``key -> batch``
 function (the form `s2g_jax.train.train` takes): it draws states of the split,
@@ -21,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from s2g_jax.sim.cameras import make_rig
-from s2g_jax.sim.dataset import Dataset
+from s2g_jax.sim.dataset import OBSERVATION_KEYS, Dataset
 from s2g_jax.sim.observation import Randomization, fast_observation
 from s2g_jax.sim.render import GarmentGeometry, Solids, cell_solids, garment_geometry
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
@@ -110,6 +111,31 @@ def observation_batch_fn(
             k: obs[k]
             for k in ("points", "point_mask", "segments", "segment_category", "segment_mask")
         }
+        out["x_gt"] = data["skeleton"][idx]
+        return out
+
+    return batch_fn
+
+
+def stored_batch_fn(ds: Dataset, split: str, batch_size: int) -> Callable[[jax.Array], dict]:
+    """A jitted ``key -> batch`` source drawing observations stored in the data set
+    (same keys as `observation_batch_fn`). ValueError if the set has none stored."""
+    if not ds.config.get("store_observations"):
+        raise ValueError(
+            f"{ds.root}: no stored observations (generated without --store-observations true); "
+            "use observation_batch_fn to synthesise them"
+        )
+    groups = ds.load_split(split)
+    data = {
+        k: jnp.asarray(np.concatenate([g[k] for g in groups.values()]))
+        for k in (*OBSERVATION_KEYS, "skeleton")
+    }
+    n = int(data["skeleton"].shape[0])
+
+    @jax.jit
+    def batch_fn(key):
+        idx = jax.random.randint(key, (batch_size,), 0, n)
+        out = {k: data[k][idx] for k in OBSERVATION_KEYS}
         out["x_gt"] = data["skeleton"][idx]
         return out
 

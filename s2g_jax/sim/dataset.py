@@ -41,6 +41,7 @@ SPLIT_GARMENTS: dict[str, tuple[tuple[str, bool], ...]] = {
     "unseen": (("XL", False), ("L", True)),
 }
 GRASP_OFFSETS = (0.0, 0.02, 0.04)
+OBSERVATION_KEYS = ("points", "point_mask", "segments", "segment_category", "segment_mask")
 
 
 class CorruptShardError(RuntimeError):
@@ -62,6 +63,8 @@ class GenerateConfig:
         num_substeps: XPBD substeps per step.
         max_shift, max_angle: random placement offset (m, rad).
         min_pull, max_pull: how far the grippers pull past the hem (m; < 0 is slack).
+        store_observations: also store one observation per state (fast path, default
+            randomization, 2048 points, 64 segments), for `stored_batch_fn`.
     """
 
     counts: dict[str, int] = dataclasses.field(default_factory=lambda: {"train": 1000, "test": 200})
@@ -77,6 +80,7 @@ class GenerateConfig:
     max_angle: float = 0.175
     min_pull: float = -0.01
     max_pull: float = 0.03
+    store_observations: bool = False
 
     def __post_init__(self) -> None:
         for split, n in self.counts.items():
@@ -134,6 +138,12 @@ def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
     params = ClothParams()
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
     ids = grasp_vertices(mesh, grasp_offset)
+    from s2g_jax.sim.batches import gripper_solids  # batches imports this module
+    from s2g_jax.sim.cameras import make_rig
+    from s2g_jax.sim.observation import Randomization, fast_observation
+    from s2g_jax.sim.render import cell_solids, garment_geometry
+
+    geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
     skel = jnp.asarray(mesh.skeleton_ids)
     ff = jnp.asarray(mesh.faces[mesh.feature_faces])
     fb = jnp.asarray(mesh.feature_bary, jnp.float32)
@@ -157,7 +167,7 @@ def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
                 state,
             )
         x = state.x
-        return {
+        out = {
             "x": x,
             "skeleton": x[skel],
             "features": jnp.einsum("fk,fkd->fd", fb, x[ff]),
@@ -165,6 +175,13 @@ def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
             "offset": offset,
             "pull": pull,
         }
+        if cfg.store_observations:
+            obs = fast_observation(
+                jax.random.fold_in(key, 1), rig, x, geo, gripper_solids(base, tool),
+                Randomization(), 2048, 64, 3,
+            )  # fmt: skip
+            out.update({k: obs[k] for k in OBSERVATION_KEYS})
+        return out
 
     return jax.jit(jax.vmap(one))
 
