@@ -245,7 +245,8 @@ def _truncate_metrics(path: str, step: int) -> None:
 
 def evaluate(model: SeamToGraph, params: dict, batches) -> dict[str, float]:
     """L_vtx, L_edge and MV2E over batches, in the observation's normalised units
-    (coordinates divided by each sample's normalisation scale, as in Table I)."""
+    (coordinates divided by each sample's normalisation scale, as in Table I), and
+    the vertex error in millimetres (median and 95th percentile over all vertices)."""
 
     @jax.jit
     def one(batch):
@@ -255,10 +256,16 @@ def evaluate(model: SeamToGraph, params: dict, batches) -> dict[str, float]:
             _, scale = normalisation(p, pm, s, sm)
             _, parts = skeleton_loss(x / scale, g / scale, model.edges)
             mv2e = mean_vertex_to_edge_distance(x / scale, g / scale, model.edges)
-            return parts["vtx"], parts["edge"], mv2e
+            return parts["vtx"], parts["edge"], mv2e, jnp.linalg.norm(x - g, axis=-1)
 
         return jax.vmap(sample)(*[batch[k] for k in (*INPUTS, "x_gt")])
 
     out = [one(b) for b in batches]
-    vtx, edge, mv2e = (np.concatenate([np.asarray(o[i]) for o in out]) for i in range(3))
-    return {"L_vtx": float(vtx.mean()), "L_edge": float(edge.mean()), "MV2E": float(mv2e.mean())}
+    vtx, edge, mv2e, err = (np.concatenate([np.asarray(o[i]) for o in out]) for i in range(4))
+    return {
+        "L_vtx": float(vtx.mean()),
+        "L_edge": float(edge.mean()),
+        "MV2E": float(mv2e.mean()),
+        "vertex_median_mm": float(np.median(err) * 1000),
+        "vertex_p95_mm": float(np.percentile(err, 95) * 1000),
+    }
