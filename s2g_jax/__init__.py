@@ -1,17 +1,27 @@
 """s2g_jax: Seam-to-Graph garment skeleton estimation and deformation-aware visual
-servoing for bimanual garment alignment on a screen-printing platen, in JAX."""
+servoing for bimanual garment alignment on a screen-printing platen, in JAX.
 
-from s2g_jax.garment import SIZES, TShirtSize
-from s2g_jax.geometry.distance import edge_lengths
-from s2g_jax.skeleton import SEAM_CATEGORIES, Skeleton, build_skeleton, tshirt_skeleton
+The top-level names are imported on first use, so that ``import s2g_jax.estimator``
+(the deployable estimator's loader) needs only jax and numpy.
+"""
+
+import importlib
 
 __version__ = "0.1.0"
-__all__ = [
-    "SEAM_CATEGORIES",
-    "SIZES",
-    "Skeleton",
-    "TShirtSize",
-    "build_skeleton",
-    "edge_lengths",
-    "tshirt_skeleton",
-]
+
+_LAZY = {
+    "SIZES": "s2g_jax.garment",
+    "TShirtSize": "s2g_jax.garment",
+    "edge_lengths": "s2g_jax.geometry.distance",
+    "SEAM_CATEGORIES": "s2g_jax.skeleton",
+    "Skeleton": "s2g_jax.skeleton",
+    "build_skeleton": "s2g_jax.skeleton",
+    "tshirt_skeleton": "s2g_jax.skeleton",
+}
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 's2g_jax' has no attribute {name!r}")

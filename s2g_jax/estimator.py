@@ -1,0 +1,241 @@
+"""The deployable estimator: observation -> network -> Eq. 13 refinement -> skeleton,
+with a validity flag and diagnostics; in process, or exported to one file.
+
+`estimate(model, params, obs)` runs one observation in process. `export_estimator`
+writes an artifact: the compiled function serialized with `jax.export` (StableHLO,
+batch size symbolic) plus the weights and a JSON header, with a SHA-256 over all of
+it. `load_estimator` needs only jax and numpy (no Flax model, no training code); a
+corrupt, truncated or mismatched artifact is refused with `ArtifactError`.
+
+Observations are padded: points (Np, 3) + point_mask (Np,), segments (Ns, 2, 3) +
+segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ARTIFACT_VERSION = 1
+INPUT_NAMES = ("points", "point_mask", "segments", "segment_category", "segment_mask")
+OUTPUT_NAMES = ("x", "x_raw", "valid", "seam_distance", "num_points", "num_segments")
+
+
+class ArtifactError(RuntimeError):
+    """An estimator artifact that cannot be trusted: corrupt, truncated, wrong version
+    or called with inputs it was not made for."""
+
+
+def _estimate_one(apply, params, edges, refine_params, num_iters, min_points, p, pm, s, sc, sm):
+    from s2g_jax.geometry import point_segment_sq_distance, refine_skeleton
+
+    pm = pm & jnp.all(jnp.isfinite(p), -1)
+    sm = sm & jnp.all(jnp.isfinite(s), (-1, -2))
+    p = jnp.where(pm[:, None], p, 0.0)
+    s = jnp.where(sm[:, None, None], s, 0.0)
+    x_raw = apply(params, p, pm, s, sc, sm)
+    res = refine_skeleton(x_raw, edges, p, pm, s, sm, refine_params, num_iters=num_iters)
+    n_p, n_s = jnp.sum(pm), jnp.sum(sm)
+    finite = jnp.all(jnp.isfinite(res.x))
+    valid = finite & (n_p >= min_points)
+    x = jnp.where(finite, res.x, 0.0)
+    a, b = x[edges[:, 0]], x[edges[:, 1]]
+    ends = s.reshape(-1, 3)
+    d2 = jax.vmap(lambda q: jnp.min(point_segment_sq_distance(q, a, b)))(ends)
+    w = jnp.repeat(sm, 2).astype(x.dtype)
+    seam = jnp.sum(jnp.sqrt(jnp.maximum(d2, 0.0)) * w) / jnp.maximum(jnp.sum(w), 1.0)
+    return (x, jnp.where(jnp.isfinite(x_raw), x_raw, 0.0), valid, seam, n_p, n_s)
+
+
+def make_estimate_fn(
+    apply: Callable,
+    edges: jax.Array,
+    refine_params=None,
+    num_iters: int = 50,
+    min_points: int = 32,
+) -> Callable:
+    """``f(params, points, point_mask, segments, segment_category, segment_mask)`` for
+    one observation -> (x, x_raw, valid, seam_distance, num_points, num_segments).
+
+    x (V, 3) is the refined skeleton (m); valid is False when it is not finite or
+    fewer than ``min_points`` points were usable; seam_distance () is the mean
+    distance of the seam endpoints to the refined skeleton (m), a health check.
+    """
+    from s2g_jax.geometry import RefineParams
+
+    rp = RefineParams() if refine_params is None else refine_params
+    e = jnp.asarray(edges)
+
+    def f(params, p, pm, s, sc, sm):
+        return _estimate_one(apply, params, e, rp, num_iters, min_points, p, pm, s, sc, sm)
+
+    return f
+
+
+def estimate(model, params, obs: dict, num_iters: int = 50, min_points: int = 32) -> dict:
+    """Run the estimator in process on one observation dict (see module docstring).
+
+    Example:
+        >>> out = estimate(model, params, obs)
+        >>> out["x"].shape, bool(out["valid"])
+    """
+    f = make_estimate_fn(model.apply, model.edges, num_iters=num_iters, min_points=min_points)
+    return dict(zip(OUTPUT_NAMES, f(params, *[obs[k] for k in INPUT_NAMES]), strict=True))
+
+
+def _digest(header: bytes, blob: bytes, weights: list[np.ndarray]) -> str:
+    h = hashlib.sha256(header)
+    h.update(blob)
+    for w in weights:
+        h.update(str((w.dtype.str, w.shape)).encode())
+        h.update(np.ascontiguousarray(w).tobytes())
+    return h.hexdigest()
+
+
+def export_estimator(
+    path: str,
+    model,
+    params,
+    num_points: int,
+    num_segments: int,
+    num_iters: int = 50,
+    min_points: int = 32,
+    metadata: dict | None = None,
+) -> dict:
+    """Write the estimator (batch size symbolic) to ``path``; returns its header.
+
+    Example:
+        >>> export_estimator("s2g_estimator.s2g", model, params, 2048, 64)
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    one = make_estimate_fn(model.apply, model.edges, num_iters=num_iters, min_points=min_points)
+
+    def batched(flat, p, pm, s, sc, sm):
+        prm = jax.tree_util.tree_unflatten(treedef, flat)
+        return jax.vmap(lambda *a: one(prm, *a))(p, pm, s, sc, sm)
+
+    (b,) = jax.export.symbolic_shape("b")
+    specs = [
+        jax.ShapeDtypeStruct((b, num_points, 3), jnp.float32),
+        jax.ShapeDtypeStruct((b, num_points), jnp.bool_),
+        jax.ShapeDtypeStruct((b, num_segments, 2, 3), jnp.float32),
+        jax.ShapeDtypeStruct((b, num_segments), jnp.int32),
+        jax.ShapeDtypeStruct((b, num_segments), jnp.bool_),
+    ]
+    wspecs = [jax.ShapeDtypeStruct(np.shape(w), np.asarray(w).dtype) for w in leaves]
+    exp = jax.export.export(jax.jit(batched), platforms=("cpu", "cuda"))(wspecs, *specs)
+    blob = bytes(exp.serialize())
+    weights = [np.asarray(w) for w in leaves]
+    header = {
+        "format": "s2g_jax estimator",
+        "version": ARTIFACT_VERSION,
+        "num_points": num_points,
+        "num_segments": num_segments,
+        "num_vertices": int(model.template.shape[0]),
+        "edges": np.asarray(model.edges).tolist(),
+        "num_iters": num_iters,
+        "min_points": min_points,
+        "jax_version": jax.__version__,
+        "inputs": list(INPUT_NAMES),
+        "outputs": list(OUTPUT_NAMES),
+        **(metadata or {}),
+    }
+    hbytes = json.dumps(header, sort_keys=True).encode()
+    digest = _digest(hbytes, blob, weights)
+    buf = io.BytesIO()
+    np.savez(
+        buf,
+        header=np.frombuffer(hbytes, np.uint8),
+        exported=np.frombuffer(blob, np.uint8),
+        sha256=np.frombuffer(digest.encode(), np.uint8),
+        **{f"w{i:04d}": w for i, w in enumerate(weights)},
+    )
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as f:
+        f.write(buf.getvalue())
+    os.replace(tmp, path)
+    return header | {"sha256": digest}
+
+
+class LoadedEstimator:
+    """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations."""
+
+    def __init__(self, header: dict, exported, weights: list[np.ndarray], digest: str) -> None:
+        self.header = header
+        self.sha256 = digest
+        self._exported = exported
+        self._weights = [jnp.asarray(w) for w in weights]
+
+    def __call__(self, points, point_mask, segments, segment_category, segment_mask) -> dict:
+        """Inputs with a leading batch axis -> dict of outputs (numpy)."""
+        h = self.header
+        want = {
+            "points": (h["num_points"], 3),
+            "point_mask": (h["num_points"],),
+            "segments": (h["num_segments"], 2, 3),
+            "segment_category": (h["num_segments"],),
+            "segment_mask": (h["num_segments"],),
+        }
+        args = [points, point_mask, segments, segment_category, segment_mask]
+        dtypes = (np.float32, bool, np.float32, np.int32, bool)
+        batch = None
+        out_args = []
+        for name, a, dt in zip(INPUT_NAMES, args, dtypes, strict=True):
+            a = np.asarray(a)
+            if a.ndim != len(want[name]) + 1 or a.shape[1:] != want[name]:
+                raise ArtifactError(
+                    f"{name}: expected shape (batch, {', '.join(map(str, want[name]))}), got "
+                    f"{a.shape}; this artifact was exported for {h['num_points']} points and "
+                    f"{h['num_segments']} segments"
+                )
+            if batch is not None and a.shape[0] != batch:
+                raise ArtifactError(f"{name}: batch {a.shape[0]} differs from {batch}")
+            batch = a.shape[0]
+            out_args.append(a.astype(dt))
+        outs = self._exported.call(self._weights, *out_args)
+        return {k: np.asarray(v) for k, v in zip(OUTPUT_NAMES, outs, strict=True)}
+
+
+def load_estimator(path: str) -> LoadedEstimator:
+    """Load an artifact written by `export_estimator`, checking its integrity.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ArtifactError: not an estimator artifact, unknown version, or a checksum
+            mismatch (corrupt or truncated file).
+    """
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no estimator artifact (make one with `s2g export`)")
+    try:
+        with np.load(path) as z:
+            files = set(z.files)
+            if not {"header", "exported", "sha256"} <= files:
+                raise ArtifactError(f"{path}: not an s2g_jax estimator artifact")
+            hbytes = z["header"].tobytes()
+            blob = z["exported"].tobytes()
+            digest = z["sha256"].tobytes().decode()
+            weights = [z[k] for k in sorted(f for f in files if f.startswith("w"))]
+    except ArtifactError:
+        raise
+    except Exception as e:
+        raise ArtifactError(f"{path}: cannot be read, corrupt or truncated ({e})") from e
+    if _digest(hbytes, blob, weights) != digest:
+        raise ArtifactError(f"{path}: checksum mismatch, the artifact is corrupt; export it again")
+    header = json.loads(hbytes)
+    if header.get("format") != "s2g_jax estimator" or header.get("version") != ARTIFACT_VERSION:
+        raise ArtifactError(
+            f"{path}: artifact version {header.get('version')} is not supported "
+            f"(this s2g_jax reads version {ARTIFACT_VERSION})"
+        )
+    try:
+        exported = jax.export.deserialize(bytearray(blob))
+    except Exception as e:
+        raise ArtifactError(f"{path}: the compiled function cannot be loaded ({e})") from e
+    return LoadedEstimator(header, exported, weights, digest)

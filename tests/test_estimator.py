@@ -1,0 +1,124 @@
+"""The deployable estimator: exported == in process, file round trip, refusals."""
+
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from s2g_jax.estimator import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    ArtifactError,
+    estimate,
+    export_estimator,
+    load_estimator,
+    make_estimate_fn,
+)
+from s2g_jax.skeleton import tshirt_skeleton
+from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
+
+NP, NS = 128, 8
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    sk = tshirt_skeleton("M")
+    cfg = TrainConfig(width=32, heads=2, transformer_layers=1, gat_layers=1)
+    model = make_model(cfg, sk)
+    batch = synthetic_batch_fn(sk, 3, NP, NS)(jax.random.PRNGKey(0))
+    params = init_state(cfg, model, batch).params
+    path = str(tmp_path_factory.mktemp("est") / "estimator.s2g")
+    export_estimator(path, model, params, NP, NS, num_iters=5)
+    return model, params, batch, path
+
+
+def test_exported_matches_in_process_for_any_batch_size(exported):
+    model, params, batch, path = exported
+    est = load_estimator(path)
+    f = make_estimate_fn(model.apply, model.edges, num_iters=5)
+    for n in (1, 3):
+        args = [np.asarray(batch[k])[:n] for k in INPUT_NAMES]
+        out = est(*args)
+        ref = jax.vmap(lambda *a: f(params, *a))(*args)
+        ref = dict(zip(OUTPUT_NAMES, ref, strict=True))
+        for k in OUTPUT_NAMES:
+            assert out[k].shape[0] == n
+        for k in ("x_raw", "valid", "num_points", "num_segments"):
+            np.testing.assert_allclose(
+                np.asarray(out[k], float), np.asarray(ref[k], float), atol=1e-5
+            )
+        _close_refined(out["x"], ref["x"])
+    one = estimate(model, params, {k: batch[k][0] for k in INPUT_NAMES}, num_iters=5)
+    _close_refined(one["x"][None], est(*[np.asarray(batch[k])[:1] for k in INPUT_NAMES])["x"])
+
+
+def _close_refined(a, b):
+    """Refined skeletons of two compilations: the edge-length term of Eq. 13 is an
+    absolute value whose sign at zero, and Adam's normalised steps, turn float-level
+    differences into steps of up to the learning rate (1 mm) on a few vertices."""
+    d = np.linalg.norm(np.asarray(a, float) - np.asarray(b, float), axis=-1)
+    assert np.median(d) < 1e-5 and d.max() < 5e-3, (np.median(d), d.max())
+
+
+def test_empty_observation_is_flagged_not_nan(exported):
+    _, _, batch, path = exported
+    est = load_estimator(path)
+    args = [np.asarray(batch[k])[:1] for k in INPUT_NAMES]
+    args[1] = np.zeros_like(args[1])
+    args[4] = np.zeros_like(args[4])
+    args[0] = np.full_like(args[0], np.nan)
+    out = est(*args)
+    assert not out["valid"][0]
+    assert np.all(np.isfinite(out["x"]))
+    assert out["num_points"][0] == 0
+
+
+def test_corrupt_truncated_and_mismatched_artifacts_are_refused(exported, tmp_path):
+    _, _, batch, path = exported
+    data = open(path, "rb").read()
+    bad = tmp_path / "flipped.s2g"
+    b = bytearray(data)
+    b[len(b) // 2] ^= 0x55
+    bad.write_bytes(bytes(b))
+    with pytest.raises(ArtifactError):
+        load_estimator(str(bad))
+    cut = tmp_path / "cut.s2g"
+    cut.write_bytes(data[: len(data) // 3])
+    with pytest.raises(ArtifactError):
+        load_estimator(str(cut))
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    with pytest.raises(ArtifactError, match="not an s2g_jax"):
+        load_estimator(str(other))
+    with pytest.raises(FileNotFoundError, match="s2g export"):
+        load_estimator(str(tmp_path / "none.s2g"))
+    est = load_estimator(path)
+    args = [np.asarray(batch[k])[:1] for k in INPUT_NAMES]
+    with pytest.raises(ArtifactError, match="exported for 128 points"):
+        est(args[0][:, :64], *args[1:])
+
+
+def test_loading_needs_only_jax_and_numpy(exported):
+    _, _, _batch, path = exported
+    code = (
+        "import sys, numpy as np\n"
+        "from s2g_jax.estimator import load_estimator\n"
+        f"est = load_estimator({path!r})\n"
+        f"out = est(np.zeros((2, {NP}, 3), np.float32), np.ones((2, {NP}), bool),"
+        f" np.zeros((2, {NS}, 2, 3), np.float32), np.zeros((2, {NS}), np.int32),"
+        f" np.zeros((2, {NS}), bool))\n"
+        "assert out['x'].shape == (2, 46, 3)\n"
+        "bad = [m for m in sys.modules if m.startswith(('flax', 'optax', 'orbax', 's2g_jax.nets',"
+        " 's2g_jax.train', 's2g_jax.geometry'))]\n"
+        "assert not bad, bad\n"
+        "print('ok')\n"
+    )
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "ok" in r.stdout
