@@ -3,6 +3,8 @@
     s2g generate --out data/sim --train 99000 --test 11000 --unseen 2000
     s2g train --data data/sim --steps 20000 --batch-size 256 --out-dir outputs/train
     s2g eval --out-dir outputs/train --split test
+    s2g export --run-dir outputs/train --out outputs/estimator.s2g
+    s2g estimate --artifact outputs/estimator.s2g frames.npz
     s2g demo --out outputs/demo
 
 Without ``--data``, training and evaluation use synthetic template-based batches
@@ -134,37 +136,126 @@ def _cmd_generate(a) -> int:
     return 0
 
 
-def _cmd_eval(a) -> int:
+def _load_run(out_dir: str):
+    """(saved config dict, model, params, step) of a training run, or an error message."""
     import jax
     import orbax.checkpoint as ocp
 
     from s2g_jax.skeleton import tshirt_skeleton
-    from s2g_jax.train import TrainConfig, evaluate, init_state, make_model
+    from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
 
-    path = os.path.join(a.out_dir, "config.json")
+    path = os.path.join(out_dir, "config.json")
     if not os.path.exists(path):
-        print(
-            f"error: {path} not found; train first with `s2g train --out-dir {a.out_dir}`",
-            file=sys.stderr,
-        )
-        return 2
+        return f"{path} not found; train first with `s2g train --out-dir {out_dir}`"
     with open(path) as f:
         saved = json.load(f)
     cfg = TrainConfig(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
     sk = tshirt_skeleton(saved["size"])
+    model = make_model(cfg, sk)
+    shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
+    state = init_state(cfg, model, shapes(jax.random.PRNGKey(0)))
+    mgr = ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, "checkpoints")))
+    step = mgr.latest_step()
+    if step is None:
+        return f"no checkpoint in {out_dir}/checkpoints; train first"
+    state = mgr.restore(step, args=ocp.args.StandardRestore(state))
+    return saved, model, state.params, step
+
+
+def _cmd_eval(a) -> int:
+    import jax
+
+    from s2g_jax.skeleton import tshirt_skeleton
+    from s2g_jax.train import evaluate
+
+    run = _load_run(a.out_dir)
+    if isinstance(run, str):
+        print(f"error: {run}", file=sys.stderr)
+        return 2
+    saved, model, params, step = run
+    sk = tshirt_skeleton(saved["size"])
     src = _batch_source(
         saved.get("data", ""), a.split, sk, a.batch_size, saved["num_points"], saved["num_segments"]
     )
-    model = make_model(cfg, sk)
-    state = init_state(cfg, model, src(jax.random.PRNGKey(0)))
-    mgr = ocp.CheckpointManager(os.path.abspath(os.path.join(a.out_dir, "checkpoints")))
-    step = mgr.latest_step()
-    if step is None:
-        print(f"error: no checkpoint in {a.out_dir}/checkpoints", file=sys.stderr)
-        return 2
-    state = mgr.restore(step, args=ocp.args.StandardRestore(state))
     batches = [src(jax.random.PRNGKey(10_000 + i)) for i in range(a.batches)]
-    print(json.dumps({"step": step, **evaluate(model, state.params, batches)}))
+    print(json.dumps({"step": step, **evaluate(model, params, batches)}))
+    return 0
+
+
+def _cmd_export(a) -> int:
+    from s2g_jax.estimator import export_estimator
+
+    run = _load_run(a.run_dir)
+    if isinstance(run, str):
+        print(f"error: {run}", file=sys.stderr)
+        return 2
+    saved, model, params, step = run
+    header = export_estimator(
+        a.out, model, params, saved["num_points"], saved["num_segments"],
+        num_iters=a.num_iters, metadata={"run": saved, "step": step},
+    )  # fmt: skip
+    print(json.dumps({"out": a.out, "sha256": header["sha256"], "step": step}))
+    return 0
+
+
+def _observations_from_file(path: str, header: dict):
+    """Observation arrays (batched) from an .npz: either P/S arrays (``points`` ...) or
+    calibrated frames (``depth``, ``mask``, ``segments_uv``, ``segment_category``,
+    ``segment_mask``, ``K``, ``R``, ``t``) that go through Eq. 2-4 first."""
+    import numpy as np
+
+    from s2g_jax.estimator import INPUT_NAMES
+
+    with np.load(path) as z:
+        d = {k: z[k] for k in z.files}
+    if "depth" in d:
+        import jax
+
+        from s2g_jax.geometry import make_camera, stack_cameras
+        from s2g_jax.sim.observation import observation_from_images
+
+        need = ("depth", "mask", "segments_uv", "segment_category", "segment_mask", "K", "R", "t")
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise ValueError(f"{path}: frames file lacks {missing}")
+        cams = stack_cameras([make_camera(*c) for c in zip(d["K"], d["R"], d["t"], strict=True)])
+        obs = observation_from_images(
+            jax.random.PRNGKey(0), cams, d["depth"], d["mask"].astype(bool), d["segments_uv"],
+            d["segment_category"], d["segment_mask"].astype(bool), header["num_points"],
+            header["num_segments"],
+        )  # fmt: skip
+        return [np.asarray(obs[k])[None] for k in INPUT_NAMES]
+    missing = [k for k in INPUT_NAMES if k not in d]
+    if missing:
+        raise ValueError(f"{path}: needs {list(INPUT_NAMES)} or calibrated frames; lacks {missing}")
+    arrays = [d[k] for k in INPUT_NAMES]
+    if arrays[0].ndim == 2:  # one observation
+        arrays = [x[None] for x in arrays]
+    return arrays
+
+
+def _cmd_estimate(a) -> int:
+    from s2g_jax.estimator import ArtifactError, load_estimator
+
+    try:
+        est = load_estimator(a.artifact)
+    except (FileNotFoundError, ArtifactError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    results = []
+    for path in a.inputs:
+        try:
+            out = est(*_observations_from_file(path, est.header))
+        except (ValueError, ArtifactError, OSError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        results.append({"input": path, **{k: v.tolist() for k, v in out.items()}})
+    text = json.dumps(results if len(results) > 1 else results[0])
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text)
+    else:
+        print(text)
     return 0
 
 
@@ -187,10 +278,32 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--batches", type=int, default=8)
     e.add_argument("--split", default="test", help="data set split (with a --data run)")
     e.add_argument("--batch-size", type=int, default=64)
+    x = sub.add_parser("export", help="export a trained run as one deployable estimator file")
+    x.add_argument("--run-dir", default="outputs/train", help="the training run's folder")
+    x.add_argument("--out", default="outputs/estimator.s2g", help="artifact to write")
+    x.add_argument("--num-iters", type=int, default=50, help="refinement iterations")
+    m = sub.add_parser(
+        "estimate",
+        help="run an exported estimator on observation or calibrated-frame files (.npz)",
+        description="Each input .npz holds either points, point_mask, segments, "
+        "segment_category, segment_mask (one or a batch), or one calibrated RGB-D "
+        "recording: depth (K,H,W), mask, segments_uv (K,J,2,2), segment_category, "
+        "segment_mask, K (K,3,3), R, t.",
+    )
+    m.add_argument("--artifact", default="outputs/estimator.s2g")
+    m.add_argument("--out", default="", help="write the JSON result here (default: stdout)")
+    m.add_argument("inputs", nargs="+", help="observation or frame files")
     d = sub.add_parser("demo", help="the demo (for now the geometry demo)")
     d.add_argument("--out", default="outputs/demo")
     a = p.parse_args(argv)
-    cmds = {"generate": _cmd_generate, "train": _cmd_train, "eval": _cmd_eval, "demo": _cmd_demo}
+    cmds = {
+        "generate": _cmd_generate,
+        "train": _cmd_train,
+        "eval": _cmd_eval,
+        "export": _cmd_export,
+        "estimate": _cmd_estimate,
+        "demo": _cmd_demo,
+    }
     return cmds[a.cmd](a) or 0
 
 

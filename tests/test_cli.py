@@ -5,7 +5,7 @@ import pytest
 from s2g_jax.cli import main
 
 
-@pytest.mark.parametrize("cmd", ["generate", "train", "eval", "demo"])
+@pytest.mark.parametrize("cmd", ["generate", "train", "eval", "export", "estimate", "demo"])
 def test_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         main([cmd, "--help"])
@@ -36,3 +36,47 @@ def test_generate_writes_a_data_set_and_refuses_an_empty_request(tmp_path, capsy
     bad = ["generate", "--out", out, "--train", "2", "--shard-size", "1"]
     assert main(bad) == 2
     assert "different config" in capsys.readouterr().err
+
+
+def test_train_export_estimate_round_trip(tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    run = str(tmp_path / "run")
+    small = ["--width", "32", "--heads", "2", "--transformer-layers", "1", "--gat-layers", "1"]
+    args = ["train", "--steps", "2", "--batch-size", "2", "--num-points", "64"]
+    args += ["--num-segments", "8", "--out-dir", run, "--checkpoint-every", "2", *small]
+    assert main(args) == 0
+    art = str(tmp_path / "est.s2g")
+    assert main(["export", "--run-dir", run, "--out", art, "--num-iters", "3"]) == 0
+    capsys.readouterr()
+    rng = np.random.default_rng(0)
+    obs = str(tmp_path / "obs.npz")
+    np.savez(
+        obs, points=rng.normal(size=(64, 3)).astype(np.float32), point_mask=np.ones(64, bool),
+        segments=rng.normal(size=(8, 2, 3)).astype(np.float32),
+        segment_category=np.zeros(8, np.int32), segment_mask=np.ones(8, bool),
+    )  # fmt: skip
+    from s2g_jax.sim.cameras import make_rig
+
+    rig = make_rig(scale=0.1)
+    k, h, w = rig.num_views, rig.height, rig.width
+    frames = str(tmp_path / "frames.npz")
+    np.savez(
+        frames, depth=np.full((k, h, w), 1.0, np.float32), mask=np.ones((k, h, w), bool),
+        segments_uv=np.tile(np.array([[[5.0, 5.0], [20.0, 9.0]]], np.float32), (k, 4, 1, 1)),
+        segment_category=np.zeros((k, 4), np.int32), segment_mask=np.ones((k, 4), bool),
+        K=np.asarray(rig.cams.K), R=np.asarray(rig.cams.R), t=np.asarray(rig.cams.t),
+    )  # fmt: skip
+    assert main(["estimate", "--artifact", art, obs, frames]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out) == 2
+    for r in out:
+        assert np.asarray(r["x"]).shape == (1, 46, 3) and np.all(np.isfinite(r["x"]))
+    assert out[1]["num_points"] == [64] and out[1]["num_segments"][0] > 0
+    assert main(["estimate", "--artifact", str(tmp_path / "none.s2g"), obs]) == 2
+    assert "s2g export" in capsys.readouterr().err
+    np.savez(tmp_path / "bad.npz", points=np.zeros((3, 3)))
+    assert main(["estimate", "--artifact", art, str(tmp_path / "bad.npz")]) == 2
+    assert "lacks" in capsys.readouterr().err
