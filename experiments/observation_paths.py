@@ -19,7 +19,7 @@ import os
 import jax
 import numpy as np
 
-from s2g_jax.geometry.seam_lines import extract_seam_segments
+from s2g_jax.plots import plot_views_with_seams
 from s2g_jax.sim.batches import gripper_solids
 from s2g_jax.sim.cameras import make_rig
 from s2g_jax.sim.dataset import GenerateConfig, _simulate
@@ -113,29 +113,9 @@ def main(cfg: Config) -> dict:
 
 
 def _picture(cfg: Config, views) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     os.makedirs(cfg.out, exist_ok=True)
-    rig = make_rig()
-    fig, ax = plt.subplots(1, rig.num_views, figsize=(4 * rig.num_views, 3.6))
-    colours = ["tab:red", "tab:blue", "tab:green"]
-    for k in range(rig.num_views):
-        d = np.asarray(views.depth[k])
-        ax[k].imshow(np.where(np.asarray(views.mask[k]), d, np.nan), cmap="gray_r")
-        seg, cat, ok = extract_seam_segments(np.asarray(views.seams[k]), 3, 64)
-        for s, c in zip(seg[ok], cat[ok], strict=True):
-            ax[k].plot(s[:, 0], s[:, 1], color=colours[c], lw=1.5)
-        ax[k].set_title(rig.names[k])
-        ax[k].axis("off")
-    fig.suptitle(
-        "garment depth with OpenCV seam segments (red overlock, blue coverstitch, green rib)"
-    )
-    fig.tight_layout()
     path = os.path.join(cfg.out, "views_with_seams.png")
-    fig.savefig(path, dpi=80)
+    plot_views_with_seams(views, make_rig().names, path)
     print("wrote", path)
 
 

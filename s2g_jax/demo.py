@@ -1,6 +1,13 @@
-"""Geometry demo: the T-shirt skeleton on the platen, a synthetic observation of it, a
-perturbed raw estimate refined with Eq. 13, and the per-region SE(2) errors of the
-unfolded skeleton. Writes a report and a picture.
+"""Demo, in two parts.
+
+1. Geometry: the T-shirt skeleton on the platen, a synthetic observation of it, a
+   perturbed raw estimate refined with Eq. 13, and the per-region SE(2) errors of
+   the unfolded skeleton.
+2. Simulated cell: a shirt dressed on the platen with a random offset (XPBD cloth),
+   the four RGB-D views rendered, seams extracted with OpenCV, and P and S built by
+   Eq. 2-4, with their accuracy against the true seams.
+
+Writes ``report.json`` and pictures to ``--out``.
 
     python -m s2g_jax.demo --out outputs/demo
 """
@@ -47,6 +54,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--long-sleeve", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--no-sim", action="store_true", help="skip the simulated-cell part")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -98,12 +106,62 @@ def main(argv: list[str] | None = None) -> dict:
         },
         "regions_valid": [bool(v) for v in valid],
     }
+    if not args.no_sim:
+        report["simulated_cell"] = simulated_cell(args, sk)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
     if not args.no_plot:
         plot(sk, obs, x_raw, res.x, platen, args.out / "skeleton.png")
         print(f"picture: {args.out / 'skeleton.png'}")
     return report
+
+
+def simulated_cell(args, sk) -> dict:
+    """Dress a shirt, render the cell's views, extract seams, build P and S."""
+    from s2g_jax.plots import plot_observation_3d, plot_views_with_seams
+    from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices, random_offset
+    from s2g_jax.sim.batches import gripper_solids
+    from s2g_jax.sim.cameras import make_rig
+    from s2g_jax.sim.observation import Randomization, image_observation, seam_accuracy
+    from s2g_jax.sim.render import cell_solids, garment_geometry
+    from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+
+    t0 = time.perf_counter()
+    mesh = tshirt_mesh(args.size, args.long_sleeve)
+    model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
+    key = jax.random.PRNGKey(args.seed + 1)
+    offset = random_offset(key)
+    state, _, tool = jax.jit(
+        lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o)
+    )(offset)
+    t_dress = time.perf_counter() - t0
+    geo, rig = garment_geometry(mesh), make_rig()
+    t0 = time.perf_counter()
+    obs, views = image_observation(
+        jax.random.fold_in(key, 1), rig, state.x, geo, gripper_solids(cell_solids(), tool),
+        Randomization(), 2048, 64, 3,
+    )  # fmt: skip
+    t_obs = time.perf_counter() - t0
+    seen = np.asarray(views.seam_visible).any(0)
+    acc = seam_accuracy(
+        obs, np.asarray(geo.seam_points(state.x)), np.asarray(geo.seam_category), seen
+    )
+    x_true = np.asarray(state.x)[mesh.skeleton_ids]
+    if not args.no_plot:
+        plot_views_with_seams(views, rig.names, args.out / "views_with_seams.png")
+        plot_observation_3d(obs, x_true, np.asarray(sk.edges), args.out / "observation_3d.png")
+    pm, sm = np.asarray(obs["point_mask"]), np.asarray(obs["segment_mask"])
+    return {
+        "mesh_vertices": mesh.num_vertices,
+        "offset_m_m_rad": [round(float(v), 4) for v in offset],
+        "dress_s_incl_compile": round(t_dress, 1),
+        "observe_s_incl_compile": round(t_obs, 1),
+        "points_per_view": np.bincount(np.asarray(obs["point_view"])[pm], minlength=4).tolist(),
+        "segments_per_category": np.bincount(
+            np.asarray(obs["segment_category"])[sm], minlength=3
+        ).tolist(),
+        "seam_accuracy": {k: round(v, 3) for k, v in acc.items()},
+    }
 
 
 def plot(sk, obs, x_raw, x_ref, platen, path) -> None:
