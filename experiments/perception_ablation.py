@@ -67,6 +67,7 @@ def main(cfg: Config) -> dict:
     generate(gen, cfg.data)
     ds = Dataset(cfg.data)
     sk = tshirt_skeleton("M")
+    obs_kw["num_vertices"] = sk.num_vertices  # short-sleeve garments (long ones: own template)
     src = observation_batch_fn(ds, "train", cfg.batch_size, **obs_kw)
     evals = {
         split: observation_batch_fn(ds, split, cfg.batch_size, **obs_kw)

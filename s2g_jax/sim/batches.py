@@ -78,17 +78,19 @@ def observation_batch_fn(
     num_categories: int = 3,
     scale: float = 0.5,
     tile: int = 16,
+    num_vertices: int | None = None,
 ) -> Callable[[jax.Array], dict]:
     """A pure, jitted ``key -> batch`` source of freshly observed stored states.
 
     Batch keys: points (B, Np, 3), point_mask, segments (B, Ns, 2, 3),
-    segment_category, segment_mask, x_gt (B, Vs, 3).
+    segment_category, segment_mask, x_gt (B, Vs, 3). ``num_vertices`` keeps only the
+    garments whose skeleton has that size (see `stack_split`).
 
     Example:
         >>> batch_fn = observation_batch_fn(Dataset("data/sim"), "train", 64)
         >>> batch = batch_fn(jax.random.PRNGKey(0))
     """
-    arrays, geometry, _ = stack_split(ds, split)
+    arrays, geometry, _ = stack_split(ds, split, num_vertices)
     data = {k: jnp.asarray(v) for k, v in arrays.items()}
     n = int(arrays["x"].shape[0])
     rig = make_rig(scale=scale)
