@@ -41,12 +41,20 @@ def _parse_garment(name: str) -> tuple[str, bool]:
 
 
 def stack_split(
-    ds: Dataset, split: str
+    ds: Dataset, split: str, num_vertices: int | None = None
 ) -> tuple[dict[str, np.ndarray], GarmentGeometry, list[str]]:
     """All states of a split, padded: arrays with a leading sample axis plus
     ``garment`` (N,) int; the renderer geometry of each garment stacked on a leading
-    axis; and the garment names."""
+    axis; and the garment names. With ``num_vertices``, only garments whose skeleton
+    has that many vertices are kept (long sleeves add sleeve vertices, so a network
+    with a short-sleeve template cannot take them); ValueError if none is left."""
     groups = ds.load_split(split)
+    if num_vertices is not None:
+        groups = {g: a for g, a in groups.items() if a["skeleton"].shape[1] == num_vertices}
+        if not groups:
+            raise ValueError(
+                f"split {split!r} has no garment with a {num_vertices}-vertex skeleton"
+            )
     names = sorted(groups)
     spacing = ds.config["spacing"]
     meshes = [tshirt_mesh(*_parse_garment(g), spacing=spacing) for g in names]
