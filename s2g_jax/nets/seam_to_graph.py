@@ -145,7 +145,14 @@ class SeamToGraph(nn.Module):
         c, s = normalisation(points, pm, segments, sm)
         p = (points - c) / s
         sg = (segments - c) / s
-        tmpl = (jnp.asarray(self.template) - c) / s
+        # The template enters in its own centred, scaled frame, and the prediction is
+        # mapped back with the observation's centre and scale: moving or scaling the
+        # observation moves or scales the skeleton with it (no absolute position has
+        # to be learnt from centred inputs).
+        t_world = jnp.asarray(self.template)
+        t_c = jnp.mean(t_world, 0)
+        t_s = jnp.sqrt(jnp.mean(jnp.sum((t_world - t_c) ** 2, -1)))
+        tmpl = (t_world - t_c) / t_s
         w = self.width
 
         glob = []
