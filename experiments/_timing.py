@@ -18,3 +18,21 @@ def median_time(fn, *args, repeats: int) -> float:
         jax.block_until_ready(fn(*args))
         ts.append(time.perf_counter() - t)
     return float(np.median(ts))
+
+
+def parse_config(config_cls, doc: str | None):
+    """A ``config_cls`` dataclass filled from the command line: one ``--flag`` per
+    field, typed by its default (booleans are switches)."""
+    import argparse
+    import dataclasses
+
+    p = argparse.ArgumentParser(
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    for f in dataclasses.fields(config_cls):
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(f.default, bool):
+            p.add_argument(flag, action="store_true")
+        else:
+            p.add_argument(flag, type=type(f.default), default=f.default)
+    return config_cls(**vars(p.parse_args()))

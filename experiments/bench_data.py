@@ -10,13 +10,12 @@ measured.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 
 import jax
 import jax.numpy as jnp
-from _timing import median_time  # experiments/_timing.py
+from _timing import median_time, parse_config  # experiments/_timing.py
 
 from s2g_jax.sim.batches import gripper_solids
 from s2g_jax.sim.cameras import make_rig
@@ -94,9 +93,4 @@ def main(cfg: Config) -> list[dict]:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    for f in dataclasses.fields(Config):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    main(Config(**vars(p.parse_args())))
+    main(parse_config(Config, __doc__))

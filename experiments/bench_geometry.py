@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 
 import jax
 import jax.numpy as jnp
+from _timing import median_time  # experiments/_timing.py
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import refine_skeleton
@@ -53,16 +53,6 @@ def make_batch(cfg: Config, n: int):
     return sk, xr, obs
 
 
-def timed(f, *args, repeats: int) -> float:
-    jax.block_until_ready(f(*args))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        times.append(time.perf_counter() - t)
-    return sorted(times)[len(times) // 2]
-
-
 def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -88,8 +78,8 @@ def main() -> None:
         fb = jax.jit(jax.vmap(single))
         args1 = (xr[0], *[obs[k][0] for k in keys])
         argsb = (xr, *[obs[k] for k in keys])
-        t1 = timed(f1, *args1, repeats=cfg.repeats)
-        tb = timed(fb, *argsb, repeats=max(1, cfg.repeats // 2))
+        t1 = median_time(f1, *args1, repeats=cfg.repeats)
+        tb = median_time(fb, *argsb, repeats=max(1, cfg.repeats // 2))
         results[method] = fb(*argsb)
         rows.append((method, t1 * 1e3, tb * 1e3 / cfg.batch, cfg.batch / tb))
     dev_mm = 1e3 * jnp.linalg.norm(results["candidates"] - results["exact"], axis=-1)

@@ -12,12 +12,12 @@ length). A picture of the four views with the extracted segments is written too.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 
 import jax
 import numpy as np
+from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.plots import plot_views_with_seams
 from s2g_jax.sim.batches import gripper_solids
@@ -120,9 +120,4 @@ def _picture(cfg: Config, views) -> None:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    for f in dataclasses.fields(Config):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    main(Config(**vars(p.parse_args())))
+    main(parse_config(Config, __doc__))

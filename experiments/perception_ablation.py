@@ -12,12 +12,12 @@ of the training states, and all are evaluated on the same fixed test batches.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
 
 import jax
+from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.sim.batches import observation_batch_fn
 from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
@@ -106,12 +106,4 @@ def main(cfg: Config) -> dict:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    for f in dataclasses.fields(Config):
-        if isinstance(f.default, bool):
-            p.add_argument("--" + f.name.replace("_", "-"), action="store_true")
-        else:
-            p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    main(Config(**vars(p.parse_args())))
+    main(parse_config(Config, __doc__))
