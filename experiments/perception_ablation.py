@@ -19,7 +19,7 @@ import os
 import jax
 from _timing import parse_config  # experiments/_timing.py
 
-from s2g_jax.sim.batches import observation_batch_fn
+from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
 from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
 from s2g_jax.skeleton import tshirt_skeleton
 from s2g_jax.train import TrainConfig, evaluate, make_model, train
@@ -39,6 +39,9 @@ class Config:
     batch_size: int = 128
     eval_batches: int = 8
     variants: str = "full,wo_s,wo_p"
+    spacing: float = 0.03
+    width: int = 128
+    stored: bool = False
     quick: bool = False
 
 
@@ -62,22 +65,41 @@ def main(cfg: Config) -> dict:
         gen = GenerateConfig(
             counts={"train": cfg.train, "test": cfg.test, "unseen": cfg.unseen},
             shard_size=cfg.shard_size,
+            spacing=cfg.spacing,
+            store_observations=cfg.stored,
         )
-        net, obs_kw = {}, {}
+        net, obs_kw = {"width": cfg.width}, {}
     generate(gen, cfg.data)
     ds = Dataset(cfg.data)
     sk = tshirt_skeleton("M")
     obs_kw["num_vertices"] = sk.num_vertices  # short-sleeve garments (long ones: own template)
-    src = observation_batch_fn(ds, "train", cfg.batch_size, **obs_kw)
-    evals = {
-        split: observation_batch_fn(ds, split, cfg.batch_size, **obs_kw)
-        for split in ("test", "unseen")
-    }
+    if cfg.stored:  # one stored observation per state (faster on a CPU)
+        nv = sk.num_vertices
+        src = stored_batch_fn(ds, "train", cfg.batch_size, nv)
+        evals = {s: stored_batch_fn(ds, s, cfg.batch_size, nv) for s in ("test", "unseen")}
+    else:  # fresh randomized observations of the stored states
+        src = observation_batch_fn(ds, "train", cfg.batch_size, **obs_kw)
+        evals = {
+            split: observation_batch_fn(ds, split, cfg.batch_size, **obs_kw)
+            for split in ("test", "unseen")
+        }
     fixed = {
         split: [fn(jax.random.PRNGKey(10_000 + i)) for i in range(cfg.eval_batches)]
         for split, fn in evals.items()
     }
+    # baseline: the template itself as the prediction
+    import numpy as np
+
     results = {}
+    for split, bs in fixed.items():
+        err = np.concatenate(
+            [np.linalg.norm(np.asarray(b["x_gt"]) - np.asarray(sk.template), axis=-1) for b in bs]
+        )
+        results.setdefault("template", {})[split] = {
+            "L_vtx": float("nan"), "L_edge": float("nan"), "MV2E": float("nan"),
+            "vertex_median_mm": float(np.median(err) * 1000),
+            "vertex_p95_mm": float(np.percentile(err, 95) * 1000),
+        }  # fmt: skip
     for name in cfg.variants.split(","):
         use_points, use_seams = VARIANTS[name]
         tcfg = TrainConfig(

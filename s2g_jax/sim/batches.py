@@ -127,15 +127,24 @@ def observation_batch_fn(
     return batch_fn
 
 
-def stored_batch_fn(ds: Dataset, split: str, batch_size: int) -> Callable[[jax.Array], dict]:
+def stored_batch_fn(
+    ds: Dataset, split: str, batch_size: int, num_vertices: int | None = None
+) -> Callable[[jax.Array], dict]:
     """A jitted ``key -> batch`` source drawing observations stored in the data set
-    (same keys as `observation_batch_fn`). ValueError if the set has none stored."""
+    (same keys as `observation_batch_fn`, same ``num_vertices`` filter). ValueError if
+    the set has none stored."""
     if not ds.config.get("store_observations"):
         raise ValueError(
             f"{ds.root}: no stored observations (generated without --store-observations true); "
             "use observation_batch_fn to synthesise them"
         )
     groups = ds.load_split(split)
+    if num_vertices is not None:
+        groups = {g: a for g, a in groups.items() if a["skeleton"].shape[1] == num_vertices}
+        if not groups:
+            raise ValueError(
+                f"split {split!r} has no garment with a {num_vertices}-vertex skeleton"
+            )
     data = {
         k: jnp.asarray(np.concatenate([g[k] for g in groups.values()]))
         for k in (*OBSERVATION_KEYS, "skeleton")
