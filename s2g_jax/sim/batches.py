@@ -40,6 +40,16 @@ def _parse_garment(name: str) -> tuple[str, bool]:
     return size, sleeves == "long"
 
 
+def _matching(groups: dict, split: str, num_vertices: int | None) -> dict:
+    """The garment groups whose skeleton has ``num_vertices`` vertices (all for None)."""
+    if num_vertices is None:
+        return groups
+    kept = {g: a for g, a in groups.items() if a["skeleton"].shape[1] == num_vertices}
+    if not kept:
+        raise ValueError(f"split {split!r} has no garment with a {num_vertices}-vertex skeleton")
+    return kept
+
+
 def stack_split(
     ds: Dataset, split: str, num_vertices: int | None = None
 ) -> tuple[dict[str, np.ndarray], GarmentGeometry, list[str]]:
@@ -49,12 +59,7 @@ def stack_split(
     has that many vertices are kept (long sleeves add sleeve vertices, so a network
     with a short-sleeve template cannot take them); ValueError if none is left."""
     groups = ds.load_split(split)
-    if num_vertices is not None:
-        groups = {g: a for g, a in groups.items() if a["skeleton"].shape[1] == num_vertices}
-        if not groups:
-            raise ValueError(
-                f"split {split!r} has no garment with a {num_vertices}-vertex skeleton"
-            )
+    groups = _matching(groups, split, num_vertices)
     names = sorted(groups)
     spacing = ds.config["spacing"]
     meshes = [tshirt_mesh(*_parse_garment(g), spacing=spacing) for g in names]
@@ -139,12 +144,7 @@ def stored_batch_fn(
             "use observation_batch_fn to synthesise them"
         )
     groups = ds.load_split(split)
-    if num_vertices is not None:
-        groups = {g: a for g, a in groups.items() if a["skeleton"].shape[1] == num_vertices}
-        if not groups:
-            raise ValueError(
-                f"split {split!r} has no garment with a {num_vertices}-vertex skeleton"
-            )
+    groups = _matching(groups, split, num_vertices)
     data = {
         k: jnp.asarray(np.concatenate([g[k] for g in groups.values()]))
         for k in (*OBSERVATION_KEYS, "skeleton")
