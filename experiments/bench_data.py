@@ -17,11 +17,10 @@ import jax
 import jax.numpy as jnp
 from _timing import median_time, parse_config  # experiments/_timing.py
 
-from s2g_jax.sim.batches import gripper_solids
 from s2g_jax.sim.cameras import make_rig
 from s2g_jax.sim.dataset import GenerateConfig, _simulate
 from s2g_jax.sim.observation import Randomization, fast_observation, image_observation
-from s2g_jax.sim.render import cell_solids, garment_geometry
+from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
 
 

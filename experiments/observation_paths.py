@@ -20,7 +20,6 @@ import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.plots import plot_views_with_seams
-from s2g_jax.sim.batches import gripper_solids
 from s2g_jax.sim.cameras import make_rig
 from s2g_jax.sim.dataset import GenerateConfig, _simulate
 from s2g_jax.sim.observation import (
@@ -30,7 +29,7 @@ from s2g_jax.sim.observation import (
     no_randomization,
     seam_accuracy,
 )
-from s2g_jax.sim.render import cell_solids, garment_geometry
+from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
 
 

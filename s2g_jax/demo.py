@@ -120,10 +120,9 @@ def simulated_cell(args, sk) -> dict:
     """Dress a shirt, render the cell's views, extract seams, build P and S."""
     from s2g_jax.plots import plot_observation_3d, plot_views_with_seams
     from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices, random_offset
-    from s2g_jax.sim.batches import gripper_solids
     from s2g_jax.sim.cameras import make_rig
     from s2g_jax.sim.observation import Randomization, image_observation, seam_accuracy
-    from s2g_jax.sim.render import cell_solids, garment_geometry
+    from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
     from s2g_jax.sim.tshirt_mesh import tshirt_mesh
 
     t0 = time.perf_counter()

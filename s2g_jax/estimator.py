@@ -34,7 +34,7 @@ class ArtifactError(RuntimeError):
 
 
 def _estimate_one(apply, params, edges, refine_params, num_iters, min_points, p, pm, s, sc, sm):
-    from s2g_jax.geometry import point_segment_sq_distance, refine_skeleton
+    from s2g_jax.geometry import nearest_edge_sq_distance, refine_skeleton
 
     pm = pm & jnp.all(jnp.isfinite(p), -1)
     sm = sm & jnp.all(jnp.isfinite(s), (-1, -2))
@@ -46,11 +46,9 @@ def _estimate_one(apply, params, edges, refine_params, num_iters, min_points, p,
     finite = jnp.all(jnp.isfinite(res.x))
     valid = finite & (n_p >= min_points)
     x = jnp.where(finite, res.x, 0.0)
-    a, b = x[edges[:, 0]], x[edges[:, 1]]
-    ends = s.reshape(-1, 3)
-    d2 = jax.vmap(lambda q: jnp.min(point_segment_sq_distance(q, a, b)))(ends)
-    w = jnp.repeat(sm, 2).astype(x.dtype)
-    seam = jnp.sum(jnp.sqrt(jnp.maximum(d2, 0.0)) * w) / jnp.maximum(jnp.sum(w), 1.0)
+    w = jnp.repeat(sm, 2)
+    d2, _ = nearest_edge_sq_distance(s.reshape(-1, 3), x, edges, w)
+    seam = jnp.sum(jnp.sqrt(jnp.maximum(d2, 0.0)) * w) / jnp.maximum(jnp.sum(w), 1)
     return (x, jnp.where(jnp.isfinite(x_raw), x_raw, 0.0), valid, seam, n_p, n_s)
 
 

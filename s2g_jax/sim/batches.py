@@ -24,15 +24,8 @@ import numpy as np
 from s2g_jax.sim.cameras import make_rig
 from s2g_jax.sim.dataset import OBSERVATION_KEYS, Dataset
 from s2g_jax.sim.observation import Randomization, fast_observation
-from s2g_jax.sim.render import GarmentGeometry, Solids, cell_solids, garment_geometry
+from s2g_jax.sim.render import GarmentGeometry, cell_solids, garment_geometry, gripper_solids
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
-
-
-def gripper_solids(solids: Solids, tools: jax.Array, length: float = 0.15) -> Solids:
-    """``solids`` plus a gripper capsule (radius 3 cm) behind each tool point (2, 3),
-    along -x (the tools point along +x)."""
-    back = tools - jnp.array([length, 0.0, 0.0])
-    return solids.with_capsules(back, tools, jnp.full((2,), 0.03), jnp.ones(2, bool))
 
 
 def _parse_garment(name: str) -> tuple[str, bool]:

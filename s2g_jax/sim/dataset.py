@@ -138,10 +138,9 @@ def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
     params = ClothParams()
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
     ids = grasp_vertices(mesh, grasp_offset)
-    from s2g_jax.sim.batches import gripper_solids  # batches imports this module
     from s2g_jax.sim.cameras import make_rig
     from s2g_jax.sim.observation import Randomization, fast_observation
-    from s2g_jax.sim.render import cell_solids, garment_geometry
+    from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
 
     geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
     skel = jnp.asarray(mesh.skeleton_ids)

@@ -17,8 +17,6 @@ jitter and category flipping. Observation dicts carry ``points`` (Np, 3),
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -283,6 +281,15 @@ def sensor_images(key: jax.Array, views: Views, sensor: SensorModel) -> tuple[ja
     return depth, views.mask & (depth > 0)
 
 
+def _sensed_views(key, rig, x, geometry, solids, rand, num_occluders, tile):
+    """Random draw, rendered views, and what the sensors report of them."""
+    kd, kn = jax.random.split(key)
+    draw = draw_scene(kd, rig, solids, rand, num_occluders)
+    views = render_scene(rig, x, geometry, draw, tile)
+    depth, mask = sensor_images(kn, views, rand.sensor)
+    return draw, views, depth, mask
+
+
 def visible_pieces(
     rig: CameraRig,
     x: jax.Array,
@@ -342,10 +349,10 @@ def fast_observation(
         >>> obs = fast_observation(key, make_rig(scale=0.5), x, geo, cell_solids(q=q),
         ...                        Randomization(), 2048, 64, 3)
     """
-    kd, kn, ko, kr = jax.random.split(key, 4)
-    draw = draw_scene(kd, rig, solids, rand, num_occluders)
-    views = render_scene(rig, x, geometry, draw, tile)
-    depth, mask = sensor_images(kn, views, rand.sensor)
+    kv, ko, kr = jax.random.split(key, 3)
+    draw, views, depth, mask = _sensed_views(
+        kv, rig, x, geometry, solids, rand, num_occluders, tile
+    )
     seg_uv, cat, seg_ok = visible_pieces(rig, x, geometry, views)
     obs = observation_from_images(
         ko, draw.believed, depth, mask, seg_uv, cat, seg_ok, num_points, num_segments
@@ -353,13 +360,7 @@ def fast_observation(
     return randomize_segments(kr, obs, rand, num_categories)
 
 
-@functools.partial(jax.jit, static_argnames=("num_occluders", "tile"))
-def _render_images(key, rig, x, geometry, solids, rand, num_occluders, tile):
-    kd, kn = jax.random.split(key)
-    draw = draw_scene(kd, rig, solids, rand, num_occluders)
-    views = render_scene(rig, x, geometry, draw, tile)
-    depth, mask = sensor_images(kn, views, rand.sensor)
-    return draw, views, depth, mask
+_render_images = jax.jit(_sensed_views, static_argnames=("num_occluders", "tile"))
 
 
 _from_images = jax.jit(observation_from_images, static_argnames=("num_points", "num_segments"))

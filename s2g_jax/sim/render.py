@@ -228,6 +228,13 @@ def cell_solids(
     )
 
 
+def gripper_solids(solids: Solids, tools: jax.Array, length: float = 0.15) -> Solids:
+    """``solids`` plus a gripper capsule (radius 3 cm) behind each tool point (2, 3),
+    along -x (the tools point along +x)."""
+    back = tools - jnp.array([length, 0.0, 0.0])
+    return solids.with_capsules(back, tools, jnp.full((2,), 0.03), jnp.ones(2, bool))
+
+
 # ---------------------------------------------------------------------- ray casting
 
 
