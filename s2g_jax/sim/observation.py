@@ -28,6 +28,7 @@ from s2g_jax.geometry.camera import (
     backproject_depth,
     compact,
     pixels_to_world,
+    project,
     sample_depth,
 )
 from s2g_jax.geometry.seam_lines import HoughConfig, extract_seam_segments
@@ -318,9 +319,8 @@ def visible_pieces(
         last = jax.ops.segment_max(jnp.where(vis, idx, -1), piece, g + 1)[:g]
         ok = geometry.piece_valid & (seen >= min_visible * jnp.maximum(count, 1)) & (last > first)
         ends = jnp.stack([sp[jnp.clip(first, 0, q - 1)], sp[jnp.clip(last, 0, q - 1)]], 1)
-        pc = (ends.reshape(-1, 3) - cam.t) @ cam.R
-        uv = (pc @ cam.K.T)[:, :2] / jnp.maximum(pc[:, 2:], 1e-6)
-        return uv.reshape(g, 2, 2), ok
+        uv, z = project(cam, ends.reshape(-1, 3))
+        return uv.reshape(g, 2, 2), ok & jnp.all(z.reshape(g, 2) > cam.near, -1)
 
     uv, ok = jax.vmap(one)(rig.cams, views.seam_visible)
     cat = jnp.broadcast_to(geometry.piece_category, ok.shape)

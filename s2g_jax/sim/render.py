@@ -21,7 +21,7 @@ import numpy as np
 from flax import struct
 
 from s2g_jax._checks import check_shape
-from s2g_jax.geometry.camera import Camera, _k_inverse
+from s2g_jax.geometry.camera import Camera, _k_inverse, project
 from s2g_jax.sim.arms import VS087_JOINTS, CellLayout, _axis_rotation
 from s2g_jax.sim.cameras import CameraRig
 from s2g_jax.sim.tshirt_mesh import TShirtMesh
@@ -325,10 +325,7 @@ def rasterize_depth(
     check_shape("x", x, ("V", 3))
     nf = check_shape("faces", faces, ("F", 3))["F"]
     check_shape("face_valid", face_valid, (nf,))
-    pc = (x - cam.t) @ cam.R
-    z = pc[:, 2]
-    h = pc @ cam.K.T
-    uv = h[:, :2] / jnp.where(z > 1e-6, z, 1.0)[:, None]
+    uv, z = project(cam, x)  # faces with a vertex behind the camera are dropped below
     fz, fuv = z[faces], uv[faces]  # (F, 3), (F, 3, 2)
     ok = face_valid & jnp.all(fz > cam.near, axis=-1)
     lo = jnp.ceil(jnp.min(fuv, axis=1))
@@ -412,9 +409,7 @@ def render_view(
     mask = hit & (cloth <= solid)
 
     sp = geometry.seam_points(x)
-    pc = (sp - cam.t) @ cam.R
-    sz = pc[:, 2]
-    suv = (pc @ cam.K.T)[:, :2] / jnp.where(sz > 1e-6, sz, 1.0)[:, None]
+    suv, sz = project(cam, sp)
     ui = jnp.round(suv[:, 0]).astype(jnp.int32)
     vi = jnp.round(suv[:, 1]).astype(jnp.int32)
     inb = (ui >= window[0]) & (ui < window[2]) & (vi >= window[1]) & (vi < window[3])
