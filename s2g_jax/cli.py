@@ -5,6 +5,7 @@
     s2g eval --out-dir outputs/train --split test
     s2g export --run-dir outputs/train --out outputs/estimator.s2g
     s2g estimate --artifact outputs/estimator.s2g frames.npz
+    s2g tune --out outputs/tune --candidates 256 --trials-per-candidate 4
     s2g demo --out outputs/demo
 
 Without ``--data``, training and evaluation use synthetic template-based batches
@@ -259,6 +260,44 @@ def _cmd_estimate(a) -> int:
     return 0
 
 
+def _tune_parser(sub) -> None:
+    from s2g_jax.sim.tuning import TuneConfig
+
+    p = sub.add_parser(
+        "tune",
+        help="tune the servo gains on batched simulated trials (resumes in --out)",
+        description="Random search over k_min, k_max, epsilon and tolerances; prints the "
+        "Pareto front of final feature RMSE vs regional loops and writes <out>/gains.json.",
+    )
+    p.add_argument("--out", default="outputs/tune", help="output folder")
+    for f in dataclasses.fields(TuneConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(f.default, tuple):
+            p.add_argument(flag, type=float, nargs=2, default=f.default, metavar=("LOW", "HIGH"))
+        else:
+            p.add_argument(flag, type=type(f.default), default=f.default,
+                           help=f"(default {f.default})")  # fmt: skip
+
+
+def _cmd_tune(a) -> int:
+    from s2g_jax.sim.tuning import TuneConfig, tune
+
+    kw = {}
+    for f in dataclasses.fields(TuneConfig):
+        v = getattr(a, f.name)
+        kw[f.name] = tuple(v) if isinstance(f.default, tuple) else v
+    try:
+        cfg = TuneConfig(**kw)
+        summary = tune(cfg, a.out)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    best = next(r for r in summary["front"] if r["candidate"] == summary["chosen"])
+    print(json.dumps({"gains": os.path.join(a.out, "gains.json"), "chosen": best,
+                      "front_size": len(summary["front"])}))  # fmt: skip
+    return 0
+
+
 def _cmd_demo(a) -> int:
     from s2g_jax import demo
 
@@ -273,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     _generate_parser(sub)
     _train_parser(sub)
+    _tune_parser(sub)
     e = sub.add_parser("eval", help="L_vtx, L_edge and MV2E of the newest checkpoint")
     e.add_argument("--out-dir", default="outputs/train", help="the training run's folder")
     e.add_argument("--batches", type=int, default=8)
@@ -302,6 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         "eval": _cmd_eval,
         "export": _cmd_export,
         "estimate": _cmd_estimate,
+        "tune": _cmd_tune,
         "demo": _cmd_demo,
     }
     return cmds[a.cmd](a) or 0

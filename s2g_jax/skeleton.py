@@ -298,7 +298,9 @@ def tshirt_flat_layout(
         ],
         "left_side": [*arm_front[1], ua[1], *[name[f"side_L{i}"] for i in range(3)], corner[1]],
         "right_side": [*arm_front[-1], ua[-1], *[name[f"side_R{i}"] for i in range(3)], corner[-1]],
-        "hem": [corner[1], *hf, corner[-1]],
+        # The hem corners are left out: they lie past both the hem end and a long
+        # edge of the board, so which edge unfolds them flips from state to state.
+        "hem": hf,
     }
     return b.names, np.stack(b.flat), np.asarray(b.back), b.edges, b.cats, regions
 
@@ -319,7 +321,7 @@ def tshirt_skeleton(
 
     Control regions (for the servo): ``collar`` (front neckline, HPS, shoulders),
     ``left_side`` and ``right_side`` (front armhole, side seam, hem corner),
-    ``hem`` (front hem).
+    ``hem`` (the three front hem points between the corners).
 
     Example:
         >>> sk = tshirt_skeleton("M")
@@ -332,3 +334,43 @@ def tshirt_skeleton(
     )
     template = wrap_onto_platen(jnp.asarray(flat), jnp.asarray(back), platen)
     return build_skeleton(np.asarray(template), edges, cats, regions, names)
+
+
+#: Control regions whose vertices lie on the board's top or on the taut hem past its
+#: end, by vertex name (see `with_regions`). In the simulated cell the side seams
+#: hang about 12 cm over the long edges of the 28 cm board and their drape does not
+#: follow the shirt's in-plane pose, so the paper-style side regions mislead the servo.
+BOARD_REGIONS: dict[str, tuple[str, ...]] = {
+    "collar": ("hps_L", "neck_front_L", "neck_front_C", "neck_front_R", "hps_R"),
+    "hem": ("hem_front_0", "hem_front_1", "hem_front_2"),
+}
+
+
+def with_regions(skeleton: Skeleton, regions: Mapping[str, Sequence[str]]) -> Skeleton:
+    """The skeleton with its control regions replaced by ``regions`` (name -> vertex
+    names). Raises ValueError for an unknown vertex name or a region of fewer than 2
+    distinct vertices.
+
+    Example:
+        >>> sk = with_regions(tshirt_skeleton("M"), BOARD_REGIONS)
+        >>> sk.region_names
+        ('collar', 'hem')
+    """
+    ids = {}
+    for name, verts in regions.items():
+        unknown = [v for v in verts if v not in skeleton.vertex_names]
+        if unknown:
+            raise ValueError(f"region {name!r}: unknown vertices {unknown}")
+        idx = sorted({skeleton.vertex_index(v) for v in verts})
+        if len(idx) < 2:
+            raise ValueError(f"region {name!r} needs at least 2 distinct vertices")
+        ids[name] = idx
+    m = max(len(v) for v in ids.values())
+    rv = np.zeros((len(ids), m), np.int32)
+    rm = np.zeros((len(ids), m), bool)
+    for r, idx in enumerate(ids.values()):
+        rv[r, : len(idx)] = idx
+        rm[r, : len(idx)] = True
+    return skeleton.replace(
+        region_vertices=jnp.asarray(rv), region_mask=jnp.asarray(rm), region_names=tuple(ids)
+    )

@@ -1,29 +1,59 @@
 """Closed-loop alignment in simulation: observe -> estimate -> servo -> arms -> cloth.
 
-One servo tick observes the skeleton (for now: ground truth plus Gaussian noise, the
-stand-in for the trained estimator), computes the regional errors against the
-desired skeleton, runs one tick of Algorithm 1, starts the commanded bimanual move
-and simulates the cell for ``steps_per_tick`` steps. `servo_trial` scans a fixed
-number of ticks (a finished servo commands nothing), so trials vmap and jit.
+One servo tick observes the skeleton (ground truth plus Gaussian noise, the stand-in
+for the trained estimator), computes the regional errors against the desired
+skeleton, runs one tick of Algorithm 1, starts the commanded bimanual move and
+simulates the cell for ``steps_per_tick`` steps. `servo_trial` scans a fixed number
+of ticks (a finished servo commands nothing), so trials vmap and jit.
+
+Methods compared by `experiments/alignment.py` (`METHODS`):
+
+- ``hierarchical``: the paper's controller on the skeleton's control regions.
+- ``global``: the same PBVS with the whole skeleton as one rigid region.
+- ``open_loop``: one global rigid correction from the first estimate, no feedback.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
+from s2g_jax.garment import SIZES
 from s2g_jax.servo.controller import (
+    ALIGNED,
+    MAX_LOOPS,
     MOVING,
     ServoParams,
     ServoState,
+    arm_displacements,
+    compensate,
     init_servo,
     regional_errors,
     servo_update,
 )
 from s2g_jax.sim.cloth import ClothParams
-from s2g_jax.sim.scene import Scene, SceneState, Workspace, command_move, observe, scene_step
-from s2g_jax.skeleton import Skeleton
+from s2g_jax.sim.dress import dress, grasp_vertices
+from s2g_jax.sim.scene import (
+    Scene,
+    SceneState,
+    Workspace,
+    command_move,
+    init_state,
+    make_scene,
+    observe,
+    scene_step,
+)
+from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+from s2g_jax.skeleton import BOARD_REGIONS, Skeleton, tshirt_skeleton, with_regions
+
+METHODS = ("hierarchical", "global", "open_loop")
+#: Control-region sets: the skeleton's own (neckline + shoulders, sides, hem) or
+#: `BOARD_REGIONS` (vertices on the board's top and the taut hem).
+REGION_SETS = ("paper", "board")
 
 
 @struct.dataclass
@@ -44,8 +74,19 @@ class TrialConfig:
 def feature_rmse_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
     """() RMS distance in the xy-plane of the feature points (4, 3) to their desired
     positions (m)."""
-    d = features[:, :2] - desired[:, :2]
-    return jnp.sqrt(jnp.mean(jnp.sum(d * d, -1)))
+    d = features[..., :2] - desired[..., :2]
+    return jnp.sqrt(jnp.mean(jnp.sum(d * d, -1), -1))
+
+
+def global_skeleton(skeleton: Skeleton) -> Skeleton:
+    """The skeleton with its control regions merged into one rigid region (the
+    single global PBVS baseline)."""
+    ids = np.unique(np.concatenate([skeleton.region(n) for n in skeleton.region_names]))
+    return skeleton.replace(
+        region_vertices=jnp.asarray(ids[None], jnp.int32),
+        region_mask=jnp.ones((1, ids.size), bool),
+        region_names=("global",),
+    )
 
 
 def servo_trial(
@@ -60,6 +101,7 @@ def servo_trial(
     num_ticks: int,
     steps_per_tick: int,
     num_substeps: int = 8,
+    open_loop: bool = False,
 ) -> tuple[SceneState, ServoState, dict[str, jax.Array]]:
     """Run one closed-loop trial for ``num_ticks`` servo ticks (static).
 
@@ -69,6 +111,8 @@ def servo_trial(
         state: the dressed starting state.
         desired_skeleton: (Vs, 3) the skeleton of the taught, aligned state.
         key: PRNG key for the estimate noise.
+        open_loop: static; instead of Algorithm 1, command the full compensated
+            error of region 0 once, from the first estimate, and nothing after.
 
     Returns:
         final scene state, final servo state, and per-tick records: ``reason``,
@@ -77,31 +121,240 @@ def servo_trial(
     """
     platen = cloth_params.platen
 
-    def tick(carry, k):
+    def tick(carry, inp):
         st, servo = carry
+        k, i = inp
         obs = observe(scene, st)
         noise = config.estimate_noise * jax.random.normal(k, obs["skeleton"].shape)
         estimate = obs["skeleton"] + noise
         errors, ok = regional_errors(
             estimate, desired_skeleton, skeleton.region_vertices, skeleton.region_mask, platen
         )
-        tools = obs["tools"]
-        servo, disp, info = servo_update(servo_params, servo, errors, ok, True, tools[:, :2])
+        tools = obs["tools"][:, :2]
+        if open_loop:
+            p_ctrl = jnp.mean(tools, axis=0)
+            first = (i == 0) & ok[0] & jnp.all(jnp.isfinite(errors))
+            disp = arm_displacements(compensate(errors[0], p_ctrl), tools, p_ctrl)
+            reason = jnp.where(first, MOVING, MAX_LOOPS).astype(jnp.int32)
+            region = jnp.where(first, 0, -1)
+            # One loop and done, never checked: it stops "out of loops", not aligned.
+            servo = servo.replace(
+                done=jnp.ones((), bool),
+                stop_reason=jnp.asarray(MAX_LOOPS, jnp.int32),
+                regional_loops=jnp.ones((), jnp.int32),
+                ticks=servo.ticks + 1,
+            )
+        else:
+            servo, disp, info = servo_update(servo_params, servo, errors, ok, True, tools)
+            reason, region = info.reason, info.region
         disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
         st, _ = command_move(
-            st, scene, disp3, config.move_duration, config.workspace, valid=info.reason == MOVING
+            st, scene, disp3, config.move_duration, config.workspace, valid=reason == MOVING
         )
         st = jax.lax.fori_loop(
             0, steps_per_tick, lambda _, s: scene_step(scene, cloth_params, s, num_substeps), st
         )
         rec = {
-            "reason": info.reason,
-            "region": info.region,
-            "errors": info.errors,
+            "reason": reason,
+            "region": region,
+            "errors": errors,
             "features": observe(scene, st)["features"],
         }
         return (st, servo), rec
 
     keys = jax.random.split(key, num_ticks)
-    (state, servo), recs = jax.lax.scan(tick, (state, init_servo()), keys)
+    (state, servo), recs = jax.lax.scan(tick, (state, init_servo()), (keys, jnp.arange(num_ticks)))
     return state, servo, recs
+
+
+def random_start_offset(
+    key: jax.Array, max_shift_x: float = 0.03, max_shift_y: float = 0.02, max_angle: float = 0.06
+) -> jax.Array:
+    """(3,) offset of a dressed starting state: x in [0, max_shift_x] (the shirt sits
+    too far onto the board: two hem grasps can pull it back but cannot push cloth),
+    y in [-max_shift_y, max_shift_y] (m), angle in [-max_angle, max_angle] (rad)."""
+    u = jax.random.uniform(key, (3,), minval=-1.0, maxval=1.0)
+    return jnp.stack([0.5 * (u[0] + 1.0) * max_shift_x, u[1] * max_shift_y, u[2] * max_angle])
+
+
+@dataclasses.dataclass(frozen=True)
+class AlignmentSetup:
+    """Static description of a batch of alignment trials on one garment.
+
+    Attributes:
+        garment: "<size>-short" or "<size>-long", e.g. "M-short".
+        method: one of `METHODS`.
+        regions: one of `REGION_SETS`; ``global`` and ``open_loop`` merge them.
+        grasp_offset: shift of both grasps along the hem toward +y (m).
+        spacing: cloth mesh edge length (m).
+        num_ticks, steps_per_tick: servo ticks per trial and cell steps per tick.
+        num_substeps: XPBD substeps per step.
+        free_steps, held_steps: dressing steps (see `dress`).
+        pull: how far past the laid-flat hem the grippers hold it (m).
+    """
+
+    garment: str = "M-short"
+    method: str = "hierarchical"
+    regions: str = "paper"
+    grasp_offset: float = 0.0
+    spacing: float = 0.04
+    num_ticks: int = 40
+    steps_per_tick: int = 180
+    num_substeps: int = 8
+    free_steps: int = 120
+    held_steps: int = 120
+    pull: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.regions not in REGION_SETS:
+            raise ValueError(f"regions must be one of {REGION_SETS}, got {self.regions!r}")
+        size, _, sleeves = self.garment.partition("-")
+        if size not in SIZES or sleeves not in ("short", "long"):
+            raise ValueError(f"garment must look like 'M-short' or 'L-long', got {self.garment!r}")
+        if self.num_ticks < 1 or self.steps_per_tick < 1:
+            raise ValueError("num_ticks and steps_per_tick must be positive")
+
+
+def alignment_trials(setup: AlignmentSetup):
+    """A jitted function running a batch of trials of ``setup``.
+
+    The returned ``run(offsets (N, 3), keys (N, 2), servo_params, trial_config)``
+    dresses the taught state (offset 0) and N starting states, servos each one and
+    returns numpy arrays: ``rmse`` (N,) final feature RMSE in the xy-plane (m),
+    ``initial_rmse`` (N,), ``rmse_per_tick`` (N, T), ``loops`` (N,) regional loops,
+    ``ticks`` (N,) ticks that commanded a move, ``aligned`` (N,) whether the servo
+    stopped with every region within tolerance, ``reason`` (N,) the final stop reason.
+    Servo gains and trial settings are traced: sweeping them does not recompile.
+    """
+    size, _, sleeves = setup.garment.partition("-")
+    long_sleeve = sleeves == "long"
+    mesh = tshirt_mesh(size, long_sleeve, spacing=setup.spacing)
+    scene = make_scene(mesh, ik_iters=2)
+    params = ClothParams()
+    skeleton = tshirt_skeleton(size, long_sleeve)
+    if setup.regions == "board":
+        skeleton = with_regions(skeleton, BOARD_REGIONS)
+    if setup.method != "hierarchical":
+        skeleton = global_skeleton(skeleton)
+    grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
+    taught_ids = grasp_vertices(mesh, 0.0)
+
+    def start(offset, ids):
+        cloth, grasp, tool = dress(
+            scene.cloth,
+            params,
+            mesh,
+            ids,
+            offset,
+            pull=setup.pull,
+            free_steps=setup.free_steps,
+            held_steps=setup.held_steps,
+            num_substeps=setup.num_substeps,
+        )
+        return init_state(scene, cloth, grasp, tool)[0]
+
+    def one(offset, key, desired_skeleton, desired_features, servo_params, config):
+        state = start(offset, grasp_ids)
+        f0 = observe(scene, state)["features"]
+        _, servo, recs = servo_trial(
+            scene,
+            skeleton,
+            params,
+            servo_params,
+            config,
+            state,
+            desired_skeleton,
+            key,
+            setup.num_ticks,
+            setup.steps_per_tick,
+            setup.num_substeps,
+            open_loop=setup.method == "open_loop",
+        )
+        per_tick = feature_rmse_xy(recs["features"], desired_features)
+        return {
+            "rmse": per_tick[-1],
+            "initial_rmse": feature_rmse_xy(f0, desired_features),
+            "rmse_per_tick": per_tick,
+            "loops": servo.regional_loops,
+            "ticks": jnp.sum(recs["reason"] == MOVING),
+            "aligned": servo.done & (servo.stop_reason == ALIGNED),
+            "reason": jnp.where(servo.done, servo.stop_reason, MOVING),
+        }
+
+    @jax.jit
+    def batch(offsets, keys, servo_params, config):
+        taught = observe(scene, start(jnp.zeros(3), taught_ids))
+        k_desired = jax.random.fold_in(keys[0], 7)
+        noise = config.estimate_noise * jax.random.normal(k_desired, taught["skeleton"].shape)
+        desired = taught["skeleton"] + noise
+        return jax.vmap(one, in_axes=(0, 0, None, None, 0, None))(
+            offsets, keys, desired, taught["features"], servo_params, config
+        )
+
+    def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
+        n = len(offsets)
+        per_trial = (
+            jax.tree.map(
+                lambda a, d: jnp.broadcast_to(
+                    jnp.asarray(a, jnp.asarray(d).dtype), (n, *jnp.shape(d))
+                ),
+                servo_params,
+                ServoParams(),
+            )
+            if jnp.ndim(servo_params.k_min) == 0
+            else servo_params
+        )
+        out = batch(jnp.asarray(offsets, jnp.float32), keys, per_trial, config)
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    return run
+
+
+def trial_starts(seed: int, num_trials: int) -> tuple[jax.Array, jax.Array]:
+    """Starting offsets (N, 3) from `random_start_offset` and estimate-noise keys
+    (N, 2) of trials 0..N-1 of ``seed``; trial i depends only on (seed, i), so runs
+    of different methods or gains start from the same states."""
+    base = jax.random.PRNGKey(seed)
+    keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(num_trials))
+    split = jax.vmap(jax.random.split)(keys)
+    return jax.vmap(random_start_offset)(split[:, 0]), split[:, 1]
+
+
+def run_alignment(
+    setup: AlignmentSetup,
+    num_trials: int,
+    batch_size: int,
+    seed: int = 0,
+    servo_params: ServoParams | None = None,
+    config: TrialConfig | None = None,
+    progress: bool = True,
+) -> dict[str, np.ndarray]:
+    """Run ``num_trials`` trials of ``setup`` in batches; returns `alignment_trials`'
+    arrays concatenated over trials, plus ``seconds`` (per batch, wall clock)."""
+    import time
+
+    from tqdm.auto import tqdm
+
+    if num_trials < 1 or batch_size < 1:
+        raise ValueError("num_trials and batch_size must be positive")
+    servo_params = ServoParams() if servo_params is None else servo_params
+    config = TrialConfig() if config is None else config
+    run = alignment_trials(setup)
+    offsets, keys = trial_starts(seed, num_trials)
+    parts, seconds = [], []
+    bar = tqdm(total=num_trials, desc=f"{setup.garment} {setup.method}", disable=not progress)
+    for lo in range(0, num_trials, batch_size):
+        hi = min(num_trials, lo + batch_size)
+        # Pad the last batch to the full size so it reuses the compiled function.
+        idx = np.minimum(np.arange(lo, lo + batch_size), hi - 1)
+        t0 = time.perf_counter()
+        out = run(offsets[idx], keys[idx], servo_params, config)
+        seconds.append(time.perf_counter() - t0)
+        parts.append({k: v[: hi - lo] for k, v in out.items()})
+        bar.update(hi - lo)
+    bar.close()
+    res = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    res["seconds"] = np.asarray(seconds)
+    return res

@@ -15,6 +15,7 @@ from flax import struct
 
 from s2g_jax.geometry.kabsch import rot2
 from s2g_jax.geometry.platen import Platen, wrap_onto_platen
+from s2g_jax.sim.arms import min_jerk
 from s2g_jax.sim.cloth import ClothModel, ClothParams, ClothState, Pins, cloth_step
 from s2g_jax.sim.tshirt_mesh import TShirtMesh
 
@@ -100,11 +101,16 @@ def dress(
     """A dressed, settled shirt: cloth state, grasp and tool points (2, 3).
 
     The wrapped pattern first drapes freely for ``free_steps`` (the wrap is not
-    isometric at the board's corners); then the grippers close on the hem vertices
-    where they hang, and pull them ``pull`` metres further out past the board's hem
-    end (-x; negative gives slack) while the shirt drapes for ``held_steps`` more.
+    isometric at the board's corners). The grippers then close on the hem vertices
+    where they hang and, over the first two thirds of ``held_steps``, carry them out
+    to where the hem would lie if the moved pattern were laid flat past the board's
+    hem end (-x), at the board's mid-plane, plus ``pull`` metres further out (negative
+    gives slack); the shirt settles for the rest. Held taut like this, the front
+    panel runs level from the board's end to the grippers, so moving the grippers
+    drags the shirt over the board; a hem left hanging below the board only swings.
     Step counts are static; offset (3,) and pull are traced.
     """
+    offset = jnp.asarray(offset, jnp.float32)
     x = dressed_positions(mesh, params.platen, offset)
     ids = jnp.asarray(grasp_ids)
     state = ClothState(x=x, v=jnp.zeros_like(x))
@@ -113,8 +119,20 @@ def dress(
     held = state.x[ids]  # (2, K, 3)
     centre = jnp.mean(held, axis=1)
     grasp = Grasp(index=ids, offset=held - centre[:, None])
-    tool = centre - jnp.asarray(pull) * jnp.array([1.0, 0.0, 0.0])
-    state = settle(model, params, state, grasp.pins(tool), held_steps, dt, num_substeps)
+    flat = jnp.asarray(mesh.flat, jnp.float32)[ids] @ rot2(offset[2]).T + offset[:2]
+    laid = jnp.mean(flat, axis=1)  # (2, 2)
+    mid = -0.5 * jnp.asarray(params.platen.thickness)
+    tool = jnp.concatenate(
+        [laid - jnp.asarray(pull) * jnp.array([1.0, 0.0]), jnp.full((2, 1), mid)], axis=1
+    )
+    carry = max(1, (2 * held_steps) // 3)
+
+    def body(s, k):
+        a = min_jerk(jnp.minimum(k + 1, carry).astype(jnp.float32), float(carry))
+        pins = grasp.pins(centre + a * (tool - centre))
+        return cloth_step(model, params, s, pins, dt, num_substeps), None
+
+    state, _ = jax.lax.scan(body, state, jnp.arange(held_steps))
     return state, grasp, tool
 
 

@@ -30,7 +30,7 @@ class Workspace:
     """Axis-aligned box the tool points must stay in (m), and the largest
     displacement one command may ask for (m). Traced."""
 
-    lower: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.50, -0.42, -0.25]))
+    lower: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.60, -0.42, -0.25]))
     upper: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.22, 0.42, 0.08]))
     max_step: jax.Array | float = 0.05
 

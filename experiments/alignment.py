@@ -1,0 +1,137 @@
+"""Closed-loop alignment in simulation: the hierarchical servo against its baselines.
+
+For each garment, N trials start from random dressed states (the same starts for
+every method) and servo toward the taught state (offset 0). Reported per garment
+and method: the feature points' final RMSE in the xy-plane (median, p95, max), the
+start RMSE, regional loops, the share of trials that stopped aligned, failures
+(non-finite result), and trials per minute. Writes ``alignment.json`` and a boxplot.
+
+    python experiments/alignment.py --trials 100 --batch-size 100 --out outputs/alignment
+    python experiments/alignment.py --quick     # a small CPU run of the whole path
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+from _timing import parse_config  # experiments/_timing.py
+
+from s2g_jax.servo import ServoParams
+from s2g_jax.servo.gains import load_gains
+from s2g_jax.sim.closed_loop import METHODS, AlignmentSetup, TrialConfig, run_alignment
+
+
+@dataclasses.dataclass
+class Config:
+    garments: str = "S-short,M-short,L-short,M-long"
+    methods: str = ",".join(METHODS)
+    regions: str = "paper"
+    trials: int = 100
+    batch_size: int = 100
+    seed: int = 0
+    spacing: float = 0.04
+    ticks: int = 40
+    steps_per_tick: int = 180
+    estimate_noise: float = 0.001
+    gains: str = ""
+    out: str = "outputs/alignment"
+    quick: bool = False
+
+
+def summarize(res: dict) -> dict:
+    r = res["rmse"] * 1000
+    ok = np.isfinite(r)
+    rf = r[ok] if ok.any() else np.array([np.nan])
+    steady = res["seconds"][1:] if len(res["seconds"]) > 1 else res["seconds"]
+    per_batch = len(res["rmse"]) / len(res["seconds"])
+    return {
+        "trials": len(r),
+        "start_median_mm": float(np.median(res["initial_rmse"] * 1000)),
+        "median_mm": float(np.median(rf)),
+        "p95_mm": float(np.percentile(rf, 95)),
+        "max_mm": float(np.max(rf)),
+        "mean_loops": float(np.mean(res["loops"])),
+        "aligned_share": float(np.mean(res["aligned"])),
+        "failures": int(np.sum(~ok)),
+        "trials_per_min": float(60 * per_batch / np.median(steady)),
+        "first_batch_s": float(res["seconds"][0]),
+    }
+
+
+def main(cfg: Config) -> dict:
+    garments = cfg.garments.split(",")
+    methods = cfg.methods.split(",")
+    if cfg.quick:
+        cfg = dataclasses.replace(
+            cfg, trials=4, batch_size=4, spacing=0.07, ticks=4, steps_per_tick=40
+        )
+        garments = ["M-short"]
+    params = load_gains(cfg.gains) if cfg.gains else ServoParams()
+    os.makedirs(cfg.out, exist_ok=True)
+    table, rmse = {}, {}
+    for g in garments:
+        for m in methods:
+            setup = AlignmentSetup(
+                garment=g,
+                method=m,
+                regions=cfg.regions,
+                spacing=cfg.spacing,
+                num_ticks=cfg.ticks,
+                steps_per_tick=cfg.steps_per_tick,
+                num_substeps=4 if cfg.quick else 8,
+                free_steps=30 if cfg.quick else 120,
+                held_steps=30 if cfg.quick else 120,
+            )
+            res = run_alignment(
+                setup,
+                cfg.trials,
+                cfg.batch_size,
+                cfg.seed,
+                params,
+                TrialConfig(estimate_noise=cfg.estimate_noise),
+            )
+            table[f"{g}/{m}"] = summarize(res)
+            rmse[f"{g}/{m}"] = (res["rmse"] * 1000).tolist()
+    print(
+        f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm)"
+    )
+    head = f"{'garment/method':26s} {'start':>6s} {'median':>7s} {'p95':>6s} {'max':>6s} "
+    print(head + f"{'loops':>6s} {'aligned':>8s} {'fail':>5s} {'trials/min':>11s}")
+    for k, s in table.items():
+        print(
+            f"{k:26s} {s['start_median_mm']:6.1f} {s['median_mm']:7.2f} {s['p95_mm']:6.2f} "
+            f"{s['max_mm']:6.1f} {s['mean_loops']:6.2f} {100 * s['aligned_share']:7.0f}% "
+            f"{s['failures']:5d} {s['trials_per_min']:11.1f}"
+        )
+    doc = {"config": dataclasses.asdict(cfg), "table": table, "rmse_mm": rmse}
+    with open(os.path.join(cfg.out, "alignment.json"), "w") as f:
+        json.dump(doc, f, indent=1)
+    boxplot(rmse, garments, methods, os.path.join(cfg.out, "alignment.png"))
+    return doc
+
+
+def boxplot(rmse: dict, garments, methods, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        1, len(garments), figsize=(3.2 * len(garments), 3.4), sharey=True, squeeze=False
+    )
+    for ax, g in zip(axes[0], garments, strict=True):
+        ax.boxplot([rmse[f"{g}/{m}"] for m in methods], showfliers=True)
+        ax.set_xticks(range(1, len(methods) + 1), methods, rotation=30)
+        ax.set_title(g)
+        ax.axhline(2.0, color="grey", lw=0.8, ls="--")
+    axes[0][0].set_ylabel("final feature RMSE (mm)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main(parse_config(Config, __doc__))

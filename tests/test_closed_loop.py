@@ -1,0 +1,131 @@
+"""Closed-loop trial plumbing, control-region sets, gains files and the gain search."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from s2g_jax.servo import ServoParams
+from s2g_jax.servo.gains import GainsFileError, load_gains, save_gains
+from s2g_jax.sim.closed_loop import AlignmentSetup, global_skeleton, trial_starts
+from s2g_jax.sim.tuning import TuneConfig, pareto_front, sample_candidates, tune
+from s2g_jax.skeleton import BOARD_REGIONS, tshirt_skeleton, with_regions
+
+
+def test_region_sets():
+    sk = tshirt_skeleton("M")
+    b = with_regions(sk, BOARD_REGIONS)
+    assert b.region_names == ("collar", "hem")
+    assert [sk.vertex_names[i] for i in b.region("hem")] == [f"hem_front_{i}" for i in range(3)]
+    g = global_skeleton(sk)
+    union = set().union(*(set(sk.region(n).tolist()) for n in sk.region_names))
+    assert g.region_names == ("global",) and set(g.region("global").tolist()) == union
+    with pytest.raises(ValueError, match="unknown vertices"):
+        with_regions(sk, {"x": ("hps_L", "nope")})
+    with pytest.raises(ValueError, match="at least 2"):
+        with_regions(sk, {"x": ("hps_L", "hps_L")})
+
+
+def test_setup_rejects_bad_input():
+    with pytest.raises(ValueError, match="method"):
+        AlignmentSetup(method="magic")
+    with pytest.raises(ValueError, match="garment"):
+        AlignmentSetup(garment="XXL-short")
+    with pytest.raises(ValueError, match="regions"):
+        AlignmentSetup(regions="sleeves")
+    with pytest.raises(ValueError, match="positive"):
+        AlignmentSetup(num_ticks=0)
+
+
+def test_trial_starts_depend_only_on_seed_and_index():
+    o5, k5 = trial_starts(3, 5)
+    o2, k2 = trial_starts(3, 2)
+    np.testing.assert_array_equal(o5[:2], o2)
+    np.testing.assert_array_equal(k5[:2], k2)
+    o = np.asarray(o5)
+    assert np.all((o[:, 0] >= 0) & (o[:, 0] <= 0.03))
+    assert np.all(np.abs(o[:, 1]) <= 0.02) and np.all(np.abs(o[:, 2]) <= 0.06)
+    assert not np.array_equal(np.asarray(trial_starts(4, 2)[0]), np.asarray(o2))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 6), st.integers(0, 6)), min_size=1, max_size=20))
+def test_pareto_front_matches_brute_force(points):
+    e = np.array([p[0] for p in points], float)
+    c = np.array([p[1] for p in points], float)
+    got = pareto_front(e, c)
+    for i in range(len(points)):
+        dominated = any(
+            e[j] <= e[i] and c[j] <= c[i] and (e[j] < e[i] or c[j] < c[i])
+            for j in range(len(points))
+        )
+        assert got[i] == (not dominated)
+    assert not pareto_front(np.array([np.nan, 1.0]), np.array([0.0, 1.0]))[0]
+
+
+def test_candidates_lie_in_their_ranges():
+    cfg = TuneConfig(candidates=200)
+    c = sample_candidates(jax.random.PRNGKey(0), cfg)
+    k_min, k_max = np.asarray(c.k_min), np.asarray(c.k_max)
+    assert np.all((k_min >= 0.2) & (k_min <= 1.5)) and np.all(k_max >= k_min)
+    assert np.all((k_max >= 0.5) & (k_max <= 3.0 + 1e-6))
+    eps, tol = np.asarray(c.epsilon), np.asarray(c.tolerance)
+    assert np.all((eps[:, 0] >= 0.002 - 1e-7) & (eps[:, 0] <= 0.03 + 1e-7))
+    assert np.all((tol[:, 2] >= 0.003) & (tol[:, 2] <= 0.02)) and np.all(eps[:, 0] == eps[:, 1])
+    with pytest.raises(ValueError, match="range"):
+        TuneConfig(k_min=(0.5, 0.1))
+
+
+def test_gains_file_round_trip_and_bad_files(tmp_path):
+    p = ServoParams(k_min=0.7, k_max=1.9, epsilon=jnp.array([0.004, 0.004, 0.02]))
+    path = str(tmp_path / "g.json")
+    save_gains(path, p, note="x")
+    q = load_gains(path)
+    assert float(q.k_min) == pytest.approx(0.7) and float(q.k_max) == pytest.approx(1.9)
+    np.testing.assert_allclose(q.epsilon, [0.004, 0.004, 0.02], rtol=1e-6)
+    assert int(q.max_regional_loops) == 10
+    with pytest.raises(GainsFileError, match="no such"):
+        load_gains(str(tmp_path / "missing.json"))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(GainsFileError, match="not a JSON"):
+        load_gains(str(bad))
+    for servo, msg in (
+        ({"k_min": 2.0, "k_max": 1.0}, "k_min <= k_max"),
+        ({"epsilon": [1, 2]}, "3 values"),
+        ({"k_min": float("nan")}, "finite"),
+        ({"max_inner_ticks": 2.5}, "integer"),
+        ({"gain": 1}, "unknown"),
+    ):
+        bad.write_text(json.dumps({"version": 1, "servo": servo}))
+        with pytest.raises(GainsFileError, match=msg):
+            load_gains(str(bad))
+
+
+def test_tune_resumes_to_the_same_result(tmp_path):
+    cfg = TuneConfig(
+        candidates=2,
+        trials_per_candidate=1,
+        batch_size=1,
+        spacing=0.08,
+        num_ticks=2,
+        steps_per_tick=8,
+        num_substeps=2,
+        dress_steps=8,
+    )
+    part = tune(cfg, str(tmp_path / "a"), progress=False, stop_after=1)
+    assert part == {"done": 1, "total": 2}
+    resumed = tune(cfg, str(tmp_path / "a"), progress=False)
+    whole = tune(cfg, str(tmp_path / "b"), progress=False)
+    np.testing.assert_allclose(
+        resumed["all_median_rmse_mm"], whole["all_median_rmse_mm"], rtol=1e-5
+    )
+    assert np.all(np.isfinite(whole["all_median_rmse_mm"]))
+    chosen = load_gains(str(tmp_path / "a" / "gains.json"))
+    assert 0 < float(chosen.k_min) <= float(chosen.k_max)
+    with pytest.raises(ValueError, match="another configuration"):
+        tune(TuneConfig(candidates=3, spacing=0.08), str(tmp_path / "a"), progress=False)
