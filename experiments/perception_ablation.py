@@ -22,7 +22,7 @@ from _timing import parse_config  # experiments/_timing.py
 from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
 from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
 from s2g_jax.skeleton import tshirt_skeleton
-from s2g_jax.train import TrainConfig, evaluate, make_model, train
+from s2g_jax.train import TrainConfig, evaluate, make_model, train, write_run_config
 
 VARIANTS = {"full": (True, True), "wo_s": (True, False), "wo_p": (False, True)}
 
@@ -106,6 +106,9 @@ def main(cfg: Config) -> dict:
             steps=cfg.steps, batch_size=cfg.batch_size, use_points=use_points,
             use_seams=use_seams, out_dir=os.path.join(cfg.out, name), **net,
         )  # fmt: skip
+        # Observation sizes: those of the stored / fast observations (2048 points, 64 seams).
+        n_pts, n_seg = obs_kw.get("num_points", 2048), obs_kw.get("num_segments", 64)
+        write_run_config(tcfg, "M", n_pts, n_seg, cfg.data)
         state, rows = train(tcfg, sk, src)
         model = make_model(tcfg, sk)
         results[name] = {split: evaluate(model, state.params, b) for split, b in fixed.items()}

@@ -57,23 +57,11 @@ def _train_parser(sub) -> None:
 
 def _cmd_train(a) -> int:
     from s2g_jax.skeleton import tshirt_skeleton
-    from s2g_jax.train import TrainConfig, train
+    from s2g_jax.train import TrainConfig, train, write_run_config
 
     cfg = TrainConfig(**{f.name: getattr(a, f.name) for f in dataclasses.fields(TrainConfig)})
     sk = tshirt_skeleton(a.size)
-    os.makedirs(cfg.out_dir, exist_ok=True)
-    with open(os.path.join(cfg.out_dir, "config.json"), "w") as f:
-        json.dump(
-            {
-                **dataclasses.asdict(cfg),
-                "size": a.size,
-                "data": a.data,
-                "num_points": a.num_points,
-                "num_segments": a.num_segments,
-            },
-            f,
-            indent=1,
-        )
+    write_run_config(cfg, a.size, a.num_points, a.num_segments, a.data)
     src = _batch_source(a.data, "train", sk, cfg.batch_size, a.num_points, a.num_segments)
     _, rows = train(cfg, sk, src)
     if rows:

@@ -5,7 +5,11 @@
    the unfolded skeleton.
 2. Simulated cell: a shirt dressed on the platen with a random offset (XPBD cloth),
    the four RGB-D views rendered, seams extracted with OpenCV, and P and S built by
-   Eq. 2-4, with their accuracy against the true seams.
+   Eq. 2-4, with their accuracy against the true seams; then the shipped estimator
+   (an exported Seam-to-Graph network + refinement) reconstructs the skeleton.
+3. Closed loop: the servo, with the shipped tuned gains, aligns a coarse simulated
+   shirt from a random start toward the taught state (ground truth plus 1 mm noise
+   as the estimate, to keep this part quick on a CPU).
 
 Writes ``report.json`` and pictures to ``--out``.
 
@@ -54,7 +58,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--long-sleeve", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-plot", action="store_true")
-    ap.add_argument("--no-sim", action="store_true", help="skip the simulated-cell part")
+    ap.add_argument("--no-sim", action="store_true", help="skip the simulated parts")
+    ap.add_argument("--estimator", default="", help="estimator artifact (default: shipped)")
+    ap.add_argument("--gains", default="", help="servo gains file (default: shipped)")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -108,6 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
     }
     if not args.no_sim:
         report["simulated_cell"] = simulated_cell(args, sk)
+        report["closed_loop"] = closed_loop(args)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
     if not args.no_plot:
@@ -150,7 +157,9 @@ def simulated_cell(args, sk) -> dict:
         plot_views_with_seams(views, rig.names, args.out / "views_with_seams.png")
         plot_observation_3d(obs, x_true, np.asarray(sk.edges), args.out / "observation_3d.png")
     pm, sm = np.asarray(obs["point_mask"]), np.asarray(obs["segment_mask"])
+    estimated = estimate_skeleton(args, obs, x_true, np.asarray(sk.template))
     return {
+        "estimator": estimated,
         "mesh_vertices": mesh.num_vertices,
         "offset_m_m_rad": [round(float(v), 4) for v in offset],
         "dress_s_incl_compile": round(t_dress, 1),
@@ -160,6 +169,73 @@ def simulated_cell(args, sk) -> dict:
             np.asarray(obs["segment_category"])[sm], minlength=3
         ).tolist(),
         "seam_accuracy": {k: round(v, 3) for k, v in acc.items()},
+    }
+
+
+def estimate_skeleton(args, obs, x_true, template) -> dict:
+    """Run the exported estimator on one observation; errors against the truth."""
+    from s2g_jax.assets import ESTIMATOR, asset_path
+    from s2g_jax.estimator import load_estimator
+
+    if args.long_sleeve:
+        return {"skipped": "the shipped estimator has the short-sleeve skeleton"}
+    t0 = time.perf_counter()
+    est = load_estimator(args.estimator or asset_path(ESTIMATOR))
+    names = ("points", "point_mask", "segments", "segment_category", "segment_mask")
+    out = est(*[np.asarray(obs[k])[None] for k in names])
+    err = np.linalg.norm(out["x"][0] - x_true, axis=-1) * 1000
+    err_t = np.linalg.norm(template - x_true, axis=-1) * 1000
+    return {
+        "artifact_sha256": est.sha256[:16],
+        "valid": bool(out["valid"][0]),
+        "vertex_error_median_mm": round(float(np.median(err)), 1),
+        "vertex_error_p95_mm": round(float(np.percentile(err, 95)), 1),
+        "template_error_median_mm": round(float(np.median(err_t)), 1),
+        "seconds_incl_compile": round(time.perf_counter() - t0, 1),
+    }
+
+
+def closed_loop(args) -> dict:
+    """A few coarse closed-loop trials with the tuned gains (see `experiments/alignment.py`)."""
+    from s2g_jax.assets import SERVO_GAINS, asset_path
+    from s2g_jax.servo.gains import load_gains
+    from s2g_jax.sim.closed_loop import AlignmentSetup, run_alignment
+
+    t0 = time.perf_counter()
+    gains_path = args.gains or asset_path(SERVO_GAINS)
+    setup = AlignmentSetup(
+        garment=f"{args.size}-{'long' if args.long_sleeve else 'short'}",
+        method="global",
+        regions="board",
+        spacing=0.05,
+        num_ticks=10,
+        steps_per_tick=120,
+    )
+    res = run_alignment(setup, 2, 2, args.seed, load_gains(gains_path), progress=False)
+    per_tick = res["rmse_per_tick"] * 1000
+    if not args.no_plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        for i, r in enumerate(per_tick):
+            ax.plot(np.r_[res["initial_rmse"][i] * 1000, r], "o-", label=f"trial {i}")
+        ax.set_xlabel("servo tick")
+        ax.set_ylabel("feature RMSE in xy (mm)")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(args.out / "closed_loop.png", dpi=110)
+        plt.close(fig)
+    return {
+        "gains": gains_path,
+        "setup": "global PBVS on the board regions, 5 cm mesh, 10 ticks",
+        "start_rmse_mm": np.round(res["initial_rmse"] * 1000, 1).tolist(),
+        "final_rmse_mm": np.round(res["rmse"] * 1000, 1).tolist(),
+        "regional_loops": res["loops"].tolist(),
+        "aligned": res["aligned"].tolist(),
+        "seconds_incl_compile": round(time.perf_counter() - t0, 1),
     }
 
 

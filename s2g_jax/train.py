@@ -269,3 +269,26 @@ def evaluate(model: SeamToGraph, params: dict, batches) -> dict[str, float]:
         "vertex_median_mm": float(np.median(err) * 1000),
         "vertex_p95_mm": float(np.percentile(err, 95) * 1000),
     }
+
+
+def write_run_config(
+    cfg: TrainConfig, size: str, num_points: int, num_segments: int, data: str = ""
+) -> str:
+    """Write ``<out_dir>/config.json`` (the training config plus the skeleton size and
+    observation sizes), which `s2g eval` and `s2g export` read back; returns its path."""
+    import dataclasses
+    import json
+    import os
+
+    os.makedirs(cfg.out_dir, exist_ok=True)
+    path = os.path.join(cfg.out_dir, "config.json")
+    doc = {
+        **dataclasses.asdict(cfg),
+        "size": size,
+        "data": data,
+        "num_points": num_points,
+        "num_segments": num_segments,
+    }
+    with open(path, "w") as f:
+        json.dump(doc, f, indent=1)
+    return path

@@ -1,0 +1,54 @@
+"""The shipped files: tuned gains load; the shipped estimator loads, checks its
+checksum, and beats the template on a freshly simulated, unseen dressed state."""
+
+import jax
+import numpy as np
+
+from s2g_jax.assets import ESTIMATOR, SERVO_GAINS, asset_path
+from s2g_jax.estimator import load_estimator
+from s2g_jax.servo.gains import load_gains
+from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices
+from s2g_jax.sim.cameras import make_rig
+from s2g_jax.sim.observation import Randomization, fast_observation
+from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
+from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+from s2g_jax.skeleton import tshirt_skeleton
+
+
+def test_shipped_gains_load():
+    g = load_gains(asset_path(SERVO_GAINS))
+    assert 0 < float(g.k_min) <= float(g.k_max)
+
+
+def test_shipped_estimator_beats_the_template_on_a_fresh_state():
+    est = load_estimator(asset_path(ESTIMATOR))
+    assert est.header["num_vertices"] == 46
+    mesh = tshirt_mesh("M", spacing=0.04)
+    model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
+    offset = np.array([0.02, -0.015, 0.05], np.float32)  # not a training draw
+    state, _, tool = jax.jit(
+        lambda o: dress(
+            model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o, free_steps=60, held_steps=60
+        )
+    )(offset)
+    geo = garment_geometry(mesh)
+    obs = jax.jit(
+        lambda k: fast_observation(
+            k,
+            make_rig(scale=0.5),
+            state.x,
+            geo,
+            gripper_solids(cell_solids(), tool),
+            Randomization(),
+            est.header["num_points"],
+            est.header["num_segments"],
+            3,
+        )
+    )(jax.random.PRNGKey(123))
+    names = ("points", "point_mask", "segments", "segment_category", "segment_mask")
+    out = est(*[np.asarray(obs[k])[None] for k in names])
+    truth = np.asarray(state.x)[mesh.skeleton_ids]
+    err = np.median(np.linalg.norm(out["x"][0] - truth, axis=-1))
+    err_template = np.median(np.linalg.norm(np.asarray(tshirt_skeleton("M").template) - truth, -1))
+    assert bool(out["valid"][0])
+    assert err < 0.6 * err_template, (err, err_template)
