@@ -1,6 +1,7 @@
-"""Small statistics for experiment reports: Welch's two-sample t-test.
+"""Small statistics for experiment reports: Welch's two-sample t-test and the
+temporal drift of a sequence of skeleton estimates.
 
-NumPy float64 only (no SciPy at run time); the tests check it against
+NumPy float64 only (no SciPy at run time); the tests check the t-test against
 ``scipy.stats.ttest_ind(equal_var=False)``.
 """
 
@@ -84,3 +85,39 @@ def welch_t_test(a: np.ndarray, b: np.ndarray) -> WelchResult:
     df = float(se2**2 / (va**2 / (x.size - 1) + vb**2 / (y.size - 1)))
     p = regularized_beta(df / 2.0, 0.5, df / (df + t * t))
     return WelchResult(t, df, min(1.0, p))
+
+
+def _rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rotation R (3, 3) and translation t with dst ~ src @ R.T + t."""
+    cs, cd = src.mean(0), dst.mean(0)
+    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return R, cd - cs @ R.T
+
+
+def temporal_drift(skeletons: np.ndarray) -> dict[str, np.ndarray]:
+    """Frame-to-frame repeatability of skeleton estimates of a static garment.
+
+    Args:
+        skeletons: (F, V, 3) estimates of F frames (m), F >= 2.
+
+    Returns:
+        per-frame arrays (F,): ``vertex_rmse`` RMS distance of the frame's vertices to
+        the mean skeleton (m); ``rotation`` the angle (rad) and ``translation`` the
+        length (m) of the rigid motion (3D Kabsch) from the frame to the mean skeleton,
+        measured as the displacement of the frame's centroid.
+    """
+    x = np.asarray(skeletons, np.float64)
+    if x.ndim != 3 or x.shape[2] != 3 or x.shape[0] < 2 or x.shape[1] < 3:
+        raise ValueError(f"skeletons must have shape (F>=2, V>=3, 3), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("skeletons have non-finite values")
+    mean = x.mean(0)
+    rmse = np.sqrt(np.mean(np.sum((x - mean) ** 2, -1), -1))
+    rot, trans = np.empty(len(x)), np.empty(len(x))
+    for f, frame in enumerate(x):
+        R, t = _rigid_fit(frame, mean)
+        rot[f] = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+        trans[f] = np.linalg.norm(t + frame.mean(0) @ R.T - frame.mean(0))
+    return {"vertex_rmse": rmse, "rotation": rot, "translation": trans}

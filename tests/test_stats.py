@@ -43,3 +43,49 @@ def test_bad_samples_get_clear_errors():
         welch_t_test(np.array([1.0, np.nan]), np.array([1.0, 2.0]))
     r = welch_t_test(np.ones(3), np.ones(4))
     assert math.isnan(r.t) and math.isnan(r.p)
+
+
+def _rot(axis, angle):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), angle=st.floats(0.001, 0.5))
+def test_rigid_fit_recovers_a_motion_and_agrees_with_the_library(seed, angle):
+    import jax.numpy as jnp
+
+    from s2g_jax.geometry import kabsch_3d
+    from s2g_jax.stats import _rigid_fit
+
+    rng = np.random.default_rng(seed)
+    src = rng.normal(size=(12, 3))
+    R0 = _rot(rng.normal(size=3), angle)
+    t0 = rng.normal(size=3)
+    R, t = _rigid_fit(src, src @ R0.T + t0)
+    np.testing.assert_allclose(R, R0, atol=1e-9)
+    np.testing.assert_allclose(t, t0, atol=1e-9)
+    fit = kabsch_3d(jnp.asarray(src, jnp.float32), jnp.asarray(src @ R0.T + t0, jnp.float32))
+    np.testing.assert_allclose(np.asarray(fit.R), R0, atol=1e-4)
+
+
+def test_temporal_drift():
+    from s2g_jax.stats import temporal_drift
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(20, 3))
+    x -= x.mean(0)
+    same = temporal_drift(np.stack([x, x, x]))
+    assert np.all(same["vertex_rmse"] < 1e-12) and np.all(same["rotation"] < 1e-6)
+    # Two frames turned by +-theta about one axis through the centroid: each is theta
+    # away from their mean; a pure shift of +-d moves each centroid by d.
+    th, d = 0.03, np.array([0.001, -0.002, 0.0005])
+    pair = np.stack([x @ _rot([0, 0, 1], th).T + d, x @ _rot([0, 0, 1], -th).T - d])
+    out = temporal_drift(pair)
+    np.testing.assert_allclose(out["rotation"], th, rtol=1e-6)
+    np.testing.assert_allclose(out["translation"], np.linalg.norm(d), rtol=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        temporal_drift(x[None])
+    with pytest.raises(ValueError, match="non-finite"):
+        temporal_drift(np.stack([x, x * np.nan]))
