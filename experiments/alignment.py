@@ -65,9 +65,7 @@ def main(cfg: Config) -> dict:
     garments = cfg.garments.split(",")
     methods = cfg.methods.split(",")
     if cfg.quick:
-        cfg = dataclasses.replace(
-            cfg, trials=4, batch_size=4, spacing=0.07, ticks=4, steps_per_tick=40
-        )
+        cfg = dataclasses.replace(cfg, trials=4, batch_size=4)
         garments = ["M-short"]
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
     os.makedirs(cfg.out, exist_ok=True)
@@ -81,10 +79,8 @@ def main(cfg: Config) -> dict:
                 spacing=cfg.spacing,
                 num_ticks=cfg.ticks,
                 steps_per_tick=cfg.steps_per_tick,
-                num_substeps=4 if cfg.quick else 8,
-                free_steps=30 if cfg.quick else 120,
-                held_steps=30 if cfg.quick else 120,
             )
+            setup = setup.quick() if cfg.quick else setup
             res = run_alignment(
                 setup,
                 cfg.trials,

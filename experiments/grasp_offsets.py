@@ -41,9 +41,7 @@ class Config:
 
 def main(cfg: Config) -> dict:
     if cfg.quick:
-        cfg = dataclasses.replace(
-            cfg, trials=3, batch_size=3, spacing=0.07, ticks=3, steps_per_tick=40
-        )
+        cfg = dataclasses.replace(cfg, trials=3, batch_size=3)
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
     offsets = [float(v) for v in cfg.offsets_cm.split(",")]
     rmse = {}
@@ -56,10 +54,8 @@ def main(cfg: Config) -> dict:
             spacing=cfg.spacing,
             num_ticks=cfg.ticks,
             steps_per_tick=cfg.steps_per_tick,
-            num_substeps=4 if cfg.quick else 8,
-            free_steps=30 if cfg.quick else 120,
-            held_steps=30 if cfg.quick else 120,
         )
+        setup = setup.quick() if cfg.quick else setup
         res = run_alignment(setup, cfg.trials, cfg.batch_size, cfg.seed, params, TrialConfig())
         rmse[off] = res["rmse"] * 1000
     print(f"\n{cfg.garment}, {cfg.trials} trials per offset; final feature RMSE (mm)")

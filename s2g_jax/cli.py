@@ -280,6 +280,14 @@ def _cmd_tune(a) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    print(f"Pareto front ({summary['trials']} trials): median final feature RMSE vs loops")
+    print(f"{'cand':>5s} {'rmse mm':>8s} {'loops':>6s} {'aligned':>8s} {'k_min':>6s} {'k_max':>6s}")
+    for r in summary["front"]:
+        mark = "  <- chosen" if r["candidate"] == summary["chosen"] else ""
+        print(
+            f"{r['candidate']:5d} {r['median_rmse_mm']:8.2f} {r['mean_loops']:6.2f} "
+            f"{100 * r['aligned_share']:7.0f}% {r['k_min']:6.2f} {r['k_max']:6.2f}{mark}"
+        )
     best = next(r for r in summary["front"] if r["candidate"] == summary["chosen"])
     print(json.dumps({"gains": os.path.join(a.out, "gains.json"), "chosen": best,
                       "front_size": len(summary["front"])}))  # fmt: skip

@@ -216,6 +216,13 @@ class AlignmentSetup:
         if self.num_ticks < 1 or self.steps_per_tick < 1:
             raise ValueError("num_ticks and steps_per_tick must be positive")
 
+    def quick(self) -> AlignmentSetup:
+        """A coarse, short version of this setup for a minute-sized CPU check."""
+        return dataclasses.replace(
+            self, spacing=0.07, num_ticks=min(self.num_ticks, 4), steps_per_tick=40,
+            num_substeps=4, free_steps=30, held_steps=30,
+        )  # fmt: skip
+
 
 def alignment_trials(setup: AlignmentSetup):
     """A jitted function running a batch of trials of ``setup``.
