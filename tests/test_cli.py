@@ -5,7 +5,7 @@ import pytest
 from s2g_jax.cli import main
 
 
-@pytest.mark.parametrize("cmd", ["generate", "train", "eval", "export", "estimate", "demo"])
+@pytest.mark.parametrize("cmd", ["generate", "train", "eval", "export", "estimate", "tune", "demo"])
 def test_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         main([cmd, "--help"])
@@ -80,3 +80,9 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
     np.savez(tmp_path / "bad.npz", points=np.zeros((3, 3)))
     assert main(["estimate", "--artifact", art, str(tmp_path / "bad.npz")]) == 2
     assert "lacks" in capsys.readouterr().err
+
+
+def test_tune_refuses_bad_ranges_before_simulating(tmp_path, capsys):
+    assert main(["tune", "--out", str(tmp_path), "--k-min", "0.5", "0.1"]) == 2
+    assert "range" in capsys.readouterr().err
+    assert main(["tune", "--out", str(tmp_path), "--garment", "XXL-short"]) == 2
