@@ -7,9 +7,9 @@
    the four RGB-D views rendered, seams extracted with OpenCV, and P and S built by
    Eq. 2-4, with their accuracy against the true seams; then the shipped estimator
    (an exported Seam-to-Graph network + refinement) reconstructs the skeleton.
-3. Closed loop: the servo, with the shipped tuned gains, aligns a coarse simulated
-   shirt from a random start toward the taught state (ground truth plus 1 mm noise
-   as the estimate, to keep this part quick on a CPU).
+3. Closed loop: the servo, with the shipped tuned gains and the shipped estimator in
+   the loop, aligns a coarse simulated shirt from a random start toward the taught
+   state (whose estimate is the goal), with pictures and an animation.
 
 Writes ``report.json`` and pictures to ``--out``.
 
@@ -61,6 +61,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--no-sim", action="store_true", help="skip the simulated parts")
     ap.add_argument("--estimator", default="", help="estimator artifact (default: shipped)")
     ap.add_argument("--gains", default="", help="servo gains file (default: shipped)")
+    ap.add_argument(
+        "--method",
+        default="global",
+        choices=["global", "hierarchical"],
+        help="servo (default global: it aligned better in simulation, see README)",
+    )
+    ap.add_argument("--ticks", type=int, default=12, help="servo ticks at most")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -196,47 +203,90 @@ def estimate_skeleton(args, obs, x_true, template) -> dict:
 
 
 def closed_loop(args) -> dict:
-    """A few coarse closed-loop trials with the tuned gains (see `experiments/alignment.py`)."""
-    from s2g_jax.assets import SERVO_GAINS, asset_path
+    """Servo a coarse simulated shirt from a random start with the shipped estimator
+    in the loop and the shipped tuned gains; pictures of the run."""
+    from s2g_jax.assets import ESTIMATOR, SERVO_GAINS, asset_path
+    from s2g_jax.estimator import load_estimator
     from s2g_jax.servo.gains import load_gains
-    from s2g_jax.sim.closed_loop import AlignmentSetup, run_alignment
+    from s2g_jax.sim.closed_loop import AlignmentSetup, random_start_offset
+    from s2g_jax.sim.estimator_loop import estimated_servo_loop
 
+    if args.long_sleeve:
+        return {"skipped": "the shipped estimator has the short-sleeve skeleton"}
     t0 = time.perf_counter()
     gains_path = args.gains or asset_path(SERVO_GAINS)
     setup = AlignmentSetup(
-        garment=f"{args.size}-{'long' if args.long_sleeve else 'short'}",
-        method="global",
-        regions="board",
-        spacing=0.05,
-        num_ticks=10,
-        steps_per_tick=120,
-    )
-    res = run_alignment(setup, 2, 2, args.seed, load_gains(gains_path), progress=False)
-    per_tick = res["rmse_per_tick"] * 1000
+        garment=f"{args.size}-short", method=args.method, regions="board", spacing=0.05,
+        num_ticks=args.ticks, steps_per_tick=150,
+    )  # fmt: skip
+    offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
+    est = load_estimator(args.estimator or asset_path(ESTIMATOR))
+    rec = estimated_servo_loop(est, setup, offset, load_gains(gains_path), args.seed)
     if not args.no_plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(5, 3.2))
-        for i, r in enumerate(per_tick):
-            ax.plot(np.r_[res["initial_rmse"][i] * 1000, r], "o-", label=f"trial {i}")
-        ax.set_xlabel("servo tick")
-        ax.set_ylabel("feature RMSE in xy (mm)")
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(args.out / "closed_loop.png", dpi=110)
-        plt.close(fig)
+        plot_closed_loop(rec, args.out)
+    est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000
     return {
         "gains": gains_path,
-        "setup": "global PBVS on the board regions, 5 cm mesh, 10 ticks",
-        "start_rmse_mm": np.round(res["initial_rmse"] * 1000, 1).tolist(),
-        "final_rmse_mm": np.round(res["rmse"] * 1000, 1).tolist(),
-        "regional_loops": res["loops"].tolist(),
-        "aligned": res["aligned"].tolist(),
+        "setup": f"{args.method} PBVS on the board regions, 5 cm mesh, estimator in the loop",
+        "start_offset_m_m_rad": np.round(offset, 4).tolist(),
+        "start_rmse_mm": round(float(rec.rmse[0] * 1000), 1),
+        "final_rmse_mm": round(float(rec.rmse[-1] * 1000), 1),
+        "rmse_per_tick_mm": np.round(rec.rmse * 1000, 1).tolist(),
+        "regional_loops": rec.loops,
+        "ticks": len(rec.reasons),
+        "stop": rec.reasons[-1] if rec.reasons else "none",
+        "estimate_error_median_mm": round(float(np.median(est_err)), 1),
         "seconds_incl_compile": round(time.perf_counter() - t0, 1),
     }
+
+
+def plot_closed_loop(rec, out: pathlib.Path) -> None:
+    """RMSE per tick, unfolded regions before/after, and an animation (GIF)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot(rec.rmse * 1000, "o-")
+    ax.set_xlabel("servo tick")
+    ax.set_ylabel("feature RMSE in xy (mm)")
+    fig.tight_layout()
+    fig.savefig(out / "closed_loop.png", dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharex=True, sharey=True)
+    for ax, u, title in zip(axes, rec.unfolded[:2], ("start", "end"), strict=True):
+        ax.add_patch(plt.Rectangle((-0.29, -0.14), 0.58, 0.28, fill=False, ec="k"))
+        for r, idx in enumerate(rec.region_vertices):
+            c = plt.cm.tab10(r)
+            ax.plot(*rec.unfolded[2][idx].T, "o", mfc="none", c=c, label=f"region {r} goal")
+            ax.plot(*u[idx].T, "x", c=c, label=f"region {r} now")
+        ax.set_title(f"unfolded control regions, {title}")
+        ax.set_aspect("equal")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "regions_before_after.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+
+    def draw(t):
+        ax.clear()
+        ax.add_patch(plt.Rectangle((-0.29, -0.14), 0.58, 0.28, fill=False, ec="k"))
+        ax.triplot(rec.x[t][:, 0], rec.x[t][:, 1], rec.faces, lw=0.3, c="0.6")
+        ax.plot(*rec.desired_features[:, :2].T, "go", mfc="none", ms=9, label="goal")
+        ax.plot(*rec.features[t][:, :2].T, "r+", ms=9, label="print points")
+        ax.set_title(f"tick {t}: feature RMSE {rec.rmse[t] * 1000:.1f} mm")
+        ax.set_aspect("equal")
+        ax.set_xlim(-0.6, 0.45)
+        ax.set_ylim(-0.4, 0.4)
+        ax.legend(loc="upper right", fontsize=7)
+
+    anim = FuncAnimation(fig, draw, frames=len(rec.x))
+    anim.save(out / "alignment.gif", writer=PillowWriter(fps=2))
+    plt.close(fig)
 
 
 def plot(sk, obs, x_raw, x_ref, platen, path) -> None:

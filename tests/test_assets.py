@@ -3,6 +3,7 @@ checksum, and beats the template on a freshly simulated, unseen dressed state.""
 
 import jax
 import numpy as np
+import pytest
 
 from s2g_jax.assets import ESTIMATOR, SERVO_GAINS, asset_path
 from s2g_jax.estimator import load_estimator
@@ -52,3 +53,23 @@ def test_shipped_estimator_beats_the_template_on_a_fresh_state():
     err_template = np.median(np.linalg.norm(np.asarray(tshirt_skeleton("M").template) - truth, -1))
     assert bool(out["valid"][0])
     assert err < 0.6 * err_template, (err, err_template)
+
+
+def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
+    from s2g_jax.servo import ServoParams
+    from s2g_jax.sim.closed_loop import AlignmentSetup
+    from s2g_jax.sim.estimator_loop import estimated_servo_loop
+
+    est = load_estimator(asset_path(ESTIMATOR))
+    with pytest.raises(ValueError, match="46-vertex"):
+        estimated_servo_loop(est, AlignmentSetup(garment="M-long"), np.zeros(3), ServoParams())
+    with pytest.raises(ValueError, match="feedback"):
+        estimated_servo_loop(est, AlignmentSetup(method="open_loop"), np.zeros(3), ServoParams())
+    setup = AlignmentSetup(method="global", regions="board", num_ticks=2, steps_per_tick=10)
+    rec = estimated_servo_loop(
+        est, setup.quick(), np.array([0.02, 0.0, 0.0]), ServoParams(), progress=False
+    )
+    n = len(rec.reasons) + 1
+    assert rec.rmse.shape == (n,) and rec.estimates.shape == (n, 46, 3)
+    assert np.all(np.isfinite(rec.rmse)) and np.all(np.isfinite(rec.estimates))
+    assert rec.reasons[0] == "moving"  # a 2 cm offset is out of tolerance
