@@ -199,3 +199,38 @@ def test_wrong_shapes_raise():
             True,
             jnp.zeros((3, 2)),
         )
+
+
+def test_stalled_inner_loop_gives_its_region_up():
+    errors = jnp.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    ok = jnp.ones(4, bool)
+    arms = jnp.array([[-0.4, 0.2], [-0.4, -0.2]])
+    for ratio, loops, inner in ((1.0, 2, 1), (float("inf"), 1, 2)):
+        p = ServoParams(stall_ratio=ratio)
+        s, _, _ = servo_update(p, init_servo(), errors, ok, True, arms)
+        assert int(s.regional_loops) == 1 and float(s.last_norm) == pytest.approx(10.0)
+        # The same error again: not improving, so a stalling servo starts a new loop.
+        s, d, info = servo_update(p, s, errors, ok, True, arms)
+        assert int(s.regional_loops) == loops and int(s.inner_ticks) == inner
+        assert int(info.reason) == MOVING and float(jnp.abs(d).max()) > 0
+        # A smaller error keeps the inner loop going either way.
+        s2, _, _ = servo_update(p, s, errors * 0.5, ok, True, arms)
+        assert int(s2.regional_loops) == loops
+
+
+def test_a_region_given_up_hands_over_to_the_next_one_out_of_tolerance():
+    errors = jnp.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.01, 0.0], [0.0, 0.0, 0.0]])
+    ok = jnp.ones(4, bool)
+    arms = jnp.array([[-0.4, 0.2], [-0.4, -0.2]])
+    p = ServoParams(stall_ratio=1.0)
+    s, _, info = servo_update(p, init_servo(), errors, ok, True, arms)
+    assert int(info.region) == 0
+    s, _, info = servo_update(p, s, errors, ok, True, arms)  # region 0 stalled
+    assert int(info.region) == 2 and int(s.regional_loops) == 2
+    s, _, info = servo_update(p, s, errors, ok, True, arms)  # region 2 stalled: wrap to 0
+    assert int(info.region) == 0 and int(s.regional_loops) == 3
+    # The tick limit hands over the same way.
+    q = ServoParams(max_inner_ticks=1)
+    s, _, info = servo_update(q, init_servo(), errors, ok, True, arms)
+    s, _, info = servo_update(q, s, errors * 0.5, ok, True, arms)
+    assert int(info.region) == 2

@@ -39,6 +39,11 @@ class ServoParams:
         max_inner_ticks: () int, an inner loop gives its region up after this many
             commands (the paper's inner loop has no limit; a region that cannot be
             corrected would otherwise hold the servo forever).
+        stall_ratio: () an inner loop also gives its region up when the region's
+            error, in units of its tolerance (largest component), is not below
+            ``stall_ratio`` times its value at the previous command: with only the
+            hem held, a far region may not follow the grasps, and pushing on
+            only drags the others away. inf (the default) is the paper's loop.
     """
 
     k_min: jax.Array | float = 0.4
@@ -47,6 +52,7 @@ class ServoParams:
     tolerance: jax.Array = struct.field(default_factory=lambda: jnp.array([0.002, 0.002, 0.005]))
     max_regional_loops: jax.Array | int = 10
     max_inner_ticks: jax.Array | int = 25
+    stall_ratio: jax.Array | float = float("inf")
 
 
 def regional_errors(
@@ -130,6 +136,8 @@ class ServoState:
         done: () bool, the servo has stopped (aligned or out of loops).
         stop_reason: () int32, ALIGNED or MAX_LOOPS once done, else MOVING.
         ticks: () int32, servo iterations so far.
+        last_norm: () float32, the commanded region's error at the previous command,
+            in units of its tolerance (inf before the first command of a loop).
     """
 
     region: jax.Array
@@ -138,6 +146,7 @@ class ServoState:
     done: jax.Array
     stop_reason: jax.Array
     ticks: jax.Array
+    last_norm: jax.Array
 
 
 def init_servo() -> ServoState:
@@ -150,6 +159,7 @@ def init_servo() -> ServoState:
         done=jnp.zeros((), bool),
         stop_reason=i,
         ticks=i,
+        last_norm=jnp.full((), jnp.inf, jnp.float32),
     )
 
 
@@ -177,7 +187,9 @@ def servo_update(
 
     The outer loop corrects the first region out of tolerance; its inner loop keeps
     commanding that region until it is within tolerance, then the outer loop scans
-    again from the first region. The servo stops when every region is valid and
+    again from the first region. An inner loop that hits ``max_inner_ticks`` or
+    stalls (see `ServoParams.stall_ratio`) hands over to the next region out of
+    tolerance after it instead, so one stuck region does not take every loop. The servo stops when every region is valid and
     within tolerance (ALIGNED) or when a new inner loop would exceed
     ``max_regional_loops`` (MAX_LOOPS). A degenerate region counts as not aligned;
     when it is the one to correct, the tick commands nothing (DEGENERATE_REGION) and
@@ -206,12 +218,20 @@ def servo_update(
     aligned = ~jnp.any(out_of_tol)
     # Inner loop carries on with its region while that region is out of tolerance;
     # otherwise the outer loop picks the first region out of tolerance.
+    norms = jnp.max(jnp.abs(err) / params.tolerance, axis=-1)  # (R,)
+    here = jnp.maximum(state.region, 0)
     staying = (
         (state.region >= 0)
-        & out_of_tol[jnp.maximum(state.region, 0)]
+        & out_of_tol[here]
         & (state.inner_ticks < params.max_inner_ticks)
+        & (norms[here] < params.stall_ratio * state.last_norm)
     )
-    region = jnp.where(staying, state.region, jnp.argmax(out_of_tol)).astype(jnp.int32)
+    # A region given up (tick limit or stall) hands over to the next region out of
+    # tolerance after it (cyclically); otherwise the scan starts from the first.
+    gave_up = (state.region >= 0) & out_of_tol[here] & ~staying
+    start = jnp.where(gave_up, here + 1, 0)
+    first = (jnp.argmax(jnp.roll(out_of_tol, -start)) + start) % n_r
+    region = jnp.where(staying, state.region, first).astype(jnp.int32)
     starts_loop = ~staying & ~aligned
     out_of_loops = starts_loop & (state.regional_loops >= params.max_regional_loops)
     degenerate = ~errors_valid[region]
@@ -241,6 +261,7 @@ def servo_update(
         done=done,
         stop_reason=jnp.where(state.done, state.stop_reason, jnp.where(done, reason, MOVING)),
         ticks=state.ticks + 1,
+        last_norm=jnp.where(move, norms[region], state.last_norm).astype(jnp.float32),
     )
     info = ServoInfo(reason=reason, region=jnp.where(move, region, -1), errors=err, e_comp=e_comp)
     return new, disp, info

@@ -19,7 +19,7 @@ import numpy as np
 from s2g_jax.servo.controller import ServoParams
 
 GAINS_VERSION = 1
-_SCALARS = ("k_min", "k_max")
+_SCALARS = ("k_min", "k_max", "stall_ratio")
 _VECTORS = ("epsilon", "tolerance")
 _COUNTS = ("max_regional_loops", "max_inner_ticks")
 
@@ -64,11 +64,12 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         if isinstance(e, GainsFileError):
             raise
         raise GainsFileError(f"bad servo gain value: {e}") from e
-    vals = [kw.get(k) for k in _SCALARS if k in kw] + [
-        x for k in _VECTORS if k in kw for x in kw[k]
-    ]
-    if not all(math.isfinite(v) for v in vals):
+    finite = [kw[k] for k in ("k_min", "k_max") if k in kw]
+    finite += [x for k in _VECTORS if k in kw for x in kw[k]]
+    if not all(math.isfinite(v) for v in finite):
         raise GainsFileError("servo gains must be finite")
+    if "stall_ratio" in kw and not kw["stall_ratio"] > 0:  # inf (never stall) is allowed
+        raise GainsFileError("stall_ratio must be positive")
     p = ServoParams()
     k_min, k_max = kw.get("k_min", p.k_min), kw.get("k_max", p.k_max)
     if not 0.0 < k_min <= k_max:
@@ -86,6 +87,7 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         tolerance=jnp.asarray(kw.get("tolerance", p.tolerance), jnp.float32),
         max_regional_loops=kw.get("max_regional_loops", p.max_regional_loops),
         max_inner_ticks=kw.get("max_inner_ticks", p.max_inner_ticks),
+        stall_ratio=kw.get("stall_ratio", p.stall_ratio),
     )
 
 
