@@ -189,8 +189,9 @@ def servo_update(
     commanding that region until it is within tolerance, then the outer loop scans
     again from the first region. An inner loop that hits ``max_inner_ticks`` or
     stalls (see `ServoParams.stall_ratio`) hands over to the next region out of
-    tolerance after it instead, so one stuck region does not take every loop. The servo stops when every region is valid and
-    within tolerance (ALIGNED) or when a new inner loop would exceed
+    tolerance after it instead, so one stuck region does not take every loop. The
+    servo stops when every region is valid and within tolerance (ALIGNED) or when a
+    new inner loop would exceed
     ``max_regional_loops`` (MAX_LOOPS). A degenerate region counts as not aligned;
     when it is the one to correct, the tick commands nothing (DEGENERATE_REGION) and
     the next tick, with a fresh estimate, tries again. A flagged or non-finite

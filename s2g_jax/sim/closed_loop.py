@@ -224,6 +224,21 @@ class AlignmentSetup:
         )  # fmt: skip
 
 
+def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams):
+    """``start(offset (3,), grasp_ids) -> SceneState``: the shirt dressed at offset
+    with ``setup``'s dressing settings and the arms posed at the grasps (jit-able)."""
+
+    def start(offset, ids):
+        cloth, grasp, tool = dress(
+            scene.cloth, params, mesh, ids, offset, pull=setup.pull,
+            free_steps=setup.free_steps, held_steps=setup.held_steps,
+            num_substeps=setup.num_substeps,
+        )  # fmt: skip
+        return init_state(scene, cloth, grasp, tool)[0]
+
+    return start
+
+
 def alignment_trials(setup: AlignmentSetup):
     """A jitted function running a batch of trials of ``setup``.
 
@@ -248,19 +263,7 @@ def alignment_trials(setup: AlignmentSetup):
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
     taught_ids = grasp_vertices(mesh, 0.0)
 
-    def start(offset, ids):
-        cloth, grasp, tool = dress(
-            scene.cloth,
-            params,
-            mesh,
-            ids,
-            offset,
-            pull=setup.pull,
-            free_steps=setup.free_steps,
-            held_steps=setup.held_steps,
-            num_substeps=setup.num_substeps,
-        )
-        return init_state(scene, cloth, grasp, tool)[0]
+    start = dressed_start(setup, mesh, scene, params)
 
     def one(offset, key, desired_skeleton, desired_features, servo_params, config):
         state = start(offset, grasp_ids)

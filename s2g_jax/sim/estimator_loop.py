@@ -27,12 +27,17 @@ from s2g_jax.servo.controller import (
     servo_update,
 )
 from s2g_jax.sim.cameras import SensorModel, make_rig
-from s2g_jax.sim.closed_loop import AlignmentSetup, feature_rmse_xy, global_skeleton
+from s2g_jax.sim.closed_loop import (
+    AlignmentSetup,
+    dressed_start,
+    feature_rmse_xy,
+    global_skeleton,
+)
 from s2g_jax.sim.cloth import ClothParams
-from s2g_jax.sim.dress import dress, grasp_vertices
+from s2g_jax.sim.dress import grasp_vertices
 from s2g_jax.sim.observation import Randomization, fast_observation
 from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
-from s2g_jax.sim.scene import command_move, init_state, make_scene, observe, scene_step
+from s2g_jax.sim.scene import command_move, make_scene, observe, scene_step
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
 from s2g_jax.skeleton import BOARD_REGIONS, tshirt_skeleton, with_regions
 
@@ -101,12 +106,7 @@ def estimated_servo_loop(
     params = ClothParams()
     platen = params.platen
 
-    @jax.jit
-    def start(off, ids):
-        cloth, grasp, tool = dress(scene.cloth, params, mesh, ids, off, pull=setup.pull,
-                                   free_steps=setup.free_steps, held_steps=setup.held_steps,
-                                   num_substeps=setup.num_substeps)  # fmt: skip
-        return init_state(scene, cloth, grasp, tool)[0]
+    start = jax.jit(dressed_start(setup, mesh, scene, params))
 
     geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
     # Per-frame sensor and detector noise; no crops or occluders in this loop.
