@@ -48,6 +48,7 @@ class TuneConfig:
     tolerance_trans: tuple[float, float] = (0.001, 0.004)
     tolerance_rot: tuple[float, float] = (0.003, 0.02)
     max_inner_ticks: int = 8
+    stall_ratio: float = float("inf")
 
     def __post_init__(self) -> None:
         if self.candidates < 1 or self.trials_per_candidate < 1 or self.batch_size < 1:
@@ -89,6 +90,7 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
         tolerance=jnp.stack([t_t, t_t, t_r], -1),
         max_regional_loops=jnp.full((n,), 10, jnp.int32),
         max_inner_ticks=jnp.full((n,), cfg.max_inner_ticks, jnp.int32),
+        stall_ratio=jnp.full((n,), cfg.stall_ratio, jnp.float32),
     )
 
 
