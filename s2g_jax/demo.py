@@ -30,23 +30,12 @@ import numpy as np
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import (
     Platen,
-    kabsch_2d,
     mean_vertex_to_edge_distance,
     refine_skeleton,
-    se2_error,
     unfold_to_platen,
 )
 from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation
-
-
-def region_errors(sk, x_cur, x_goal, platen):
-    """(R, 3) SE(2) error [tx, ty, theta] mapping each unfolded current region onto the goal."""
-    cur = unfold_to_platen(x_cur, platen)
-    goal = unfold_to_platen(x_goal, platen)
-    fits = jax.vmap(lambda idx, m: kabsch_2d(cur[idx], goal[idx], m.astype(cur.dtype)))(
-        sk.region_vertices, sk.region_mask
-    )
-    return jax.vmap(se2_error)(fits), fits.valid
+from s2g_jax.servo import regional_errors
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -94,8 +83,8 @@ def main(argv: list[str] | None = None) -> dict:
         ends = obs["segments"].reshape(-1, 3)
         return float(mean_vertex_to_edge_distance(ends, x, sk.edges))
 
-    e_raw, _ = region_errors(sk, x_raw, sk.template, platen)
-    e_ref, valid = region_errors(sk, res.x, sk.template, platen)
+    e_raw, _ = regional_errors(x_raw, sk.template, sk.region_vertices, sk.region_mask, platen)
+    e_ref, valid = regional_errors(res.x, sk.template, sk.region_vertices, sk.region_mask, platen)
     report = {
         "garment": f"{args.size} {'long' if args.long_sleeve else 'short'} sleeve",
         "vertices": sk.num_vertices,
