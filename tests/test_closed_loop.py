@@ -129,3 +129,19 @@ def test_tune_resumes_to_the_same_result(tmp_path):
     assert 0 < float(chosen.k_min) <= float(chosen.k_max)
     with pytest.raises(ValueError, match="another configuration"):
         tune(TuneConfig(candidates=3, spacing=0.08), str(tmp_path / "a"), progress=False)
+
+
+def test_a_trial_does_not_depend_on_how_trials_are_batched():
+    from s2g_jax.sim.closed_loop import run_alignment
+
+    setup = AlignmentSetup(method="global", spacing=0.08, num_ticks=2, steps_per_tick=8,
+                           num_substeps=2, free_steps=8, held_steps=8)  # fmt: skip
+    one = run_alignment(setup, 2, 1, seed=5, progress=False)
+    two = run_alignment(setup, 2, 2, seed=5, progress=False)
+    # The goal is the same for every trial however they are batched: the first
+    # regional errors (measured against it) agree; a goal redrawn per batch would
+    # move them by about the 1 mm estimate noise.
+    np.testing.assert_allclose(one["first_errors"], two["first_errors"], rtol=0, atol=2e-5)
+    # The outcome agrees too, up to rounding that the cloth amplifies a little.
+    np.testing.assert_allclose(one["rmse"], two["rmse"], rtol=0, atol=1e-4)
+    assert one["rmse"].shape == (2,) and np.all(np.isfinite(one["rmse"]))

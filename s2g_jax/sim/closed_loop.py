@@ -243,9 +243,11 @@ def alignment_trials(setup: AlignmentSetup):
     """A jitted function running a batch of trials of ``setup``.
 
     The returned ``run(offsets (N, 3), keys (N, 2), servo_params, trial_config)``
-    dresses the taught state (offset 0) and N starting states, servos each one and
+    dresses N starting states (and, on its first call, the taught state at offset 0),
+    servos each one toward the taught skeleton plus one fixed noise draw, and
     returns numpy arrays: ``rmse`` (N,) final feature RMSE in the xy-plane (m),
-    ``initial_rmse`` (N,), ``rmse_per_tick`` (N, T), ``loops`` (N,) regional loops,
+    ``initial_rmse`` (N,), ``first_errors`` (N, R, 3) the regional errors the servo
+    saw at its first tick, ``rmse_per_tick`` (N, T), ``loops`` (N,) regional loops,
     ``ticks`` (N,) ticks that commanded a move, ``aligned`` (N,) whether the servo
     stopped with every region within tolerance, ``reason`` (N,) the final stop reason.
     Servo gains and trial settings are traced: sweeping them does not recompile.
@@ -286,6 +288,7 @@ def alignment_trials(setup: AlignmentSetup):
         return {
             "rmse": per_tick[-1],
             "initial_rmse": feature_rmse_xy(f0, desired_features),
+            "first_errors": recs["errors"][0],
             "rmse_per_tick": per_tick,
             "loops": servo.regional_loops,
             "ticks": jnp.sum(recs["reason"] == MOVING),
@@ -293,17 +296,21 @@ def alignment_trials(setup: AlignmentSetup):
             "reason": jnp.where(servo.done, servo.stop_reason, MOVING),
         }
 
+    taught: dict = {}  # the taught state is dressed once, on the first call
+
     @jax.jit
-    def batch(offsets, keys, servo_params, config):
-        taught = observe(scene, start(jnp.zeros(3), taught_ids))
-        k_desired = jax.random.fold_in(keys[0], 7)
-        noise = config.estimate_noise * jax.random.normal(k_desired, taught["skeleton"].shape)
-        desired = taught["skeleton"] + noise
+    def batch(offsets, keys, servo_params, config, taught_skeleton, taught_features):
+        # One fixed noise draw for the goal, so every trial in every batch (and every
+        # resumed run) servos toward the same estimated taught skeleton.
+        k_desired = jax.random.PRNGKey(7)
+        noise = config.estimate_noise * jax.random.normal(k_desired, taught_skeleton.shape)
         return jax.vmap(one, in_axes=(0, 0, None, None, 0, None))(
-            offsets, keys, desired, taught["features"], servo_params, config
+            offsets, keys, taught_skeleton + noise, taught_features, servo_params, config
         )
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
+        if not taught:
+            taught.update(jax.jit(lambda: observe(scene, start(jnp.zeros(3), taught_ids)))())
         n = len(offsets)
         per_trial = (
             jax.tree.map(
@@ -316,7 +323,10 @@ def alignment_trials(setup: AlignmentSetup):
             if jnp.ndim(servo_params.k_min) == 0
             else servo_params
         )
-        out = batch(jnp.asarray(offsets, jnp.float32), keys, per_trial, config)
+        out = batch(
+            jnp.asarray(offsets, jnp.float32), keys, per_trial, config,
+            taught["skeleton"], taught["features"],
+        )  # fmt: skip
         return {k: np.asarray(v) for k, v in out.items()}
 
     return run
