@@ -124,7 +124,7 @@ def synthetic_batch_fn(
         o["x_gt"] = x_gt
         return o
 
-    return lambda key: jax.vmap(one)(jax.random.split(key, batch_size))
+    return jax.jit(lambda key: jax.vmap(one)(jax.random.split(key, batch_size)))
 
 
 def _loss(model, cfg, params, batch):
@@ -136,10 +136,14 @@ def _loss(model, cfg, params, batch):
 
 
 def init_state(cfg: TrainConfig, model: SeamToGraph, sample: dict) -> TrainState:
-    key = jax.random.PRNGKey(cfg.seed)
-    params = model.init(key, *[sample[k][0] for k in INPUTS])
     opt = make_optimizer(cfg)
-    return TrainState(params=params, opt_state=opt.init(params), step=jnp.zeros((), jnp.int32))
+
+    @jax.jit  # compiled: initialising op by op costs seconds of tiny compiles
+    def init(key, *inputs):
+        params = model.init(key, *inputs)
+        return TrainState(params=params, opt_state=opt.init(params), step=jnp.zeros((), jnp.int32))
+
+    return init(jax.random.PRNGKey(cfg.seed), *[sample[k][0] for k in INPUTS])
 
 
 def make_train_step(cfg: TrainConfig, model: SeamToGraph):

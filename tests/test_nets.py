@@ -30,16 +30,26 @@ def obs(key, n_p=64, n_s=12):
     return o["points"], o["point_mask"], o["segments"], o["segment_category"], o["segment_mask"]
 
 
+def apply_jit(net):
+    """``net.apply``, compiled once per network (eager applies cost tiny compiles)."""
+    if id(net) not in _APPLY:
+        _APPLY[id(net)] = (net, jax.jit(net.apply))  # keep net alive: ids stay unique
+    return _APPLY[id(net)][1]
+
+
+_APPLY: dict = {}
+
+
 @pytest.fixture(scope="module")
 def net_params():
     net = make()
-    params = net.init(jax.random.PRNGKey(0), *obs(jax.random.PRNGKey(1)))
+    params = jax.jit(net.init)(jax.random.PRNGKey(0), *obs(jax.random.PRNGKey(1)))
     return net, params
 
 
 def test_output_shape_and_metres(net_params):
     net, params = net_params
-    x = net.apply(params, *obs(jax.random.PRNGKey(2)))
+    x = apply_jit(net)(params, *obs(jax.random.PRNGKey(2)))
     assert x.shape == SK.template.shape and bool(jnp.all(jnp.isfinite(x)))
     # an untrained net stays near the template (residual head), in metres
     assert float(jnp.max(jnp.abs(x - SK.template))) < 2.0
@@ -48,7 +58,7 @@ def test_output_shape_and_metres(net_params):
 def test_padding_does_not_change_the_output(net_params, rng):
     net, params = net_params
     p, pm, s, sc, sm = obs(jax.random.PRNGKey(3))
-    x = net.apply(params, p, pm, s, sc, sm)
+    x = apply_jit(net)(params, p, pm, s, sc, sm)
     # append padded garbage points and segments (masked off), shuffled in
     pad_p = jnp.asarray(rng.normal(0, 5, (40, 3)), jnp.float32).at[0].set(jnp.nan)
     pad_s = jnp.asarray(rng.normal(0, 5, (9, 2, 3)), jnp.float32)
@@ -59,7 +69,7 @@ def test_padding_does_not_change_the_output(net_params, rng):
     s2 = jnp.concatenate([s, pad_s])[perm_s]
     sc2 = jnp.concatenate([sc, jnp.full(9, 2)])[perm_s]
     sm2 = jnp.concatenate([sm, jnp.zeros(9, bool)])[perm_s]
-    x2 = net.apply(params, p2, pm2, s2, sc2, sm2)
+    x2 = apply_jit(net)(params, p2, pm2, s2, sc2, sm2)
     np.testing.assert_allclose(x2, x, atol=2e-5)
 
 
@@ -71,7 +81,7 @@ def test_empty_inputs_give_a_finite_skeleton(net_params, empty):
         pm = jnp.zeros_like(pm)
     if empty in ("seams", "both"):
         sm = jnp.zeros_like(sm)
-    x = net.apply(params, p, pm, s, sc, sm)
+    x = apply_jit(net)(params, p, pm, s, sc, sm)
     assert bool(jnp.all(jnp.isfinite(x)))
 
 
@@ -79,14 +89,14 @@ def test_empty_inputs_give_a_finite_skeleton(net_params, empty):
 def test_ablations_ignore_the_removed_branch(use_points, use_seams):
     net = make(use_points, use_seams)
     o = obs(jax.random.PRNGKey(5))
-    params = net.init(jax.random.PRNGKey(0), *o)
-    x = net.apply(params, *o)
+    params = jax.jit(net.init)(jax.random.PRNGKey(0), *o)
+    x = apply_jit(net)(params, *o)
     p, pm, s, sc, sm = o
     if not use_points:
         p = p + 1.0  # the removed branch's input must not matter
     else:
         s = s + 1.0
-    np.testing.assert_allclose(net.apply(params, p, pm, s, sc, sm), x, atol=1e-6)
+    np.testing.assert_allclose(apply_jit(net)(params, p, pm, s, sc, sm), x, atol=1e-6)
 
 
 def test_jit_and_vmap_match(net_params):

@@ -16,6 +16,7 @@ Methods compared by `experiments/alignment.py` (`METHODS`):
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -239,8 +240,10 @@ def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams
     return start
 
 
+@functools.lru_cache(maxsize=8)
 def alignment_trials(setup: AlignmentSetup):
-    """A jitted function running a batch of trials of ``setup``.
+    """A jitted function running a batch of trials of ``setup`` (cached per setup, so
+    a second search or table on the same setup in one process does not recompile).
 
     The returned ``run(offsets (N, 3), keys (N, 2), servo_params, trial_config)``
     dresses N starting states (and, on its first call, the taught state at offset 0),
