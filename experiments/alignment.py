@@ -58,6 +58,7 @@ def summarize(res: dict) -> dict:
         "failures": int(np.sum(~ok)),
         "trials_per_min": float(60 * per_batch / np.median(steady)),
         "first_batch_s": float(res["seconds"][0]),
+        "median_mm_per_tick": np.median(res["rmse_per_tick"] * 1000, axis=0).round(2).tolist(),
     }
 
 
@@ -106,6 +107,7 @@ def main(cfg: Config) -> dict:
     with open(os.path.join(cfg.out, "alignment.json"), "w") as f:
         json.dump(doc, f, indent=1)
     boxplot(rmse, garments, methods, os.path.join(cfg.out, "alignment.png"))
+    per_tick_plot(table, os.path.join(cfg.out, "alignment_per_tick.png"))
     return doc
 
 
@@ -124,6 +126,25 @@ def boxplot(rmse: dict, garments, methods, path: str) -> None:
         ax.set_title(g)
         ax.axhline(2.0, color="grey", lw=0.8, ls="--")
     axes[0][0].set_ylabel("final feature RMSE (mm)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def per_tick_plot(table: dict, path: str) -> None:
+    """Median feature RMSE after each tick, one line per garment/method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    for k, s in table.items():
+        ax.plot(range(1, len(s["median_mm_per_tick"]) + 1), s["median_mm_per_tick"], label=k)
+    ax.axhline(2.0, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("servo tick")
+    ax.set_ylabel("median feature RMSE (mm)")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

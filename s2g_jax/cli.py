@@ -294,13 +294,6 @@ def _cmd_tune(a) -> int:
     return 0
 
 
-def _cmd_demo(a) -> int:
-    from s2g_jax import demo
-
-    demo.main(["--out", a.out])
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="s2g", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -329,9 +322,18 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--artifact", default="outputs/estimator.s2g")
     m.add_argument("--out", default="", help="write the JSON result here (default: stdout)")
     m.add_argument("inputs", nargs="+", help="observation or frame files")
-    d = sub.add_parser("demo", help="the demo (for now the geometry demo)")
-    d.add_argument("--out", default="outputs/demo")
+    # `s2g demo ...` is handed to the demo's own parser before this one runs.
+    sub.add_parser("demo", help="the end-to-end demo (`s2g demo --help` lists its options)")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["demo"]:
+        from s2g_jax import demo
+
+        demo.main(argv[1:], prog="s2g demo")
+        return 0
     a = p.parse_args(argv)
+    from s2g_jax.compile_cache import enable_compilation_cache
+
+    enable_compilation_cache()
     cmds = {
         "generate": _cmd_generate,
         "train": _cmd_train,
@@ -339,7 +341,6 @@ def main(argv: list[str] | None = None) -> int:
         "export": _cmd_export,
         "estimate": _cmd_estimate,
         "tune": _cmd_tune,
-        "demo": _cmd_demo,
     }
     return cmds[a.cmd](a) or 0
 

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from s2g_jax import tshirt_skeleton
+from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.geometry import (
     Platen,
     mean_vertex_to_edge_distance,
@@ -38,9 +39,9 @@ from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observa
 from s2g_jax.servo import regional_errors
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("outputs/demo"))
     ap.add_argument("--size", default="M", choices=["S", "M", "L", "XL"])
@@ -57,8 +58,15 @@ def main(argv: list[str] | None = None) -> dict:
         help="servo (default global: it aligned better in simulation, see README)",
     )
     ap.add_argument("--ticks", type=int, default=12, help="servo ticks at most")
+    ap.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not keep compiled programs on disk (see s2g_jax/compile_cache.py)",
+    )
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if not args.no_compile_cache:
+        enable_compilation_cache()
 
     platen = Platen()
     sk = tshirt_skeleton(args.size, long_sleeve=args.long_sleeve, platen=platen)
