@@ -21,7 +21,13 @@ from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import load_gains
-from s2g_jax.sim.closed_loop import METHODS, AlignmentSetup, TrialConfig, run_alignment
+from s2g_jax.sim.closed_loop import (
+    METHODS,
+    AlignmentSetup,
+    TrialConfig,
+    run_alignment,
+    servo_skeleton,
+)
 
 
 @dataclasses.dataclass
@@ -41,7 +47,7 @@ class Config:
     quick: bool = False
 
 
-def summarize(res: dict) -> dict:
+def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
     r = res["rmse"] * 1000
     ok = np.isfinite(r)
     rf = r[ok] if ok.any() else np.array([np.nan])
@@ -59,6 +65,18 @@ def summarize(res: dict) -> dict:
         "trials_per_min": float(60 * per_batch / np.median(steady)),
         "first_batch_s": float(res["seconds"][0]),
         "median_mm_per_tick": np.median(res["rmse_per_tick"] * 1000, axis=0).round(2).tolist(),
+        # per region: median over trials of its translation error (mm) at each tick,
+        # and the share of trials whose tick corrected that region
+        "region_trans_mm_per_tick": {
+            n: np.median(1000 * np.linalg.norm(res["errors_per_tick"][:, :, r, :2], axis=-1), 0)
+            .round(2)
+            .tolist()
+            for r, n in enumerate(region_names)
+        },
+        "region_share_per_tick": {
+            n: np.mean(res["region_per_tick"] == r, 0).round(3).tolist()
+            for r, n in enumerate(region_names)
+        },
     }
 
 
@@ -90,7 +108,7 @@ def main(cfg: Config) -> dict:
                 params,
                 TrialConfig(estimate_noise=cfg.estimate_noise),
             )
-            table[f"{g}/{m}"] = summarize(res)
+            table[f"{g}/{m}"] = summarize(res, servo_skeleton(setup).region_names)
             rmse[f"{g}/{m}"] = (res["rmse"] * 1000).tolist()
     print(
         f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm)"
@@ -108,6 +126,7 @@ def main(cfg: Config) -> dict:
         json.dump(doc, f, indent=1)
     boxplot(rmse, garments, methods, os.path.join(cfg.out, "alignment.png"))
     per_tick_plot(table, os.path.join(cfg.out, "alignment_per_tick.png"))
+    region_plot(table, os.path.join(cfg.out, "alignment_regions.png"))
     return doc
 
 
@@ -145,6 +164,32 @@ def per_tick_plot(table: dict, path: str) -> None:
     ax.set_xlabel("servo tick")
     ax.set_ylabel("median feature RMSE (mm)")
     ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def region_plot(table: dict, path: str) -> None:
+    """Per row: each region's median translation error over the ticks (lines) and
+    the share of trials correcting it (shaded bars at the bottom)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        1, len(table), figsize=(3.6 * len(table), 3.2), sharey=True, squeeze=False
+    )
+    for ax, (k, s) in zip(axes[0], table.items(), strict=True):
+        top = max(max(v) for v in s["region_trans_mm_per_tick"].values())
+        for n, v in s["region_trans_mm_per_tick"].items():
+            (line,) = ax.plot(range(1, len(v) + 1), v, label=n)
+            share = np.asarray(s["region_share_per_tick"][n])
+            ax.bar(range(1, len(v) + 1), 0.15 * top * share, color=line.get_color(), alpha=0.3)
+        ax.set_title(k, fontsize=9)
+        ax.set_xlabel("servo tick")
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("median region translation error (mm)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     ap.add_argument(
         "--method",
         default="global",
-        choices=["global", "hierarchical"],
+        choices=["global", "hierarchical", "coarse_to_fine"],
         help="servo (default global: it aligned better in simulation, see README)",
     )
     ap.add_argument("--ticks", type=int, default=12, help="servo ticks at most")

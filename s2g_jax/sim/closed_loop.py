@@ -11,6 +11,9 @@ Methods compared by `experiments/alignment.py` (`METHODS`):
 - ``hierarchical``: the paper's controller on the skeleton's control regions.
 - ``global``: the same PBVS with the whole skeleton as one rigid region.
 - ``open_loop``: one global rigid correction from the first estimate, no feedback.
+- ``coarse_to_fine``: the hierarchical controller with the whole skeleton as its
+  first region: the outer loop corrects the global pose before any region, and goes
+  back to it whenever a regional correction has moved the whole out of tolerance.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ from s2g_jax.sim.scene import (
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
 from s2g_jax.skeleton import BOARD_REGIONS, Skeleton, tshirt_skeleton, with_regions
 
-METHODS = ("hierarchical", "global", "open_loop")
+METHODS = ("hierarchical", "global", "open_loop", "coarse_to_fine")
 #: Control-region sets: the skeleton's own (neckline + shoulders, sides, hem) or
 #: `BOARD_REGIONS` (vertices on the board's top and the taut hem).
 REGION_SETS = ("paper", "board")
@@ -87,6 +90,22 @@ def global_skeleton(skeleton: Skeleton) -> Skeleton:
         region_vertices=jnp.asarray(ids[None], jnp.int32),
         region_mask=jnp.ones((1, ids.size), bool),
         region_names=("global",),
+    )
+
+
+def with_global_region(skeleton: Skeleton) -> Skeleton:
+    """The skeleton with one more control region, ``global`` (every region's
+    vertices), in front of its own."""
+    g = global_skeleton(skeleton)
+    m = max(g.region_vertices.shape[1], skeleton.region_vertices.shape[1])
+
+    def pad(a):
+        return jnp.pad(a, ((0, 0), (0, m - a.shape[1])))
+
+    return skeleton.replace(
+        region_vertices=jnp.concatenate([pad(g.region_vertices), pad(skeleton.region_vertices)]),
+        region_mask=jnp.concatenate([pad(g.region_mask), pad(skeleton.region_mask)]),
+        region_names=("global", *skeleton.region_names),
     )
 
 
@@ -240,6 +259,20 @@ def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams
     return start
 
 
+def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
+    """The skeleton whose control regions the servo of ``setup`` corrects (one merged
+    region for the global and open-loop methods)."""
+    size, _, sleeves = setup.garment.partition("-")
+    skeleton = tshirt_skeleton(size, sleeves == "long")
+    if setup.regions == "board":
+        skeleton = with_regions(skeleton, BOARD_REGIONS)
+    if setup.method == "hierarchical":
+        return skeleton
+    if setup.method == "coarse_to_fine":
+        return with_global_region(skeleton)
+    return global_skeleton(skeleton)
+
+
 @functools.lru_cache(maxsize=8)
 def alignment_trials(setup: AlignmentSetup):
     """A jitted function running a batch of trials of ``setup`` (cached per setup, so
@@ -250,7 +283,9 @@ def alignment_trials(setup: AlignmentSetup):
     servos each one toward the taught skeleton plus one fixed noise draw, and
     returns numpy arrays: ``rmse`` (N,) final feature RMSE in the xy-plane (m),
     ``initial_rmse`` (N,), ``first_errors`` (N, R, 3) the regional errors the servo
-    saw at its first tick, ``rmse_per_tick`` (N, T), ``loops`` (N,) regional loops,
+    saw at its first tick, ``errors_per_tick`` (N, T, R, 3) those errors at every tick,
+    ``region_per_tick`` (N, T) the region each tick corrected (-1: none),
+    ``rmse_per_tick`` (N, T), ``loops`` (N,) regional loops,
     ``ticks`` (N,) ticks that commanded a move, ``aligned`` (N,) whether the servo
     stopped with every region within tolerance, ``reason`` (N,) the final stop reason.
     Servo gains and trial settings are traced: sweeping them does not recompile.
@@ -260,11 +295,7 @@ def alignment_trials(setup: AlignmentSetup):
     mesh = tshirt_mesh(size, long_sleeve, spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
     params = ClothParams()
-    skeleton = tshirt_skeleton(size, long_sleeve)
-    if setup.regions == "board":
-        skeleton = with_regions(skeleton, BOARD_REGIONS)
-    if setup.method != "hierarchical":
-        skeleton = global_skeleton(skeleton)
+    skeleton = servo_skeleton(setup)
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
     taught_ids = grasp_vertices(mesh, 0.0)
 
@@ -292,6 +323,8 @@ def alignment_trials(setup: AlignmentSetup):
             "rmse": per_tick[-1],
             "initial_rmse": feature_rmse_xy(f0, desired_features),
             "first_errors": recs["errors"][0],
+            "errors_per_tick": recs["errors"],
+            "region_per_tick": recs["region"],
             "rmse_per_tick": per_tick,
             "loops": servo.regional_loops,
             "ticks": jnp.sum(recs["reason"] == MOVING),

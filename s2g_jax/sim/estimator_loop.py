@@ -31,7 +31,7 @@ from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     dressed_start,
     feature_rmse_xy,
-    global_skeleton,
+    servo_skeleton,
 )
 from s2g_jax.sim.cloth import ClothParams
 from s2g_jax.sim.dress import grasp_vertices
@@ -39,7 +39,6 @@ from s2g_jax.sim.observation import Randomization, fast_observation
 from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
 from s2g_jax.sim.scene import command_move, make_scene, observe, scene_step
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
-from s2g_jax.skeleton import BOARD_REGIONS, tshirt_skeleton, with_regions
 
 
 @dataclasses.dataclass
@@ -91,16 +90,12 @@ def estimated_servo_loop(
         raise ValueError("estimated_servo_loop runs the feedback methods only")
     size, _, sleeves = setup.garment.partition("-")
     long_sleeve = sleeves == "long"
-    skeleton = tshirt_skeleton(size, long_sleeve)
+    skeleton = servo_skeleton(setup)
     if estimator.header["num_vertices"] != skeleton.num_vertices:
         raise ValueError(
             f"the estimator has a {estimator.header['num_vertices']}-vertex skeleton, "
             f"{setup.garment} has {skeleton.num_vertices}"
         )
-    if setup.regions == "board":
-        skeleton = with_regions(skeleton, BOARD_REGIONS)
-    if setup.method == "global":
-        skeleton = global_skeleton(skeleton)
     mesh = tshirt_mesh(size, long_sleeve, spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
     params = ClothParams()
