@@ -11,7 +11,14 @@ from hypothesis import strategies as st
 
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import GainsFileError, load_gains, save_gains
-from s2g_jax.sim.closed_loop import AlignmentSetup, global_skeleton, trial_starts
+from s2g_jax.sim.closed_loop import (
+    METHODS,
+    AlignmentSetup,
+    global_skeleton,
+    servo_skeleton,
+    trial_starts,
+    with_global_region,
+)
 from s2g_jax.sim.tuning import TuneConfig, pareto_front, sample_candidates, tune
 from s2g_jax.skeleton import BOARD_REGIONS, tshirt_skeleton, with_regions
 
@@ -24,6 +31,20 @@ def test_region_sets():
     g = global_skeleton(sk)
     union = set().union(*(set(sk.region(n).tolist()) for n in sk.region_names))
     assert g.region_names == ("global",) and set(g.region("global").tolist()) == union
+    for base in (sk, b):  # coarse to fine: the union first, then the regions unchanged
+        c = with_global_region(base)
+        assert c.region_names == ("global", *base.region_names)
+        whole = set().union(*(set(base.region(n).tolist()) for n in base.region_names))
+        assert set(c.region("global").tolist()) == whole
+        for n in base.region_names:
+            assert c.region(n).tolist() == base.region(n).tolist()
+    for regions in ("paper", "board"):
+        names = {m: servo_skeleton(AlignmentSetup(method=m, regions=regions)).region_names
+                 for m in METHODS}  # fmt: skip
+        base = sk if regions == "paper" else b
+        assert names["hierarchical"] == base.region_names
+        assert names["global"] == names["open_loop"] == ("global",)
+        assert names["coarse_to_fine"] == ("global", *base.region_names)
     with pytest.raises(ValueError, match="unknown vertices"):
         with_regions(sk, {"x": ("hps_L", "nope")})
     with pytest.raises(ValueError, match="at least 2"):
@@ -145,3 +166,6 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched():
     # The outcome agrees too, up to rounding that the cloth amplifies a little.
     np.testing.assert_allclose(one["rmse"], two["rmse"], rtol=0, atol=1e-4)
     assert one["rmse"].shape == (2,) and np.all(np.isfinite(one["rmse"]))
+    assert one["errors_per_tick"].shape == (2, 2, 1, 3)
+    np.testing.assert_array_equal(one["errors_per_tick"][:, 0], one["first_errors"])
+    assert set(np.unique(one["region_per_tick"])) <= {-1, 0}
