@@ -3,10 +3,13 @@ simulated garment: F frames of one dressed shirt, each with fresh depth noise an
 holes, seam-detector jitter and dropped segments (the calibration stays fixed, as
 in a real recording). Reports per-frame vertex RMSE to the mean skeleton, the
 rotation and translation of the 3D Kabsch motion to the mean skeleton, the mean
-seam-endpoint-to-skeleton distance, and the error against the true skeleton.
+seam-endpoint-to-skeleton distance, and the error against the true skeleton, for
+the raw network output and after the Eq. 13 refinement, for one or more exported
+estimators (e.g. Full, W/o S, W/o P). Writes ``repeatability.json`` and boxplots.
 
     python experiments/repeatability.py --frames 100 --out outputs/repeatability
-    python experiments/repeatability.py --estimator outputs/wo_p.s2g   # another model
+    python experiments/repeatability.py --estimators full.s2g,wo_s.s2g,wo_p.s2g \
+        --labels Full,W/o-S,W/o-P
 """
 
 from __future__ import annotations
@@ -16,22 +19,29 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.assets import ESTIMATOR, asset_path
 from s2g_jax.estimator import INPUT_NAMES, load_estimator
+from s2g_jax.geometry.distance import nearest_edge_sq_distance
 from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices
 from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.observation import Randomization, fast_observation
 from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+from s2g_jax.skeleton import tshirt_skeleton
 from s2g_jax.stats import temporal_drift
+
+METRICS = ("vertex_rmse_to_mean_mm", "rotation_drift_mrad", "translation_drift_mm",
+           "seam_to_skeleton_mm")  # fmt: skip
 
 
 @dataclasses.dataclass
 class Config:
-    estimator: str = ""
+    estimators: str = ""  # comma-separated artifacts; empty: the shipped Full model
+    labels: str = ""  # comma-separated names for them (default: file names)
     size: str = "M"
     frames: int = 100
     seed: int = 0
@@ -39,10 +49,57 @@ class Config:
     out: str = "outputs/repeatability"
 
 
+def _stats(v, scale: float) -> dict:
+    v = np.asarray(v) * scale
+    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+            "max": float(np.max(v))}  # fmt: skip
+
+
+def seam_to_skeleton(x: np.ndarray, edges, segments, segment_mask) -> np.ndarray:
+    """(F,) mean distance (m) of each frame's valid seam endpoints to its skeleton
+    x (F, V, 3); 0 for a frame without seams."""
+
+    def one(xf, seg, m):
+        d2, _ = nearest_edge_sq_distance(seg.reshape(-1, 3), xf, edges, jnp.repeat(m, 2))
+        n = jnp.maximum(2 * jnp.sum(m), 1)
+        return jnp.sum(jnp.sqrt(d2)) / n
+
+    return np.asarray(jax.jit(jax.vmap(one))(x, segments, segment_mask))
+
+
+def metrics(x: np.ndarray, truth: np.ndarray, edges, obs: dict) -> dict:
+    """The repeatability metrics of estimates x (F, V, 3) of one static shirt."""
+    drift = temporal_drift(x)
+    seam = seam_to_skeleton(x, edges, obs["segments"], obs["segment_mask"])
+    err = np.linalg.norm(x - truth, axis=-1)
+    return {
+        "per_frame": {
+            "vertex_rmse_to_mean_mm": (drift["vertex_rmse"] * 1000).tolist(),
+            "rotation_drift_mrad": (drift["rotation"] * 1000).tolist(),
+            "translation_drift_mm": (drift["translation"] * 1000).tolist(),
+            "seam_to_skeleton_mm": (seam * 1000).tolist(),
+        },
+        "vertex_rmse_to_mean_mm": _stats(drift["vertex_rmse"], 1000),
+        "rotation_drift_mrad": _stats(drift["rotation"], 1000),
+        "translation_drift_mm": _stats(drift["translation"], 1000),
+        "seam_to_skeleton_mm": _stats(seam, 1000),
+        "error_vs_truth_median_mm": float(np.median(err) * 1000),
+        "mean_skeleton_error_median_mm": float(
+            np.median(np.linalg.norm(x.mean(0) - truth, axis=-1)) * 1000
+        ),
+    }
+
+
 def main(cfg: Config) -> dict:
-    est = load_estimator(cfg.estimator or asset_path(ESTIMATOR))
-    h = est.header
+    paths = [p for p in cfg.estimators.split(",") if p] or [asset_path(ESTIMATOR)]
+    labels = [n for n in cfg.labels.split(",") if n] or [
+        os.path.splitext(os.path.basename(p))[0] for p in paths
+    ]
+    if len(labels) != len(paths):
+        raise SystemExit(f"{len(paths)} estimators but {len(labels)} labels")
+    ests = [load_estimator(p) for p in paths]
     mesh = tshirt_mesh(cfg.size, spacing=cfg.spacing)
+    edges = tshirt_skeleton(cfg.size).edges
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
     offset = np.array([0.015, 0.01, 0.03], np.float32)
     state, _, tool = jax.jit(
@@ -55,46 +112,52 @@ def main(cfg: Config) -> dict:
         sensor=SensorModel(5e-4, 0.004, 0.01, 0.0, 0.0),
     )  # fmt: skip
     rig, solids = make_rig(scale=0.5), gripper_solids(cell_solids(), tool)
-    observe = jax.jit(jax.vmap(
-        lambda k: fast_observation(k, rig, state.x, geo, solids, rand, h["num_points"],
-                                   h["num_segments"], 3)
-    ))  # fmt: skip
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.frames)
-    obs = observe(keys)
-    out = est(*[np.asarray(obs[k]) for k in INPUT_NAMES])
-    x = out["x"]
     truth = np.asarray(state.x)[mesh.skeleton_ids]
-    drift = temporal_drift(x)
-    err = np.linalg.norm(x - truth, axis=-1)
-
-    def stats(v, scale):
-        v = np.asarray(v) * scale
-        return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
-                "max": float(np.max(v))}  # fmt: skip
-
-    report = {
-        "estimator_sha256": est.sha256[:16],
-        "frames": cfg.frames,
-        "valid_share": float(np.mean(out["valid"])),
-        "vertex_rmse_to_mean_mm": stats(drift["vertex_rmse"], 1000),
-        "rotation_drift_mrad": stats(drift["rotation"], 1000),
-        "translation_drift_mm": stats(drift["translation"], 1000),
-        "seam_to_skeleton_mm": stats(out["seam_distance"], 1000),
-        "error_vs_truth_median_mm": float(np.median(err) * 1000),
-        "mean_skeleton_error_median_mm": float(
-            np.median(np.linalg.norm(x.mean(0) - truth, axis=-1)) * 1000
-        ),
-    }
-    print(f"\nrepeatability over {cfg.frames} frames of one static shirt (median / p95 / max)")
-    for k in ("vertex_rmse_to_mean_mm", "rotation_drift_mrad", "translation_drift_mm",
-              "seam_to_skeleton_mm"):  # fmt: skip
-        s = report[k]
-        print(f"  {k:26s} {s['median']:8.3f} {s['p95']:8.3f} {s['max']:8.3f}")
-    print(f"  error vs truth, median mm  {report['error_vs_truth_median_mm']:8.2f}")
+    report: dict = {"frames": cfg.frames, "rows": {}}
+    for label, est in zip(labels, ests, strict=True):
+        h = est.header
+        observe = jax.jit(jax.vmap(
+            lambda k, h=h: fast_observation(k, rig, state.x, geo, solids, rand,
+                                            h["num_points"], h["num_segments"], 3)
+        ))  # fmt: skip
+        obs = {k: np.asarray(v) for k, v in observe(keys).items()}  # same frames for each
+        out = est(*[obs[k] for k in INPUT_NAMES])
+        for stage, x in (("raw", out["x_raw"]), ("refined", out["x"])):
+            row = metrics(np.asarray(x), truth, edges, obs)
+            row["estimator_sha256"] = est.sha256[:16]
+            row["valid_share"] = float(np.mean(out["valid"]))
+            report["rows"][f"{label}/{stage}"] = row
+    print(f"\nrepeatability over {cfg.frames} frames of one static shirt (median / p95)")
+    heads = ("vertex RMSE to mean", "rotation drift", "translation drift", "seam to skeleton")
+    print(f"{'estimator/stage':24s}" + "".join(f"{t:>21s}" for t in heads) + "  vs truth")
+    for k, row in report["rows"].items():
+        cells = "".join(f"{row[m]['median']:12.2f} /{row[m]['p95']:7.2f}" for m in METRICS)
+        print(f"{k:24s}{cells}  {row['error_vs_truth_median_mm']:8.2f}")
+    print("(mm, except rotation in mrad)")
     os.makedirs(cfg.out, exist_ok=True)
     with open(os.path.join(cfg.out, "repeatability.json"), "w") as f:
         json.dump(report, f, indent=1)
+    boxplots(report["rows"], os.path.join(cfg.out, "repeatability.png"))
     return report
+
+
+def boxplots(rows: dict, path: str) -> None:
+    """One panel per metric, one box per estimator/stage (like the paper's Fig. 6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(rows)
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.3 * len(METRICS), 3.4))
+    for ax, m in zip(axes, METRICS, strict=True):
+        ax.boxplot([rows[n]["per_frame"][m] for n in names], showfliers=True)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=35, fontsize=7)
+        ax.set_title(m.replace("_", " "), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
