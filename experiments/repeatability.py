@@ -19,13 +19,12 @@ import json
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.assets import ESTIMATOR, asset_path
 from s2g_jax.estimator import INPUT_NAMES, load_estimator
-from s2g_jax.geometry.distance import nearest_edge_sq_distance
+from s2g_jax.geometry import mean_seam_distance
 from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices
 from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.observation import Randomization, fast_observation
@@ -58,13 +57,8 @@ def _stats(v, scale: float) -> dict:
 def seam_to_skeleton(x: np.ndarray, edges, segments, segment_mask) -> np.ndarray:
     """(F,) mean distance (m) of each frame's valid seam endpoints to its skeleton
     x (F, V, 3); 0 for a frame without seams."""
-
-    def one(xf, seg, m):
-        d2, _ = nearest_edge_sq_distance(seg.reshape(-1, 3), xf, edges, jnp.repeat(m, 2))
-        n = jnp.maximum(2 * jnp.sum(m), 1)
-        return jnp.sum(jnp.sqrt(d2)) / n
-
-    return np.asarray(jax.jit(jax.vmap(one))(x, segments, segment_mask))
+    f = jax.jit(jax.vmap(lambda xf, seg, m: mean_seam_distance(seg, m, xf, edges)))
+    return np.asarray(f(x, segments, segment_mask))
 
 
 def metrics(x: np.ndarray, truth: np.ndarray, edges, obs: dict) -> dict:

@@ -34,7 +34,7 @@ class ArtifactError(RuntimeError):
 
 
 def _estimate_one(apply, params, edges, refine_params, num_iters, min_points, p, pm, s, sc, sm):
-    from s2g_jax.geometry import nearest_edge_sq_distance, refine_skeleton
+    from s2g_jax.geometry import mean_seam_distance, refine_skeleton
 
     pm = pm & jnp.all(jnp.isfinite(p), -1)
     sm = sm & jnp.all(jnp.isfinite(s), (-1, -2))
@@ -46,9 +46,7 @@ def _estimate_one(apply, params, edges, refine_params, num_iters, min_points, p,
     finite = jnp.all(jnp.isfinite(res.x))
     valid = finite & (n_p >= min_points)
     x = jnp.where(finite, res.x, 0.0)
-    w = jnp.repeat(sm, 2)
-    d2, _ = nearest_edge_sq_distance(s.reshape(-1, 3), x, edges, w)
-    seam = jnp.sum(jnp.sqrt(jnp.maximum(d2, 0.0)) * w) / jnp.maximum(jnp.sum(w), 1)
+    seam = mean_seam_distance(s, sm, x, edges)
     return (x, jnp.where(jnp.isfinite(x_raw), x_raw, 0.0), valid, seam, n_p, n_s)
 
 

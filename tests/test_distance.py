@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 
 from s2g_jax.geometry import (
     edge_sq_distances,
+    mean_seam_distance,
     mean_vertex_to_edge_distance,
     nearest_edge_sq_distance,
     point_segment_sq_distance,
@@ -72,3 +73,21 @@ def test_mv2e_is_zero_on_itself_and_positive_when_shifted(rng):
     shifted = x + jnp.array([0.0, 0.0, 0.01])
     v = float(mean_vertex_to_edge_distance(shifted, x, e))
     assert 0 < v <= 0.01 + 1e-7
+
+
+@given(st.integers(0, 2**31 - 1))
+def test_mean_seam_distance_vs_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(0, 0.2, (8, 3))
+    edges = np.array([[i, i + 1] for i in range(7)])
+    segs = rng.normal(0, 0.3, (6, 2, 3))
+    mask = rng.random(6) < 0.6
+    segs[~mask] = 1e6  # padding far away must not count
+    ends = segs[mask].reshape(-1, 3)
+    ref = np.stack(
+        [brute_force(ends, np.repeat(x[i][None], len(ends), 0), np.repeat(x[j][None], len(ends), 0))
+         for i, j in edges], 1
+    )  # fmt: skip
+    expect = np.mean(np.sqrt(ref.min(1))) if mask.any() else 0.0
+    got = float(mean_seam_distance(jnp.asarray(segs), jnp.asarray(mask), jnp.asarray(x), edges))
+    np.testing.assert_allclose(got, expect, rtol=1e-4, atol=1e-6)

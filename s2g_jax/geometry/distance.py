@@ -131,3 +131,22 @@ def mean_vertex_to_edge_distance(
     """
     d2, _ = nearest_edge_sq_distance(x_pred, x_true, edges)
     return jnp.mean(safe_sqrt(d2))
+
+
+def mean_seam_distance(
+    segments: jax.Array, segment_mask: jax.Array, x: jax.Array, edges: jax.Array
+) -> jax.Array:
+    """() mean distance (m) of the valid seam endpoints to the skeleton x's edges; 0
+    when there is no valid segment (a health check of an estimate against its seams).
+
+    Args:
+        segments: (Ns, 2, 3) float; segment_mask: (Ns,) bool; x: (V, 3); edges: (E, 2).
+
+    Example:
+        >>> mean_seam_distance(segs, smask, x, sk.edges)
+    """
+    n_s = check_shape("segments", segments, ("Ns", 2, 3))["Ns"]
+    check_shape("segment_mask", segment_mask, (n_s,))
+    w = jnp.repeat(segment_mask.astype(bool), 2)
+    d2, _ = nearest_edge_sq_distance(segments.reshape(-1, 3), x, edges, w)
+    return masked_mean(safe_sqrt(d2), w)
