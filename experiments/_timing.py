@@ -22,7 +22,7 @@ def median_time(fn, *args, repeats: int) -> float:
 
 def parse_config(config_cls, doc: str | None):
     """A ``config_cls`` dataclass filled from the command line: one ``--flag`` per
-    field, typed by its default (booleans are switches)."""
+    field, typed by its default (booleans are switches: ``--x`` / ``--no-x``)."""
     import argparse
     import dataclasses
 
@@ -32,7 +32,7 @@ def parse_config(config_cls, doc: str | None):
     for f in dataclasses.fields(config_cls):
         flag = "--" + f.name.replace("_", "-")
         if isinstance(f.default, bool):
-            p.add_argument(flag, action="store_true")
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
         else:
             p.add_argument(flag, type=type(f.default), default=f.default)
     return config_cls(**vars(p.parse_args()))

@@ -15,10 +15,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import time
 
 import jax
 from _timing import parse_config  # experiments/_timing.py
 
+from s2g_jax.estimator import export_estimator, vertex_errors
 from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
 from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
 from s2g_jax.skeleton import tshirt_skeleton
@@ -42,6 +44,8 @@ class Config:
     spacing: float = 0.03
     width: int = 128
     stored: bool = False
+    export: bool = True  # <out>/<variant>.s2g (network + refinement) per variant
+    refine_iters: int = 50  # Eq. 13 iterations for the refined vertex error
     quick: bool = False
 
 
@@ -100,34 +104,56 @@ def main(cfg: Config) -> dict:
             "vertex_median_mm": float(np.median(err) * 1000),
             "vertex_p95_mm": float(np.percentile(err, 95) * 1000),
         }  # fmt: skip
+    os.makedirs(cfg.out, exist_ok=True)
+    n_pts, n_seg = obs_kw.get("num_points", 2048), obs_kw.get("num_segments", 64)
     for name in cfg.variants.split(","):
         use_points, use_seams = VARIANTS[name]
         tcfg = TrainConfig(
             steps=cfg.steps, batch_size=cfg.batch_size, use_points=use_points,
             use_seams=use_seams, out_dir=os.path.join(cfg.out, name), **net,
         )  # fmt: skip
-        # Observation sizes: those of the stored / fast observations (2048 points, 64 seams).
-        n_pts, n_seg = obs_kw.get("num_points", 2048), obs_kw.get("num_segments", 64)
         write_run_config(tcfg, "M", n_pts, n_seg, cfg.data)
+        t0 = time.perf_counter()
         state, rows = train(tcfg, sk, src)
+        seconds = time.perf_counter() - t0
         model = make_model(tcfg, sk)
-        results[name] = {split: evaluate(model, state.params, b) for split, b in fixed.items()}
-        results[name]["train_samples_per_s"] = rows[-1]["samples_per_s"] if rows else None
+        r = {split: evaluate(model, state.params, b) for split, b in fixed.items()}
+        for split, b in fixed.items():  # raw and refined vertex errors (mm)
+            r[split] |= vertex_errors(model, state.params, b, num_iters=cfg.refine_iters)
+        r["train_samples_per_s"] = rows[-1]["samples_per_s"] if rows else None
+        r["train_seconds"] = seconds  # this call's training wall time (a resumed run: less)
+        r["final_train_loss"] = rows[-1]["loss"] if rows else None
+        results[name] = r
+        if cfg.export:
+            export_estimator(
+                os.path.join(cfg.out, f"{name}.s2g"), model, state.params, n_pts, n_seg,
+                metadata={"run": json.load(open(os.path.join(tcfg.out_dir, "config.json"))),
+                          "step": int(state.step)},
+            )  # fmt: skip
+        _write(cfg, results)
     dev = jax.devices()[0]
     print(f"device: {dev.platform} ({dev.device_kind}); {cfg.steps} steps x {cfg.batch_size}")
     for split in ("test", "unseen"):
         print(f"\n{split}: {'variant':8s} {'L_vtx':>9s} {'L_edge':>9s} {'MV2E':>9s} "
-              f"{'vtx med mm':>11s} {'vtx p95 mm':>11s}")  # fmt: skip
+              f"{'vtx med mm':>11s} {'vtx p95 mm':>11s} {'refined med':>11s} "
+              f"{'refined p95':>11s}")  # fmt: skip
         for name, r in results.items():
             m = r[split]
             cells = [m["L_vtx"], m["L_edge"], m["MV2E"]]
             mm = [m["vertex_median_mm"], m["vertex_p95_mm"]]
+            mm += [m.get("refined_median_mm", float("nan")), m.get("refined_p95_mm", float("nan"))]
             print(" " * (len(split) + 2) + f"{name:8s} " + " ".join(f"{c:9.5f}" for c in cells)
                   + " " + " ".join(f"{c:11.2f}" for c in mm))  # fmt: skip
-    os.makedirs(cfg.out, exist_ok=True)
-    with open(os.path.join(cfg.out, "table1.json"), "w") as f:
-        json.dump({"config": dataclasses.asdict(cfg), "results": results}, f, indent=1)
+    _write(cfg, results)
     return results
+
+
+def _write(cfg: Config, results: dict) -> None:
+    """``<out>/table1.json``, rewritten (atomically) after every variant."""
+    path = os.path.join(cfg.out, "table1.json")
+    with open(path + ".tmp", "w") as f:
+        json.dump({"config": dataclasses.asdict(cfg), "results": results}, f, indent=1)
+    os.replace(path + ".tmp", path)
 
 
 if __name__ == "__main__":

@@ -86,6 +86,31 @@ def estimate(model, params, obs: dict, num_iters: int = 50, min_points: int = 32
     return dict(zip(OUTPUT_NAMES, f(params, *[obs[k] for k in INPUT_NAMES]), strict=True))
 
 
+def vertex_errors(model, params, batches, num_iters: int = 50) -> dict[str, float]:
+    """Vertex error (mm, median and 95th percentile over all vertices of all samples)
+    of the raw network output and of the refined skeleton, on batches that carry the
+    inputs and the truth ``x_gt`` (B, V, 3).
+
+    Example:
+        >>> vertex_errors(model, params, test_batches)["refined_median_mm"]
+    """
+    f = make_estimate_fn(model.apply, model.edges, num_iters=num_iters)
+
+    @jax.jit
+    def one(batch):
+        out = jax.vmap(lambda *a: f(params, *a))(*[batch[k] for k in INPUT_NAMES])
+        g = batch["x_gt"]
+        return jnp.linalg.norm(out[1] - g, axis=-1), jnp.linalg.norm(out[0] - g, axis=-1)
+
+    errs = [one(b) for b in batches]
+    res = {}
+    for i, stage in enumerate(("raw", "refined")):
+        e = np.concatenate([np.asarray(o[i]).ravel() for o in errs]) * 1000
+        res[f"{stage}_median_mm"] = float(np.median(e))
+        res[f"{stage}_p95_mm"] = float(np.percentile(e, 95))
+    return res
+
+
 def _digest(header: bytes, blob: bytes, weights: list[np.ndarray]) -> str:
     h = hashlib.sha256(header)
     h.update(blob)

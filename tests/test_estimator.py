@@ -16,9 +16,10 @@ from s2g_jax.estimator import (
     export_estimator,
     load_estimator,
     make_estimate_fn,
+    vertex_errors,
 )
 from s2g_jax.skeleton import tshirt_skeleton
-from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
+from s2g_jax.train import TrainConfig, evaluate, init_state, make_model, synthetic_batch_fn
 
 NP, NS = 128, 8
 
@@ -128,3 +129,14 @@ def test_loading_needs_only_jax_and_numpy(exported):
     )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "ok" in r.stdout
+
+
+def test_vertex_errors_match_evaluate_and_the_exported_estimator(exported):
+    model, params, batch, path = exported
+    res = vertex_errors(model, params, [batch], num_iters=5)
+    ev = evaluate(model, params, [batch])
+    np.testing.assert_allclose(res["raw_median_mm"], ev["vertex_median_mm"], rtol=1e-4)
+    np.testing.assert_allclose(res["raw_p95_mm"], ev["vertex_p95_mm"], rtol=1e-4)
+    out = load_estimator(path)(*[np.asarray(batch[k]) for k in INPUT_NAMES])
+    err = np.linalg.norm(np.asarray(out["x"], float) - np.asarray(batch["x_gt"], float), axis=-1)
+    np.testing.assert_allclose(res["refined_median_mm"], np.median(err) * 1000, rtol=0.05)
