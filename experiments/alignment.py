@@ -6,7 +6,13 @@ and method: the feature points' final RMSE in the xy-plane (median, p95, max), t
 start RMSE, regional loops, the share of trials that stopped aligned, failures
 (non-finite result), and trials per minute. Writes ``alignment.json`` and a boxplot.
 
+The estimate is ground truth plus noise ("truth"), or an exported estimator run in
+the loop on rendered observations (rows ``garment/method/label``, with the median
+vertex error of its estimates); W/o S is the seams-free network:
+
     python experiments/alignment.py --trials 100 --batch-size 100 --out outputs/alignment
+    python experiments/alignment.py --methods global --estimators truth,full.s2g,wo_s.s2g \
+        --labels truth,Full,WoS --regions board --garments M-short
     python experiments/alignment.py --quick     # a small CPU run of the whole path
 """
 
@@ -43,6 +49,10 @@ class Config:
     steps_per_tick: int = 180
     estimate_noise: float = 0.001
     gains: str = ""
+    # Comma list of estimators in the loop: "truth" (ground truth + estimate_noise)
+    # and/or exported artifacts (.s2g), named by --labels (default: file stems).
+    estimators: str = "truth"
+    labels: str = ""
     out: str = "outputs/alignment"
     quick: bool = False
 
@@ -63,6 +73,9 @@ def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
         "aligned_share": float(np.mean(res["aligned"])),
         "failures": int(np.sum(~ok)),
         "trials_per_min": float(60 * per_batch / np.median(steady)),
+        "estimate_error_mm": float(np.median(res["estimate_error_mm"]))
+        if "estimate_error_mm" in res
+        else None,
         "first_batch_s": float(res["seconds"][0]),
         "median_mm_per_tick": np.median(res["rmse_per_tick"] * 1000, axis=0).round(2).tolist(),
         # per region: median over trials of its translation error (mm) at each tick,
@@ -80,6 +93,23 @@ def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
     }
 
 
+def _estimators(cfg: Config) -> list[tuple[str, object]]:
+    """(label, loaded estimator or None for ground truth + noise) per --estimators."""
+    from s2g_jax.estimator import load_estimator
+
+    names = [n for n in cfg.estimators.split(",") if n]
+    labels = cfg.labels.split(",") if cfg.labels else [os.path.basename(n) for n in names]
+    if len(labels) != len(names):
+        raise SystemExit(f"--labels needs {len(names)} names, got {len(labels)}")
+    out = []
+    for name, label in zip(names, labels, strict=True):
+        if name == "truth":
+            out.append(("truth", None))
+        else:
+            out.append((label.removesuffix(".s2g"), load_estimator(name)))
+    return out
+
+
 def main(cfg: Config) -> dict:
     garments = cfg.garments.split(",")
     methods = cfg.methods.split(",")
@@ -87,6 +117,7 @@ def main(cfg: Config) -> dict:
         cfg = dataclasses.replace(cfg, trials=4, batch_size=4)
         garments = ["M-short"]
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
+    estimators = _estimators(cfg)
     os.makedirs(cfg.out, exist_ok=True)
     table, rmse = {}, {}
     for g in garments:
@@ -100,37 +131,43 @@ def main(cfg: Config) -> dict:
                 steps_per_tick=cfg.steps_per_tick,
             )
             setup = setup.quick() if cfg.quick else setup
-            res = run_alignment(
-                setup,
-                cfg.trials,
-                cfg.batch_size,
-                cfg.seed,
-                params,
-                TrialConfig(estimate_noise=cfg.estimate_noise),
-            )
-            table[f"{g}/{m}"] = summarize(res, servo_skeleton(setup).region_names)
-            rmse[f"{g}/{m}"] = (res["rmse"] * 1000).tolist()
+            for label, est in estimators:
+                if est is not None and m == "open_loop":
+                    continue  # the open-loop baseline is run with the truth only
+                res = run_alignment(
+                    setup,
+                    cfg.trials,
+                    cfg.batch_size,
+                    cfg.seed,
+                    params,
+                    TrialConfig(estimate_noise=cfg.estimate_noise),
+                    estimator=est,
+                )
+                key = f"{g}/{m}" if label == "truth" else f"{g}/{m}/{label}"
+                table[key] = summarize(res, servo_skeleton(setup).region_names)
+                rmse[key] = (res["rmse"] * 1000).tolist()
     print(
         f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm)"
     )
     head = f"{'garment/method':26s} {'start':>6s} {'median':>7s} {'p95':>6s} {'max':>6s} "
-    print(head + f"{'loops':>6s} {'aligned':>8s} {'fail':>5s} {'trials/min':>11s}")
+    print(head + f"{'loops':>6s} {'aligned':>8s} {'fail':>5s} {'trials/min':>11s} {'est err':>8s}")
     for k, s in table.items():
         print(
             f"{k:26s} {s['start_median_mm']:6.1f} {s['median_mm']:7.2f} {s['p95_mm']:6.2f} "
             f"{s['max_mm']:6.1f} {s['mean_loops']:6.2f} {100 * s['aligned_share']:7.0f}% "
-            f"{s['failures']:5d} {s['trials_per_min']:11.1f}"
+            f"{s['failures']:5d} {s['trials_per_min']:11.1f} "
+            + (f"{s['estimate_error_mm']:8.1f}" if s["estimate_error_mm"] is not None else "")
         )
     doc = {"config": dataclasses.asdict(cfg), "table": table, "rmse_mm": rmse}
     with open(os.path.join(cfg.out, "alignment.json"), "w") as f:
         json.dump(doc, f, indent=1)
-    boxplot(rmse, garments, methods, os.path.join(cfg.out, "alignment.png"))
+    boxplot(rmse, garments, os.path.join(cfg.out, "alignment.png"))
     per_tick_plot(table, os.path.join(cfg.out, "alignment_per_tick.png"))
     region_plot(table, os.path.join(cfg.out, "alignment_regions.png"))
     return doc
 
 
-def boxplot(rmse: dict, garments, methods, path: str) -> None:
+def boxplot(rmse: dict, garments, path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -140,8 +177,9 @@ def boxplot(rmse: dict, garments, methods, path: str) -> None:
         1, len(garments), figsize=(3.2 * len(garments), 3.4), sharey=True, squeeze=False
     )
     for ax, g in zip(axes[0], garments, strict=True):
-        ax.boxplot([rmse[f"{g}/{m}"] for m in methods], showfliers=True)
-        ax.set_xticks(range(1, len(methods) + 1), methods, rotation=30)
+        rows = [k for k in rmse if k.split("/")[0] == g]
+        ax.boxplot([rmse[k] for k in rows], showfliers=True)
+        ax.set_xticks(range(1, len(rows) + 1), [k[len(g) + 1 :] for k in rows], rotation=30)
         ax.set_title(g)
         ax.axhline(2.0, color="grey", lw=0.8, ls="--")
     axes[0][0].set_ylabel("final feature RMSE (mm)")

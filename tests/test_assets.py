@@ -57,7 +57,7 @@ def test_shipped_estimator_beats_the_template_on_a_fresh_state():
 
 def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
     from s2g_jax.servo import ServoParams
-    from s2g_jax.sim.closed_loop import AlignmentSetup
+    from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig
     from s2g_jax.sim.estimator_loop import estimated_servo_loop
 
     est = load_estimator(asset_path(ESTIMATOR))
@@ -73,3 +73,17 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
     assert rec.rmse.shape == (n,) and rec.estimates.shape == (n, 46, 3)
     assert np.all(np.isfinite(rec.rmse)) and np.all(np.isfinite(rec.estimates))
     assert rec.reasons[0] == "moving"  # a 2 cm offset is out of tolerance
+    # Batched: the same trial next to another gives the same result; all arrays per trial.
+    from s2g_jax.sim.estimator_loop import estimated_trials
+
+    run = estimated_trials(est, setup.quick())
+    offsets = np.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]], np.float32)  # 2nd: the taught start
+    keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)
+    res = run(offsets, keys, ServoParams(), TrialConfig())
+    assert res["rmse_per_tick"].shape == (2, setup.num_ticks)
+    assert res["errors_per_tick"].shape[:2] == (2, setup.num_ticks)
+    # Up to the rounding that batch-size-dependent compilation leaves and the cloth
+    # amplifies (< 1 mm); the second trial starts where the goal was taught.
+    np.testing.assert_allclose(res["initial_rmse"][0], rec.rmse[0], atol=1e-3)
+    np.testing.assert_allclose(res["rmse"][0], rec.rmse[-1], atol=1e-3)
+    assert res["initial_rmse"][1] < 1e-3 < rec.rmse[0] - 0.01

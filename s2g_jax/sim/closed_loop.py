@@ -386,9 +386,13 @@ def run_alignment(
     servo_params: ServoParams | None = None,
     config: TrialConfig | None = None,
     progress: bool = True,
+    estimator=None,
 ) -> dict[str, np.ndarray]:
     """Run ``num_trials`` trials of ``setup`` in batches; returns `alignment_trials`'
-    arrays concatenated over trials, plus ``seconds`` (per batch, wall clock)."""
+    arrays concatenated over trials, plus ``seconds`` (per batch, wall clock).
+
+    With an ``estimator`` (a loaded artifact) in place of ground truth plus noise,
+    the trials run `estimator_loop.estimated_trials` from the same starts."""
     import time
 
     from tqdm.auto import tqdm
@@ -397,7 +401,12 @@ def run_alignment(
         raise ValueError("num_trials and batch_size must be positive")
     servo_params = ServoParams() if servo_params is None else servo_params
     config = TrialConfig() if config is None else config
-    run = alignment_trials(setup)
+    if estimator is None:
+        run = alignment_trials(setup)
+    else:
+        from s2g_jax.sim.estimator_loop import estimated_trials
+
+        run = estimated_trials(estimator, setup)
     offsets, keys = trial_starts(seed, num_trials)
     parts, seconds = [], []
     bar = tqdm(total=num_trials, desc=f"{setup.garment} {setup.method}", disable=not progress)

@@ -19,6 +19,7 @@ from tqdm.auto import tqdm
 from s2g_jax.estimator import INPUT_NAMES, LoadedEstimator
 from s2g_jax.geometry.platen import unfold_to_platen
 from s2g_jax.servo.controller import (
+    ALIGNED,
     MOVING,
     REASONS,
     ServoParams,
@@ -29,6 +30,7 @@ from s2g_jax.servo.controller import (
 from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
+    TrialConfig,
     dressed_start,
     feature_rmse_xy,
     servo_skeleton,
@@ -71,6 +73,146 @@ class LoopRecord:
     faces: np.ndarray
 
 
+def estimated_trials(
+    estimator: LoadedEstimator,
+    setup: AlignmentSetup,
+    keep_states: bool = False,
+    progress: bool = False,
+):
+    """``run(offsets (N, 3), keys (N, 2), servo_params, config) -> dict``, like
+    `closed_loop.alignment_trials` but with ``estimator`` in the loop: every tick all N
+    worlds are observed (fresh sensor noise from each trial's key), estimated in one
+    batched call, and servoed; ticks stop early once every trial is done.
+
+    Returns numpy arrays with the keys of `alignment_trials` (``rmse``,
+    ``initial_rmse``, ``rmse_per_tick`` (N, T), ``errors_per_tick`` (N, T, R, 3),
+    ``region_per_tick``, ``loops``, ``ticks``, ``aligned``, ``reason``; T = ticks run)
+    plus ``estimate_error_mm`` (N,), the median vertex error of the estimates. With
+    ``keep_states`` also the records of the S = ``ticks_run`` + 1 observed states:
+    ``x`` (N, S, Nv, 3), ``features``, ``estimates``, ``truth`` (N, S, V, 3),
+    ``valid`` (N, S), and ``desired`` (V, 3), ``desired_features``, ``taught_truth``.
+    The goal is the estimate of the taught state (offset 0), as in the paper.
+    """
+    if setup.method == "open_loop":
+        raise ValueError("estimated_trials runs the feedback methods only")
+    size, _, sleeves = setup.garment.partition("-")
+    skeleton = servo_skeleton(setup)
+    if estimator.header["num_vertices"] != skeleton.num_vertices:
+        raise ValueError(
+            f"the estimator has a {estimator.header['num_vertices']}-vertex skeleton, "
+            f"{setup.garment} has {skeleton.num_vertices}"
+        )
+    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
+    scene = make_scene(mesh, ik_iters=2)
+    params = ClothParams()
+    platen = params.platen
+    start = jax.vmap(dressed_start(setup, mesh, scene, params), in_axes=(0, None))
+    start = jax.jit(start)
+    geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
+    # Per-frame sensor and detector noise; no crops or occluders in this loop.
+    rand = Randomization(clip_prob=0.0, occluder_prob=0.0,
+                         sensor=SensorModel(5e-4, 0.004, 0.01, 0.0, 0.0))  # fmt: skip
+    h = estimator.header
+
+    @jax.jit
+    def sense(keys, st):
+        def one(key, s):
+            tools = s.tool_points(scene)
+            obs = fast_observation(key, rig, s.cloth.x, geo, gripper_solids(base, tools), rand,
+                                   h["num_points"], h["num_segments"], 3)  # fmt: skip
+            return obs, observe(scene, s)
+
+        return jax.vmap(one)(keys, st)
+
+    def estimate(keys, st):
+        obs, truth = sense(keys, st)
+        out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
+        return out["x"], out["valid"], truth
+
+    @jax.jit
+    def tick(servo, st, x_hat, valid, desired, servo_params, config):
+        def one(sv, s, x, ok_est):
+            errors, ok = regional_errors(
+                x, desired, skeleton.region_vertices, skeleton.region_mask, platen
+            )
+            tools = s.tool_points(scene)
+            sv, disp, info = servo_update(servo_params, sv, errors, ok, ok_est, tools[:, :2])
+            disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
+            s, _ = command_move(s, scene, disp3, config.move_duration, config.workspace,
+                                valid=info.reason == MOVING)  # fmt: skip
+            s = jax.lax.fori_loop(
+                0, setup.steps_per_tick,
+                lambda _, q: scene_step(scene, params, q, setup.num_substeps), s,
+            )  # fmt: skip
+            return sv, s, info, errors
+
+        return jax.vmap(one)(servo, st, x_hat, valid)
+
+    def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
+        n = len(offsets)
+        # The taught state is dressed and estimated at the batch size of the trials
+        # (N identical copies), so every function compiles for one shape only.
+        taught = start(jnp.zeros((n, 3)), grasp_vertices(mesh, 0.0))
+        goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
+        desired, _, taught_truth = estimate(goal_keys, taught)
+        desired = jnp.asarray(desired[0])
+        st = start(jnp.asarray(offsets, jnp.float32), grasp_vertices(mesh, setup.grasp_offset))
+        servo = jax.vmap(lambda _: init_servo())(jnp.arange(n))
+        keys = jnp.asarray(keys)
+        fold_in = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+        rec: dict[str, list] = {k: [] for k in ("x", "features", "estimates", "truth", "valid")}
+        ticks: dict[str, list] = {"errors": [], "region": [], "reason": []}
+        for t in tqdm(range(setup.num_ticks + 1), desc="servo", disable=not progress):
+            x_hat, valid, truth = estimate(fold_in(keys, t), st)
+            rec["x"].append(np.asarray(st.cloth.x))
+            rec["features"].append(np.asarray(truth["features"]))
+            rec["estimates"].append(np.asarray(x_hat))
+            rec["truth"].append(np.asarray(truth["skeleton"]))
+            rec["valid"].append(np.asarray(valid))
+            if t == setup.num_ticks or bool(np.all(servo.done)):
+                break
+            servo, st, info, errors = tick(
+                servo, st, jnp.asarray(x_hat), jnp.asarray(valid), desired, servo_params, config
+            )
+            ticks["errors"].append(np.asarray(errors))
+            ticks["region"].append(np.asarray(info.region))
+            ticks["reason"].append(np.asarray(info.reason))
+        out = {k: np.stack(v, axis=1) for k, v in rec.items()}
+        goal_f = np.asarray(taught_truth["features"][0])
+        per_tick = np.asarray(feature_rmse_xy(jnp.asarray(out["features"]), jnp.asarray(goal_f)))
+        done, stop = np.asarray(servo.done), np.asarray(servo.stop_reason)
+        est_err = np.linalg.norm(out["estimates"] - out["truth"], axis=-1)
+        res = {
+            "rmse": per_tick[:, -1],
+            "initial_rmse": per_tick[:, 0],
+            "loops": np.asarray(servo.regional_loops),
+            "aligned": done & (stop == ALIGNED),
+            "reason": np.where(done, stop, MOVING),
+            "estimate_error_mm": 1000 * np.median(est_err.reshape(n, -1), axis=1),
+        }
+        # Per-tick records, padded to num_ticks with their last values when every
+        # trial stopped early (later ticks would command nothing).
+        pad = setup.num_ticks - len(ticks["reason"])
+        per = {
+            "rmse_per_tick": per_tick[:, 1:],
+            "errors_per_tick": np.stack(ticks["errors"], 1),
+            "region_per_tick": np.stack(ticks["region"], 1),
+            "reason_per_tick": np.stack(ticks["reason"], 1),
+        }
+        res["ticks"] = np.sum(per["reason_per_tick"] == MOVING, axis=1)
+        if keep_states:
+            res |= out | {"desired": np.asarray(desired), "desired_features": goal_f,
+                          "taught_truth": np.asarray(taught_truth["skeleton"][0]),
+                          "ticks_run": len(ticks["reason"])}  # fmt: skip
+        for k, v in per.items():
+            widths = [(0, 0), (0, pad)] + [(0, 0)] * (v.ndim - 2)
+            res[k] = np.pad(v, widths, mode="edge") if pad and v.shape[1] else v
+        return res
+
+    run.skeleton, run.mesh, run.platen = skeleton, mesh, platen
+    return run
+
+
 def estimated_servo_loop(
     estimator: LoadedEstimator,
     setup: AlignmentSetup,
@@ -80,97 +222,36 @@ def estimated_servo_loop(
     move_duration: float = 0.5,
     progress: bool = True,
 ) -> LoopRecord:
-    """Servo a shirt dressed at ``offset`` (3,) toward the taught state (offset 0).
+    """Servo one shirt dressed at ``offset`` (3,) toward the taught state (offset 0),
+    with ``estimator`` in the loop (`estimated_trials` with one trial).
 
-    Uses ``setup``'s garment, method (``hierarchical`` or ``global``), regions, mesh
-    spacing and tick counts. The estimator's skeleton must match the garment's.
-    Stops when the servo is done or after ``setup.num_ticks`` ticks.
+    Uses ``setup``'s garment, method (``hierarchical``, ``global`` or
+    ``coarse_to_fine``), regions, mesh spacing and tick counts. The estimator's
+    skeleton must match the garment's. Stops when the servo is done or after
+    ``setup.num_ticks`` ticks.
     """
-    if setup.method == "open_loop":
-        raise ValueError("estimated_servo_loop runs the feedback methods only")
-    size, _, sleeves = setup.garment.partition("-")
-    long_sleeve = sleeves == "long"
-    skeleton = servo_skeleton(setup)
-    if estimator.header["num_vertices"] != skeleton.num_vertices:
-        raise ValueError(
-            f"the estimator has a {estimator.header['num_vertices']}-vertex skeleton, "
-            f"{setup.garment} has {skeleton.num_vertices}"
-        )
-    mesh = tshirt_mesh(size, long_sleeve, spacing=setup.spacing)
-    scene = make_scene(mesh, ik_iters=2)
-    params = ClothParams()
-    platen = params.platen
-
-    start = jax.jit(dressed_start(setup, mesh, scene, params))
-
-    geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
-    # Per-frame sensor and detector noise; no crops or occluders in this loop.
-    rand = Randomization(clip_prob=0.0, occluder_prob=0.0,
-                         sensor=SensorModel(5e-4, 0.004, 0.01, 0.0, 0.0))  # fmt: skip
-    h = estimator.header
-
-    @jax.jit
-    def sense(key, st):
-        tools = st.tool_points(scene)
-        obs = fast_observation(key, rig, st.cloth.x, geo, gripper_solids(base, tools), rand,
-                               h["num_points"], h["num_segments"], 3)  # fmt: skip
-        return obs, observe(scene, st)
-
-    def estimate(key, st):
-        obs, truth = sense(key, st)
-        out = estimator(*[np.asarray(obs[k])[None] for k in INPUT_NAMES])
-        return out["x"][0], bool(out["valid"][0]), truth
-
-    @jax.jit
-    def tick(servo, st, x_hat, valid, desired):
-        errors, ok = regional_errors(
-            jnp.asarray(x_hat), desired, skeleton.region_vertices, skeleton.region_mask, platen
-        )
-        tools = st.tool_points(scene)
-        servo, disp, info = servo_update(servo_params, servo, errors, ok, valid, tools[:, :2])
-        disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
-        st, _ = command_move(st, scene, disp3, move_duration, valid=info.reason == MOVING)
-        st = jax.lax.fori_loop(
-            0, setup.steps_per_tick,
-            lambda _, s: scene_step(scene, params, s, setup.num_substeps), st,
-        )  # fmt: skip
-        return servo, st, info
-
-    key = jax.random.PRNGKey(seed)
-    taught = start(jnp.zeros(3), grasp_vertices(mesh, 0.0))
-    desired, _, taught_truth = estimate(jax.random.fold_in(key, 10_000), taught)
-    st = start(jnp.asarray(offset, jnp.float32), grasp_vertices(mesh, setup.grasp_offset))
-    servo = init_servo()
-    xs, feats, ests, truths, valids, reasons, regions = [], [], [], [], [], [], []
-    for t in tqdm(range(setup.num_ticks + 1), desc="servo", disable=not progress):
-        x_hat, valid, truth = estimate(jax.random.fold_in(key, t), st)
-        xs.append(np.asarray(st.cloth.x))
-        feats.append(np.asarray(truth["features"]))
-        ests.append(x_hat)
-        truths.append(np.asarray(truth["skeleton"]))
-        valids.append(valid)
-        if t == setup.num_ticks or bool(servo.done):
-            break
-        servo, st, info = tick(servo, st, x_hat, valid, jnp.asarray(desired))
-        reasons.append(REASONS[int(info.reason)])
-        regions.append(int(info.region))
-    feats_a = np.stack(feats)
-    goal_f = np.asarray(taught_truth["features"])
+    run = estimated_trials(estimator, setup, keep_states=True, progress=progress)
+    key = jax.random.PRNGKey(seed)[None]
+    r = run(np.asarray(offset, np.float32)[None], key, servo_params,
+            TrialConfig(move_duration=move_duration))  # fmt: skip
+    platen = run.platen
     unf = [np.asarray(unfold_to_platen(jnp.asarray(s), platen)) for s in
-           (truths[0], truths[-1], np.asarray(taught_truth["skeleton"]))]  # fmt: skip
+           (r["truth"][0, 0], r["truth"][0, -1], r["taught_truth"])]  # fmt: skip
+    sk = run.skeleton
+    t = r["ticks_run"]
     return LoopRecord(
-        rmse=np.asarray(feature_rmse_xy(jnp.asarray(feats_a), jnp.asarray(goal_f))),
-        reasons=reasons,
-        regions=np.asarray(regions, int),
-        x=np.stack(xs),
-        features=feats_a,
-        desired_features=goal_f,
-        estimates=np.stack(ests),
-        desired=np.asarray(desired),
-        truth=np.stack(truths),
+        rmse=np.concatenate([r["initial_rmse"][:1], r["rmse_per_tick"][0, :t]]),
+        reasons=[REASONS[int(c)] for c in r["reason_per_tick"][0, :t]],
+        regions=np.asarray(r["region_per_tick"][0, :t]),
+        x=r["x"][0],
+        features=r["features"][0],
+        desired_features=r["desired_features"],
+        estimates=r["estimates"][0],
+        desired=r["desired"],
+        truth=r["truth"][0],
         unfolded=np.stack(unf),
-        loops=int(servo.regional_loops),
-        valid=np.asarray(valids),
-        region_vertices=[skeleton.region(n) for n in skeleton.region_names],
-        faces=np.asarray(mesh.faces),
+        loops=int(r["loops"][0]),
+        valid=r["valid"][0],
+        region_vertices=[sk.region(n) for n in sk.region_names],
+        faces=np.asarray(run.mesh.faces),
     )
