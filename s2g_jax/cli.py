@@ -172,19 +172,58 @@ def _cmd_eval(a) -> int:
 
 
 def _cmd_export(a) -> int:
-    from s2g_jax.estimator import export_estimator
+    from s2g_jax.estimator import ArtifactError, export_estimator
 
-    run = _load_run(a.run_dir)
+    extra = {}
+    if a.artifact:  # re-export the weights of an artifact with this jax
+        try:
+            run = _run_from_artifact(a.artifact)
+        except (FileNotFoundError, ArtifactError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if not isinstance(run, str):
+            extra = {"reexported_from": run[-1]}
+            run = run[:-1]
+    else:
+        run = _load_run(a.run_dir)
     if isinstance(run, str):
         print(f"error: {run}", file=sys.stderr)
         return 2
     saved, model, params, step = run
     header = export_estimator(
         a.out, model, params, saved["num_points"], saved["num_segments"],
-        num_iters=a.num_iters, metadata={"run": saved, "step": step},
+        num_iters=a.num_iters, metadata={"run": saved, "step": step, **extra},
     )  # fmt: skip
     print(json.dumps({"out": a.out, "sha256": header["sha256"], "step": step}))
     return 0
+
+
+def _run_from_artifact(path: str):
+    """(saved config, model, params, step, sha256) from an artifact's header and
+    weights, or an error message when it does not record its training config."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from s2g_jax.estimator import load_estimator
+    from s2g_jax.skeleton import tshirt_skeleton
+    from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
+
+    est = load_estimator(path)
+    saved = est.header.get("run")
+    if not isinstance(saved, dict):
+        return f"{path} does not record its training config; export it from its --run-dir"
+    cfg = TrainConfig(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
+    sk = tshirt_skeleton(saved["size"])
+    model = make_model(cfg, sk)
+    shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
+    like = init_state(cfg, model, shapes(jax.random.PRNGKey(0))).params
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    weights = est.weights
+    if [np.shape(w) for w in leaves] != [w.shape for w in weights]:
+        return f"{path}: its weights do not fit the network its header describes"
+    params = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(w) for w in weights])
+    return saved, model, params, est.header.get("step"), est.sha256
 
 
 def _observations_from_file(path: str, header: dict):
@@ -309,6 +348,11 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--batch-size", type=int, default=64)
     x = sub.add_parser("export", help="export a trained run as one deployable estimator file")
     x.add_argument("--run-dir", default="outputs/train", help="the training run's folder")
+    x.add_argument(
+        "--artifact", default="",
+        help="instead of a run: re-export this artifact's weights with the installed jax "
+        "(an artifact exported by a newer jax may not load on an older one)",
+    )  # fmt: skip
     x.add_argument("--out", default="outputs/estimator.s2g", help="artifact to write")
     x.add_argument("--num-iters", type=int, default=50, help="refinement iterations")
     m = sub.add_parser(

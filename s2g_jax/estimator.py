@@ -220,8 +220,22 @@ class LoadedEstimator:
                 raise ArtifactError(f"{name}: batch {a.shape[0]} differs from {batch}")
             batch = a.shape[0]
             out_args.append(a.astype(dt))
-        outs = self._exported.call(self._weights, *out_args)
+        try:
+            outs = self._exported.call(self._weights, *out_args)
+        except jax.errors.JaxRuntimeError as e:
+            made = h.get("jax_version", "?")
+            raise ArtifactError(
+                f"this artifact's compiled function (exported with jax {made}) cannot be "
+                f"compiled by jax {jax.__version__} ({str(e).splitlines()[0]}); re-export its "
+                "weights with this jax: `s2g export --artifact OLD.s2g --out NEW.s2g`"
+            ) from e
         return {k: np.asarray(v) for k, v in zip(OUTPUT_NAMES, outs, strict=True)}
+
+    @property
+    def weights(self) -> list[np.ndarray]:
+        """The network weights as stored (the leaves of its parameter pytree, in
+        `jax.tree_util` order); `s2g export --artifact` re-exports them."""
+        return [np.asarray(w) for w in self._weights]
 
 
 def load_estimator(path: str) -> LoadedEstimator:

@@ -69,8 +69,16 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
         segment_category=np.zeros((k, 4), np.int32), segment_mask=np.ones((k, 4), bool),
         K=np.asarray(rig.cams.K), R=np.asarray(rig.cams.R), t=np.asarray(rig.cams.t),
     )  # fmt: skip
+    # Re-exported from the artifact alone (as on a cell with another jax): same outputs.
+    again = str(tmp_path / "again.s2g")
+    assert main(["export", "--artifact", art, "--out", again, "--num-iters", "3"]) == 0
+    assert main(["export", "--artifact", str(tmp_path / "none.s2g"), "--out", again]) == 2
+    capsys.readouterr()
+    assert main(["estimate", "--artifact", again, obs]) == 0
+    re_out = json.loads(capsys.readouterr().out)
     assert main(["estimate", "--artifact", art, obs, frames]) == 0
     out = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(re_out["x_raw"], out[0]["x_raw"], atol=1e-6)
     assert len(out) == 2
     for r in out:
         assert np.asarray(r["x"]).shape == (1, 46, 3) and np.all(np.isfinite(r["x"]))
