@@ -25,6 +25,7 @@ import os
 import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
+from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import load_gains
 from s2g_jax.sim.closed_loop import (
@@ -234,4 +235,5 @@ def region_plot(table: dict, path: str) -> None:
 
 
 if __name__ == "__main__":
+    enable_compilation_cache()  # a rerun of the same rows skips compiling
     main(parse_config(Config, __doc__))

@@ -20,6 +20,7 @@ import time
 import jax
 from _timing import parse_config  # experiments/_timing.py
 
+from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.estimator import export_estimator, vertex_errors
 from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
 from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
@@ -157,4 +158,5 @@ def _write(cfg: Config, results: dict) -> None:
 
 
 if __name__ == "__main__":
+    enable_compilation_cache()  # a rerun of the same rows skips compiling
     main(parse_config(Config, __doc__))

@@ -23,6 +23,7 @@ import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.assets import ESTIMATOR, asset_path
+from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.estimator import INPUT_NAMES, load_estimator
 from s2g_jax.geometry import mean_seam_distance
 from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices
@@ -155,4 +156,5 @@ def boxplots(rows: dict, path: str) -> None:
 
 
 if __name__ == "__main__":
+    enable_compilation_cache()  # a rerun of the same rows skips compiling
     main(parse_config(Config, __doc__))

@@ -10,6 +10,8 @@ the estimate of the taught state, as in the paper.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import types
 
 import jax
 import jax.numpy as jnp
@@ -73,6 +75,56 @@ class LoopRecord:
     faces: np.ndarray
 
 
+@functools.lru_cache(maxsize=8)
+def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
+    """The jitted pieces of the loop for ``setup`` and one observation size, cached
+    so that several estimators run on one setup compile the cell only once."""
+    size, _, sleeves = setup.garment.partition("-")
+    skeleton = servo_skeleton(setup)
+    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
+    scene = make_scene(mesh, ik_iters=2)
+    params = ClothParams()
+    platen = params.platen
+    start = jax.vmap(dressed_start(setup, mesh, scene, params), in_axes=(0, None))
+    start = jax.jit(start)
+    geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
+    # Per-frame sensor and detector noise; no crops or occluders in this loop.
+    rand = Randomization(clip_prob=0.0, occluder_prob=0.0,
+                         sensor=SensorModel(5e-4, 0.004, 0.01, 0.0, 0.0))  # fmt: skip
+
+    @jax.jit
+    def sense(keys, st):
+        def one(key, s):
+            tools = s.tool_points(scene)
+            obs = fast_observation(key, rig, s.cloth.x, geo, gripper_solids(base, tools), rand,
+                                   num_points, num_segments, 3)  # fmt: skip
+            return obs, observe(scene, s)
+
+        return jax.vmap(one)(keys, st)
+
+    @jax.jit
+    def tick(servo, st, x_hat, valid, desired, servo_params, config):
+        def one(sv, s, x, ok_est):
+            errors, ok = regional_errors(
+                x, desired, skeleton.region_vertices, skeleton.region_mask, platen
+            )
+            tools = s.tool_points(scene)
+            sv, disp, info = servo_update(servo_params, sv, errors, ok, ok_est, tools[:, :2])
+            disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
+            s, _ = command_move(s, scene, disp3, config.move_duration, config.workspace,
+                                valid=info.reason == MOVING)  # fmt: skip
+            s = jax.lax.fori_loop(
+                0, setup.steps_per_tick,
+                lambda _, q: scene_step(scene, params, q, setup.num_substeps), s,
+            )  # fmt: skip
+            return sv, s, info, errors
+
+        return jax.vmap(one)(servo, st, x_hat, valid)
+
+    return types.SimpleNamespace(mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
+                                 start=start, sense=sense, tick=tick)  # fmt: skip
+
+
 def estimated_trials(
     estimator: LoadedEstimator,
     setup: AlignmentSetup,
@@ -95,58 +147,20 @@ def estimated_trials(
     """
     if setup.method == "open_loop":
         raise ValueError("estimated_trials runs the feedback methods only")
-    size, _, sleeves = setup.garment.partition("-")
     skeleton = servo_skeleton(setup)
     if estimator.header["num_vertices"] != skeleton.num_vertices:
         raise ValueError(
             f"the estimator has a {estimator.header['num_vertices']}-vertex skeleton, "
             f"{setup.garment} has {skeleton.num_vertices}"
         )
-    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
-    scene = make_scene(mesh, ik_iters=2)
-    params = ClothParams()
-    platen = params.platen
-    start = jax.vmap(dressed_start(setup, mesh, scene, params), in_axes=(0, None))
-    start = jax.jit(start)
-    geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
-    # Per-frame sensor and detector noise; no crops or occluders in this loop.
-    rand = Randomization(clip_prob=0.0, occluder_prob=0.0,
-                         sensor=SensorModel(5e-4, 0.004, 0.01, 0.0, 0.0))  # fmt: skip
     h = estimator.header
-
-    @jax.jit
-    def sense(keys, st):
-        def one(key, s):
-            tools = s.tool_points(scene)
-            obs = fast_observation(key, rig, s.cloth.x, geo, gripper_solids(base, tools), rand,
-                                   h["num_points"], h["num_segments"], 3)  # fmt: skip
-            return obs, observe(scene, s)
-
-        return jax.vmap(one)(keys, st)
+    cell = _cell_functions(setup, h["num_points"], h["num_segments"])
+    mesh, start, sense, tick = cell.mesh, cell.start, cell.sense, cell.tick
 
     def estimate(keys, st):
         obs, truth = sense(keys, st)
         out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
         return out["x"], out["valid"], truth
-
-    @jax.jit
-    def tick(servo, st, x_hat, valid, desired, servo_params, config):
-        def one(sv, s, x, ok_est):
-            errors, ok = regional_errors(
-                x, desired, skeleton.region_vertices, skeleton.region_mask, platen
-            )
-            tools = s.tool_points(scene)
-            sv, disp, info = servo_update(servo_params, sv, errors, ok, ok_est, tools[:, :2])
-            disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
-            s, _ = command_move(s, scene, disp3, config.move_duration, config.workspace,
-                                valid=info.reason == MOVING)  # fmt: skip
-            s = jax.lax.fori_loop(
-                0, setup.steps_per_tick,
-                lambda _, q: scene_step(scene, params, q, setup.num_substeps), s,
-            )  # fmt: skip
-            return sv, s, info, errors
-
-        return jax.vmap(one)(servo, st, x_hat, valid)
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         n = len(offsets)
@@ -209,7 +223,7 @@ def estimated_trials(
             res[k] = np.pad(v, widths, mode="edge") if pad and v.shape[1] else v
         return res
 
-    run.skeleton, run.mesh, run.platen = skeleton, mesh, platen
+    run.skeleton, run.mesh, run.platen = skeleton, mesh, cell.platen
     return run
 
 
