@@ -75,6 +75,15 @@ class LoopRecord:
     faces: np.ndarray
 
 
+def _over_worlds(f, *args):
+    """``jax.vmap(f)(*args)`` over the leading (world) axis; one world is run
+    unbatched (on a CPU the batched cloth step of one world is slower)."""
+    if jax.tree.leaves(args)[0].shape[0] == 1:
+        out = f(*jax.tree.map(lambda a: a[0], args))
+        return jax.tree.map(lambda a: a[None], out)
+    return jax.vmap(f)(*args)
+
+
 @functools.lru_cache(maxsize=8)
 def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     """The jitted pieces of the loop for ``setup`` and one observation size, cached
@@ -85,8 +94,8 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     scene = make_scene(mesh, ik_iters=2)
     params = ClothParams()
     platen = params.platen
-    start = jax.vmap(dressed_start(setup, mesh, scene, params), in_axes=(0, None))
-    start = jax.jit(start)
+    one_start = dressed_start(setup, mesh, scene, params)
+    start = jax.jit(lambda offsets, ids: _over_worlds(lambda o: one_start(o, ids), offsets))
     geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
     # Per-frame sensor and detector noise; no crops or occluders in this loop.
     rand = Randomization(clip_prob=0.0, occluder_prob=0.0,
@@ -100,7 +109,7 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
                                    num_points, num_segments, 3)  # fmt: skip
             return obs, observe(scene, s)
 
-        return jax.vmap(one)(keys, st)
+        return _over_worlds(one, keys, st)
 
     @jax.jit
     def tick(servo, st, x_hat, valid, desired, servo_params, config):
@@ -119,7 +128,7 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
             )  # fmt: skip
             return sv, s, info, errors
 
-        return jax.vmap(one)(servo, st, x_hat, valid)
+        return _over_worlds(one, servo, st, x_hat, valid)
 
     return types.SimpleNamespace(mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
                                  start=start, sense=sense, tick=tick)  # fmt: skip
