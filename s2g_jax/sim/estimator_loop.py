@@ -171,14 +171,19 @@ def estimated_trials(
         out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
         return out["x"], out["valid"], truth
 
+    goals: dict = {}  # batch size -> (estimated goal skeleton, truth of the taught state)
+
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         n = len(offsets)
         # The taught state is dressed and estimated at the batch size of the trials
-        # (N identical copies), so every function compiles for one shape only.
-        taught = start(jnp.zeros((n, 3)), grasp_vertices(mesh, 0.0))
-        goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
-        desired, _, taught_truth = estimate(goal_keys, taught)
-        desired = jnp.asarray(desired[0])
+        # (N identical copies), so every function compiles for one shape only; once
+        # per batch size, not once per batch.
+        if n not in goals:
+            taught = start(jnp.zeros((n, 3)), grasp_vertices(mesh, 0.0))
+            goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
+            x_goal, _, truth_goal = estimate(goal_keys, taught)
+            goals[n] = (jnp.asarray(x_goal[0]), truth_goal)
+        desired, taught_truth = goals[n]
         st = start(jnp.asarray(offsets, jnp.float32), grasp_vertices(mesh, setup.grasp_offset))
         servo = jax.vmap(lambda _: init_servo())(jnp.arange(n))
         keys = jnp.asarray(keys)
