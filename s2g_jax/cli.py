@@ -125,24 +125,31 @@ def _cmd_generate(a) -> int:
     return 0
 
 
-def _load_run(out_dir: str):
-    """(saved config dict, model, params, step) of a training run, or an error message."""
+def _fresh_model(saved: dict):
+    """(model, freshly initialised train state) for a saved run config: the tree and
+    shapes that a checkpoint or an artifact's weights are restored into."""
     import jax
-    import orbax.checkpoint as ocp
 
     from s2g_jax.skeleton import tshirt_skeleton
     from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
+
+    cfg = TrainConfig(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
+    sk = tshirt_skeleton(saved["size"])
+    model = make_model(cfg, sk)
+    shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
+    return model, init_state(cfg, model, shapes(jax.random.PRNGKey(0)))
+
+
+def _load_run(out_dir: str):
+    """(saved config dict, model, params, step) of a training run, or an error message."""
+    import orbax.checkpoint as ocp
 
     path = os.path.join(out_dir, "config.json")
     if not os.path.exists(path):
         return f"{path} not found; train first with `s2g train --out-dir {out_dir}`"
     with open(path) as f:
         saved = json.load(f)
-    cfg = TrainConfig(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
-    sk = tshirt_skeleton(saved["size"])
-    model = make_model(cfg, sk)
-    shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
-    state = init_state(cfg, model, shapes(jax.random.PRNGKey(0)))
+    model, state = _fresh_model(saved)
     mgr = ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, "checkpoints")))
     step = mgr.latest_step()
     if step is None:
@@ -206,19 +213,13 @@ def _run_from_artifact(path: str):
     import numpy as np
 
     from s2g_jax.estimator import load_estimator
-    from s2g_jax.skeleton import tshirt_skeleton
-    from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
 
     est = load_estimator(path)
     saved = est.header.get("run")
     if not isinstance(saved, dict):
         return f"{path} does not record its training config; export it from its --run-dir"
-    cfg = TrainConfig(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
-    sk = tshirt_skeleton(saved["size"])
-    model = make_model(cfg, sk)
-    shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
-    like = init_state(cfg, model, shapes(jax.random.PRNGKey(0))).params
-    leaves, treedef = jax.tree_util.tree_flatten(like)
+    model, state = _fresh_model(saved)
+    leaves, treedef = jax.tree_util.tree_flatten(state.params)
     weights = est.weights
     if [np.shape(w) for w in leaves] != [w.shape for w in weights]:
         return f"{path}: its weights do not fit the network its header describes"
