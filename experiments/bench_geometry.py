@@ -1,100 +1,154 @@
-"""Benchmark: Eq. 13 refinement time per skeleton (batch 1 and a large batch), exact vs
-candidate edges, and the candidates' deviation from the exact result.
+"""Benchmark: Eq. 13 refinement time per skeleton (batch 1 and a larger batch) for the
+exact energy and the candidate-edge variants, with each variant's deviation from the
+exact result.
 
     python experiments/bench_geometry.py --batch 256 --repeats 5
 
-Prints one table; all ratios come from the same run. Runs on whatever JAX backend is
-the default (CPU here, GPU on the device machine).
+Inputs (``--inputs``):
+
+- ``rendered`` (default): dressed M shirts from the simulator, observed by the fast
+  path (2048 points, 64 segments), and the raw skeleton from the shipped Full network,
+  so Omega and the raw error are what the estimator meets.
+- ``synthetic``: points and seams sampled round the template's edges (every point
+  within 1 cm of an edge, so Omega holds all 2048) and a perturbed template.
+
+The deviation columns compare each variant's refined vertices with the exact
+method's. The "floor" row is the exact method against itself with its input moved by
+0.1 um: the refinement is that sensitive (see `s2g_jax.geometry.refine`), so a
+variant is as good as exact when its deviation sits at the floor. All ratios come
+from one run; runs on the default JAX backend.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
+import tempfile
 
 import jax
 import jax.numpy as jnp
-from _timing import median_time  # experiments/_timing.py
+import numpy as np
+from _timing import median_time, parse_config  # experiments/_timing.py
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import refine_skeleton
 from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation
 
+KEYS = ("points", "point_mask", "segments", "segment_mask")
+
 
 @dataclasses.dataclass
 class Config:
     batch: int = 256
-    num_points: int = 2048
-    num_segments: int = 64
+    inputs: str = "rendered"  # or "synthetic"
     num_iters: int = 50
     repeats: int = 5
+    unrolls: str = "1"  # comma-separated lax.scan unroll factors for the default variant
     seed: int = 0
 
 
-def make_batch(cfg: Config, n: int):
+def synthetic_inputs(n: int, seed: int = 0):
+    """(x_raw (n, V, 3), observations) sampled round the template's edges."""
     sk = tshirt_skeleton("M")
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), n)
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
 
     def one(k):
         k1, k2 = jax.random.split(k)
         obs = sample_skeleton_observation(
-            k1,
-            sk.template,
-            sk.edges,
-            sk.edge_category,
-            cfg.num_points,
-            cfg.num_segments,
-            surface_spread=0.01,
+            k1, sk.template, sk.edges, sk.edge_category, 2048, 64, surface_spread=0.01,
             noise=0.001,
-        )
+        )  # fmt: skip
         return perturb_skeleton(k2, sk.template, 0.005, 0.002), obs
 
-    xr, obs = jax.vmap(one)(keys)
-    return sk, xr, obs
+    return jax.vmap(one)(keys)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    for f in dataclasses.fields(Config):
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=int, default=f.default)
-    cfg = Config(**vars(p.parse_args()))
-    sk, xr, obs = make_batch(cfg, cfg.batch)
-    keys = ("points", "point_mask", "segments", "segment_mask")
+def rendered_inputs(n: int, seed: int = 0):
+    """(x_raw (n, V, 3), observations): n simulated states, observed once, and the
+    shipped network's raw prediction for each."""
+    from s2g_jax.assets import ESTIMATOR, asset_path
+    from s2g_jax.estimator import load_estimator
+    from s2g_jax.sim.batches import stored_batch_fn
+    from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
+
+    with tempfile.TemporaryDirectory() as d:
+        gen = GenerateConfig(counts={"train": n}, shard_size=n, seed=seed, store_observations=True)
+        generate(gen, d)
+        obs = stored_batch_fn(Dataset(d), "train", n)(jax.random.PRNGKey(seed))
+    est = load_estimator(asset_path(ESTIMATOR))
+    out = est(*(obs[k] for k in ("points", "point_mask", "segments")),
+              obs["segment_category"], obs["segment_mask"])  # fmt: skip
+    return jnp.asarray(out["x_raw"]), obs
+
+
+def _percentiles_mm(a, b) -> tuple[float, float, float]:
+    d = 1e3 * np.linalg.norm(np.asarray(a) - np.asarray(b), axis=-1)
+    return float(d.max()), float(np.percentile(d, 99)), float(np.median(d))
+
+
+def main(cfg: Config) -> list[dict]:
+    sk = tshirt_skeleton("M")
+    make = rendered_inputs if cfg.inputs == "rendered" else synthetic_inputs
+    xr, obs = make(cfg.batch, cfg.seed)
+    argsb = (xr, *[obs[k] for k in KEYS])
+    args1 = tuple(a[0] for a in argsb)
     dev = jax.devices()[0]
     print(
         f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}, "
-        f"V={sk.num_vertices} E={sk.num_edges} Np={cfg.num_points} Ns={cfg.num_segments} "
+        f"inputs={cfg.inputs}, V={sk.num_vertices} E={sk.num_edges} Np=2048 Ns=64 "
         f"iters={cfg.num_iters}"
     )
-    rows, results = [], {}
-    for method in ("exact", "candidates"):
+    variants = [("exact", {"method": "exact"})]
+    variants += [("candidates k=8, all Omega", {"num_candidates": 8, "max_omega": None})]
+    variants += [
+        (f"candidates k=8, Omega<=512, unroll {u}", {"unroll": int(u)})
+        for u in cfg.unrolls.split(",")
+    ]
+    variants += [("candidates k=4, Omega<=512", {"num_candidates": 4})]
+    rows, exact = [], None
+    for name, kw in variants:
 
-        def single(x, *o, method=method):
-            return refine_skeleton(x, sk.edges, *o, num_iters=cfg.num_iters, method=method).x
+        def single(x, *o, kw=kw):
+            return refine_skeleton(x, sk.edges, *o, num_iters=cfg.num_iters, **kw)
 
-        f1 = jax.jit(single)
+        f1 = jax.jit(lambda *a, single=single: single(*a).x)
         fb = jax.jit(jax.vmap(single))
-        args1 = (xr[0], *[obs[k][0] for k in keys])
-        argsb = (xr, *[obs[k] for k in keys])
         t1 = median_time(f1, *args1, repeats=cfg.repeats)
-        tb = median_time(fb, *argsb, repeats=max(1, cfg.repeats // 2))
-        results[method] = fb(*argsb)
-        rows.append((method, t1 * 1e3, tb * 1e3 / cfg.batch, cfg.batch / tb))
-    dev_mm = 1e3 * jnp.linalg.norm(results["candidates"] - results["exact"], axis=-1)
-    print(f"{'method':<12}{'batch 1 ms':>12}{f'batch {cfg.batch} ms/skel':>20}{'skel/s':>12}")
-    for m, a, b, c in rows:
-        print(f"{m:<12}{a:>12.3f}{b:>20.4f}{c:>12.0f}")
+        tb = median_time(lambda *a, fb=fb: fb(*a).x, *argsb, repeats=max(1, cfg.repeats // 2))
+        res = fb(*argsb)
+        row = {"variant": name, "batch1_ms": t1 * 1e3, "batch_ms": tb * 1e3 / cfg.batch}
+        row["omega"] = float(np.mean(np.asarray(res.num_omega)))
+        row["omega_used"] = float(np.mean(np.asarray(res.num_omega_used)))
+        if exact is None:
+            exact = res
+            nudged = xr + 1e-7 * jax.random.normal(jax.random.PRNGKey(99), xr.shape)
+            floor = fb(nudged, *argsb[1:])
+            row["dev_mm"] = _percentiles_mm(floor.x, exact.x)
+            row["energy_rel"] = 0.0
+        else:
+            row["dev_mm"] = _percentiles_mm(res.x, exact.x)
+            e, e0 = np.asarray(res.energy_final), np.asarray(exact.energy_final)
+            row["energy_rel"] = float(np.median((e - e0) / np.maximum(e0, 1e-12)))
+        rows.append(row)
+    w = 40
     print(
-        f"speed-up candidates vs exact: batch 1 {rows[0][1] / rows[1][1]:.1f}x, "
-        f"batch {cfg.batch} {rows[0][2] / rows[1][2]:.1f}x"
+        f"{'variant':<{w}}{'batch 1 ms':>11}{f'b{cfg.batch} ms/skel':>14}{'Omega':>7}{'used':>6}"
+        f"{'dev max mm':>11}{'p99':>8}{'median':>9}{'dE/E med':>10}"
     )
-    print(
-        f"candidates vs exact result over {cfg.batch} skeletons: max {float(dev_mm.max()):.5f} mm, "
-        f"mean {float(dev_mm.mean()):.6f} mm"
-    )
+    for r in rows:
+        print(
+            f"{r['variant']:<{w}}{r['batch1_ms']:>11.3f}{r['batch_ms']:>14.4f}{r['omega']:>7.0f}"
+            f"{r['omega_used']:>6.0f}{r['dev_mm'][0]:>11.4f}{r['dev_mm'][1]:>8.4f}"
+            f"{r['dev_mm'][2]:>9.5f}{r['energy_rel']:>10.1e}"
+        )
+    print("exact row's deviation: the floor (exact vs exact with the input moved 0.1 um)")
+    base = rows[0]
+    for r in rows[1:]:
+        one, many = base["batch1_ms"] / r["batch1_ms"], base["batch_ms"] / r["batch_ms"]
+        print(
+            f"speed-up vs exact, {r['variant']}: batch 1 {one:.1f}x, batch {cfg.batch} {many:.1f}x"
+        )
+    return rows
 
 
 if __name__ == "__main__":
-    main()
+    main(parse_config(Config, __doc__))

@@ -121,9 +121,57 @@ def test_refinement_lowers_energy_and_recovers_a_rigidly_moved_skeleton():
 def test_candidates_match_exact_refinement():
     obs = observation(8, n_pts=512, n_seg=64, spread=0.01, noise=0.001)
     x_raw = perturb_skeleton(jax.random.PRNGKey(9), SK.template, 0.005, 0.002)
-    a = refine_skeleton(x_raw, *args_of(obs), method="exact").x
-    b = refine_skeleton(x_raw, *args_of(obs), method="candidates", num_candidates=8).x
-    assert float(jnp.max(jnp.linalg.norm(a - b, axis=-1))) < 1e-4
+    a = refine_skeleton(x_raw, *args_of(obs), method="exact")
+    b = refine_skeleton(x_raw, *args_of(obs), method="candidates", num_candidates=8)
+    # The refinement itself moves single vertices by up to ~0.5 mm when its input
+    # moves by 0.1 um (Adam on directions the energy barely constrains), so the two
+    # methods are compared against that floor: the exact method's own answer to a
+    # nudged input. Most vertices must agree to 1 um, and the energies to 1e-3.
+    nudged = x_raw + 1e-7 * jax.random.normal(jax.random.PRNGKey(10), x_raw.shape)
+    a2 = refine_skeleton(nudged, *args_of(obs), method="exact").x
+    dev = np.linalg.norm(np.asarray(a.x - b.x), axis=-1)
+    floor = np.linalg.norm(np.asarray(a.x - a2), axis=-1)
+    assert np.median(dev) < 1e-6
+    assert dev.max() < max(2 * floor.max(), 1e-4)
+    assert abs(float(a.energy_final - b.energy_final)) <= 1e-3 * float(a.energy_final)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hand_written_candidate_gradient_matches_autodiff(seed):
+    from s2g_jax.geometry.refine import _candidate_problem
+
+    obs = observation(20 + seed, n_pts=300, n_seg=40, spread=0.01, noise=0.001)
+    obs["point_mask"] = obs["point_mask"].at[:30].set(False)
+    obs["segment_mask"] = obs["segment_mask"].at[:5].set(False)
+    x_raw = perturb_skeleton(jax.random.PRNGKey(30 + seed), SK.template, 0.005, 0.002)
+    params = RefineParams(lambda_seg=0.5 + 0.1 * seed, lambda_len=0.3)
+    energy, grad, *_ = _candidate_problem(
+        x_raw, SK.edges, obs["points"], obs["point_mask"], obs["segments"],
+        obs["segment_mask"], params, 8,
+    )  # fmt: skip
+    x = x_raw + 0.004 * jax.random.normal(jax.random.PRNGKey(40 + seed), x_raw.shape)
+    xs = [x[:, i] for i in range(3)]
+    auto = jax.grad(refinement_energy)(x, x_raw, *args_of(obs), params, method="candidates")
+    hand = jnp.stack(grad(xs), -1)
+    np.testing.assert_allclose(hand, auto, atol=1e-6 * float(jnp.abs(auto).max()) + 1e-9)
+    e_ref = refinement_energy(x, x_raw, *args_of(obs), params, method="candidates")
+    np.testing.assert_allclose(float(energy(xs)), float(e_ref), rtol=1e-5)
+
+
+def test_omega_cap_keeps_all_of_a_thin_band_and_reports_a_cut():
+    obs = observation(13, n_pts=400, n_seg=32, spread=0.05, noise=0.001)
+    x_raw = perturb_skeleton(jax.random.PRNGKey(14), SK.template, 0.005, 0.002)
+    full = refine_skeleton(x_raw, *args_of(obs), max_omega=None)
+    n = int(full.num_omega)
+    assert 0 < n < 400 and int(full.num_omega_used) == n
+    fits = refine_skeleton(x_raw, *args_of(obs), max_omega=n)  # exactly room for Omega
+    np.testing.assert_array_equal(np.asarray(fits.x), np.asarray(full.x))
+    assert int(fits.num_omega_used) == n
+    cut = refine_skeleton(x_raw, *args_of(obs), max_omega=n // 2)
+    assert int(cut.num_omega) == n and int(cut.num_omega_used) == n // 2
+    assert bool(cut.refined) and bool(jnp.all(jnp.isfinite(cut.x)))
+    with pytest.raises(ValueError, match="max_omega"):
+        refine_skeleton(x_raw, *args_of(obs), max_omega=0)
 
 
 def test_empty_and_bad_inputs_return_input_with_flag():

@@ -19,6 +19,17 @@ How D_X is evaluated inside the loop (static ``method``):
   by at most the largest vertex displacement, so the nearest edge stays among the
   candidates unless vertices move farther than the gap to the k-th edge;
   `experiments/bench_geometry.py` compares the result with the exact energy's.
+  This path is hand-written for speed: coordinates are kept as three (N,) arrays
+  (XLA's CPU backend vectorises those, not trailing axes of size 3) and the gradient
+  is written out (the closest point's envelope gradient, scattered to the two edge
+  ends) instead of traced by autodiff; `tests/test_refine.py` checks it against
+  `jax.grad` of `refinement_energy`. About 5x faster than autodiff on 2 CPU cores.
+
+The result is sensitive to its input at the sub-millimetre level: moving X~ by
+0.1 um changes single refined vertices by up to ~0.5 mm (the median by 0.0001 mm),
+because Adam rescales the tiny gradients along directions the energy barely
+constrains (vertices sliding along their edges). Approximations are therefore
+compared with the exact method against that floor, not against zero.
 """
 
 from __future__ import annotations
@@ -76,6 +87,9 @@ class RefineResult:
         energy_final: () float, E(X) at the returned X.
         num_endpoints: () int32, seam endpoints used.
         num_omega: () int32, surface points in Omega.
+        num_omega_used: () int32, of those, the ones the energy used: all of them,
+            except with ``method="candidates"`` when Omega holds more than
+            ``max_omega`` points (then the first ``max_omega``).
     """
 
     x: jax.Array
@@ -84,6 +98,7 @@ class RefineResult:
     energy_final: jax.Array
     num_endpoints: jax.Array
     num_omega: jax.Array
+    num_omega_used: jax.Array
 
 
 def _check_inputs(x_raw, edges, points, point_mask, segments, segment_mask, method):
@@ -135,6 +150,126 @@ def _energy_fn(x_raw, edges, points, point_mask, segments, segment_mask, params,
     return energy, n_end.astype(jnp.int32), n_omega.astype(jnp.int32)
 
 
+def _soa_segments(p, a, b):
+    """Closest-point parameter t and offset p - q for points p against segments (a, b),
+    each a 3-tuple of broadcastable coordinate arrays (structure of arrays)."""
+    ab = [bi - ai for ai, bi in zip(a, b, strict=True)]
+    ap = [pi - ai for pi, ai in zip(p, a, strict=True)]
+    den = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
+    dot = ap[0] * ab[0] + ap[1] * ab[1] + ap[2] * ab[2]
+    t = jnp.clip(dot / jnp.maximum(den, 1e-12), 0.0, 1.0)
+    return t, [u - t * v for u, v in zip(ap, ab, strict=True)]
+
+
+def _sq(v):
+    return v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+
+
+def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, params,
+                       num_candidates, max_omega=None):  # fmt: skip
+    """Eq. 13 with candidate edges in structure-of-arrays form (module docstring).
+
+    Returns energy(xs) and grad(xs) on 3-tuples of (V,) coordinates, plus n_end,
+    n_omega and the number of Omega points used (at most ``max_omega``)."""
+    n_v, n_e = x0.shape[0], edges.shape[0]
+    endpoints, end_mask = _clean(segments.reshape(-1, 3), jnp.repeat(segment_mask, 2))
+    pts, pmask = _clean(points, point_mask)
+    n_ends = endpoints.shape[0]
+    allp = jnp.concatenate([endpoints, pts])
+    p = [allp[:, i] for i in range(3)]
+    e0, e1 = edges[:, 0], edges[:, 1]
+    xs0 = [x0[:, i] for i in range(3)]
+    # one dense pass at X~: Omega and each point's candidate edges
+    _, dv = _soa_segments([c[None] for c in p], [c[e0][:, None] for c in xs0],
+                          [c[e1][:, None] for c in xs0])  # fmt: skip
+    d2 = _sq(dv)  # (E, N)
+    omega = pmask & (jnp.min(d2[:, n_ends:], 0) < jnp.asarray(params.delta) ** 2)
+    n_end, n_omega = jnp.sum(end_mask), jnp.sum(omega)
+    n_pts = pts.shape[0]
+    if max_omega is not None and max_omega < n_pts:
+        # only Omega's points enter the energy: keep the first max_omega of them
+        keep = jnp.nonzero(omega, size=max_omega, fill_value=0)[0]
+        used = jnp.arange(max_omega) < n_omega
+        d2 = jnp.concatenate([d2[:, :n_ends], d2[:, n_ends + keep]], 1)
+        p = [jnp.concatenate([c[:n_ends], c[n_ends + keep]]) for c in p]
+    else:
+        used = omega
+    n_used = jnp.sum(used)
+    w = jnp.concatenate([
+        params.lambda_seg * end_mask / jnp.maximum(n_end, 1).astype(allp.dtype),
+        params.lambda_pcd * used / jnp.maximum(n_used, 1).astype(allp.dtype),
+    ])  # fmt: skip
+    k = min(num_candidates, n_e)
+    cand = jax.lax.top_k(-d2.T, k)[1].T  # (k, N)
+    ia_k, ib_k = e0[cand], e1[cand]
+    rest = edge_lengths(x0, edges)
+    lam_len = params.lambda_len / n_e
+
+    def nearest(xs):
+        """Per point: the nearest candidate's end vertices, t and offset p - q."""
+        t, dv = _soa_segments([c[None] for c in p], [c[ia_k] for c in xs],
+                              [c[ib_k] for c in xs])  # fmt: skip
+        d2 = _sq(dv)
+        sel = jnp.arange(k)[:, None] == jnp.argmin(d2, 0)
+        pick = lambda a: jnp.sum(jnp.where(sel, a, 0), 0)  # noqa: E731
+        return pick(ia_k), pick(ib_k), pick(t), [pick(d) for d in dv], jnp.min(d2, 0)
+
+    def lengths(xs):
+        de = [c[e0] - c[e1] for c in xs]
+        return de, jnp.sqrt(_sq(de) + 1e-12)
+
+    def energy(xs):
+        d2 = nearest(xs)[4]
+        _, length = lengths(xs)
+        return jnp.sum(w * d2) + lam_len * jnp.sum(jnp.abs(length - rest))
+
+    def grad(xs):
+        ia, ib, t, dv, _ = nearest(xs)
+        de, length = lengths(xs)
+        # d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0), times dL/dx
+        s = jnp.where(length >= rest, 1.0, -1.0) * lam_len / length
+        out = []
+        for d, q in zip(dv, de, strict=True):
+            gq = -2.0 * w * d  # dE/dq for each point's closest point q
+            gl = s * q
+            g = jax.ops.segment_sum((1.0 - t) * gq, ia, n_v) + jax.ops.segment_sum(t * gq, ib, n_v)
+            out.append(g + jax.ops.segment_sum(gl, e0, n_v) - jax.ops.segment_sum(gl, e1, n_v))
+        return out
+
+    return energy, grad, n_end, n_omega, n_used
+
+
+def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, params,
+                      num_iters, num_candidates, max_omega, unroll):  # fmt: skip
+    """The ``"candidates"`` method: hand-written Adam on `_candidate_problem`.
+
+    Returns (x_fit (V, 3), energy at x0, energy at x_fit, n_end, n_omega, n_used)."""
+    energy, grad, n_end, n_omega, n_used = _candidate_problem(
+        x0, edges, points, point_mask, segments, segment_mask, params, num_candidates,
+        max_omega,
+    )  # fmt: skip
+    xs0 = [x0[:, i] for i in range(3)]
+    # Adam with cosine decay, as optax.adam(optax.cosine_decay_schedule(lr, num_iters))
+    b1, b2, eps = 0.9, 0.999, 1e-8
+    lr = optax.cosine_decay_schedule(params.learning_rate, num_iters)
+
+    def step(carry, i):
+        xs, m, v = carry
+        g = grad(xs)
+        m = [b1 * a + (1 - b1) * b for a, b in zip(m, g, strict=True)]
+        v = [b2 * a + (1 - b2) * b * b for a, b in zip(v, g, strict=True)]
+        c1, c2 = 1 - b1 ** (i + 1.0), 1 - b2 ** (i + 1.0)
+        xs = [
+            x - lr(i) * (mi / c1) / (jnp.sqrt(vi / c2) + eps)
+            for x, mi, vi in zip(xs, m, v, strict=True)
+        ]
+        return (xs, m, v), None
+
+    zeros = [jnp.zeros_like(c) for c in xs0]
+    (xs, _, _), _ = jax.lax.scan(step, (xs0, zeros, zeros), jnp.arange(num_iters), unroll=unroll)
+    return jnp.stack(xs, -1), energy(xs0), energy(xs), n_end, n_omega, n_used
+
+
 def refinement_energy(
     x: jax.Array,
     x_raw: jax.Array,
@@ -170,7 +305,9 @@ def refinement_energy(
     return energy(x)
 
 
-@functools.partial(jax.jit, static_argnames=("num_iters", "method", "num_candidates"))
+@functools.partial(
+    jax.jit, static_argnames=("num_iters", "method", "num_candidates", "max_omega", "unroll")
+)
 def refine_skeleton(
     x_raw: jax.Array,
     edges: jax.Array,
@@ -182,6 +319,8 @@ def refine_skeleton(
     num_iters: int = 50,
     method: Method = "candidates",
     num_candidates: int = 8,
+    max_omega: int | None = 512,
+    unroll: int = 1,
 ) -> RefineResult:
     """Refine a raw skeleton prediction against the observation (Eq. 13).
 
@@ -197,6 +336,13 @@ def refine_skeleton(
         num_iters: static, Adam iterations.
         method: static, how D_X is evaluated (module docstring).
         num_candidates: static, edges per point for ``method="candidates"``.
+        max_omega: static, with ``method="candidates"``, at most this many Omega
+            points enter the energy (None: all). Omega is a thin band around the
+            edges: about 150-200 of 2048 rendered points, so 512 loses none in
+            practice and makes each iteration 3-4x cheaper; ``num_omega_used``
+            reports a cut.
+        unroll: static, iterations per `lax.scan` step (more: fewer loop trips and
+            kernel launches on a GPU, longer compiles).
 
     Returns:
         `RefineResult`. With no valid endpoint and no point in Omega, or a non-finite
@@ -212,27 +358,39 @@ def refine_skeleton(
         raise ValueError(f"num_iters must be >= 1, got {num_iters}")
     if num_candidates < 1:
         raise ValueError(f"num_candidates must be >= 1, got {num_candidates}")
+    if max_omega is not None and max_omega < 1:
+        raise ValueError(f"max_omega must be >= 1 or None, got {max_omega}")
     raw_ok = jnp.all(jnp.isfinite(x_raw))
     x0 = jnp.where(raw_ok, x_raw, 0.0)
-    energy, n_end, n_omega = _energy_fn(
-        x0, edges, points, point_mask, segments, segment_mask, params, method, num_candidates
-    )
+    if method == "candidates":
+        x_fit, e0, e_fit, n_end, n_omega, n_used = _candidate_refine(
+            x0, edges, points, point_mask, segments, segment_mask, params, num_iters,
+            num_candidates, max_omega, unroll,
+        )  # fmt: skip
+    else:
+        energy, n_end, n_omega = _energy_fn(
+            x0, edges, points, point_mask, segments, segment_mask, params, method,
+            num_candidates,
+        )  # fmt: skip
+        opt = optax.adam(optax.cosine_decay_schedule(params.learning_rate, num_iters))
+
+        def step(carry, _):
+            x, state = carry
+            e, g = jax.value_and_grad(energy)(x)
+            upd, state = opt.update(g, state, x)
+            return (optax.apply_updates(x, upd), state), e
+
+        init = (x0, opt.init(x0))
+        (x_fit, _), trace = jax.lax.scan(step, init, None, length=num_iters, unroll=unroll)
+        e0, e_fit, n_used = trace[0], energy(x_fit), n_omega
     do_fit = raw_ok & ((n_end > 0) | (n_omega > 0))
-    opt = optax.adam(optax.cosine_decay_schedule(params.learning_rate, num_iters))
-
-    def step(carry, _):
-        x, state = carry
-        e, g = jax.value_and_grad(energy)(x)
-        upd, state = opt.update(g, state, x)
-        return (optax.apply_updates(x, upd), state), e
-
-    (x_fit, _), trace = jax.lax.scan(step, (x0, opt.init(x0)), None, length=num_iters)
-    e0 = jnp.where(raw_ok, trace[0], 0.0)
+    e0 = jnp.where(raw_ok, e0, 0.0)
     return RefineResult(
         x=jnp.where(do_fit, x_fit, x_raw),
         refined=do_fit,
         energy_initial=e0,
-        energy_final=jnp.where(do_fit, energy(x_fit), e0),
-        num_endpoints=n_end,
-        num_omega=n_omega,
+        energy_final=jnp.where(do_fit, e_fit, e0),
+        num_endpoints=n_end.astype(jnp.int32),
+        num_omega=n_omega.astype(jnp.int32),
+        num_omega_used=n_used.astype(jnp.int32),
     )
