@@ -1,9 +1,12 @@
-"""Estimator speed: the network alone, and network + Eq. 13 refinement, in frames/s at
-batch 1 and a large batch; plus training throughput (samples/s) of one step.
+"""Estimator speed: the network alone, and the deployed estimator (the shipped Full
+artifact: network + Eq. 13 refinement, loaded from its file), in frames/s at batch 1
+and a large batch; plus training throughput (samples/s) of one step.
 
-Untrained weights (speed does not depend on them), the design's sizes: width 128,
-4 heads, 2 Transformer and 3 GAT layers, 2048 points, 64 segments, 50 refinement
-iterations with candidate edges. One table from one run.
+The network row uses untrained weights of the design's sizes (width 128, 4 heads,
+2 Transformer and 3 GAT layers; speed does not depend on the weights) on synthetic
+inputs. The deployed row runs the shipped artifact on rendered observations of
+simulated states (2048 points, 64 segments), because the refinement's cost depends
+on how many points lie near the predicted skeleton. One table from one run.
 
     python experiments/bench_estimator.py --batch 256 --repeats 5
 """
@@ -14,9 +17,12 @@ import argparse
 import dataclasses
 
 import jax
+import numpy as np
 from _timing import median_time  # experiments/_timing.py
 
-from s2g_jax.geometry import refine_skeleton
+from s2g_jax.assets import ESTIMATOR, asset_path
+from s2g_jax.estimator import load_estimator
+from s2g_jax.sim.batches import simulated_observations
 from s2g_jax.skeleton import tshirt_skeleton
 from s2g_jax.train import (
     INPUTS,
@@ -34,7 +40,6 @@ class Config:
     train_batch: int = 64
     num_points: int = 2048
     num_segments: int = 64
-    num_iters: int = 50
     repeats: int = 5
 
 
@@ -46,21 +51,18 @@ def main(cfg: Config) -> list[dict]:
     big = src(jax.random.PRNGKey(0))
     state = init_state(tcfg, model, big)
     params = state.params
-
-    def net(*a):
-        return model.apply(params, *a)
-
-    def full(p, pm, s, sc, sm):
-        x = model.apply(params, p, pm, s, sc, sm)
-        return refine_skeleton(x, sk.edges, p, pm, s, sm, num_iters=cfg.num_iters).x
-
+    net = jax.jit(jax.vmap(lambda *a: model.apply(params, *a)))
     rows = []
-    for name, f in (("network", net), ("network + refinement", full)):
-        fb = jax.jit(jax.vmap(f))
-        for n in (1, cfg.batch):
-            args = [big[k][:n] for k in INPUTS]
-            t = median_time(fb, *args, repeats=cfg.repeats)
-            rows.append({"what": name, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    for n in (1, cfg.batch):
+        args = [big[k][:n] for k in INPUTS]
+        t = median_time(net, *args, repeats=cfg.repeats)
+        rows.append({"what": "network", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    est = load_estimator(asset_path(ESTIMATOR))
+    obs = simulated_observations(cfg.batch)
+    for n in (1, cfg.batch):
+        args = [np.asarray(obs[k][:n]) for k in INPUTS]
+        t = median_time(est, *args, repeats=cfg.repeats)
+        rows.append({"what": "deployed estimator", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     step = make_train_step(tcfg, model)
     tb = synthetic_batch_fn(sk, cfg.train_batch, cfg.num_points, cfg.num_segments)(
         jax.random.PRNGKey(1)

@@ -22,7 +22,6 @@ from one run; runs on the default JAX backend.
 from __future__ import annotations
 
 import dataclasses
-import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -67,13 +66,9 @@ def rendered_inputs(n: int, seed: int = 0):
     shipped network's raw prediction for each."""
     from s2g_jax.assets import ESTIMATOR, asset_path
     from s2g_jax.estimator import load_estimator
-    from s2g_jax.sim.batches import stored_batch_fn
-    from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
+    from s2g_jax.sim.batches import simulated_observations
 
-    with tempfile.TemporaryDirectory() as d:
-        gen = GenerateConfig(counts={"train": n}, shard_size=n, seed=seed, store_observations=True)
-        generate(gen, d)
-        obs = stored_batch_fn(Dataset(d), "train", n)(jax.random.PRNGKey(seed))
+    obs = simulated_observations(n, seed)
     est = load_estimator(asset_path(ESTIMATOR))
     out = est(*(obs[k] for k in ("points", "point_mask", "segments")),
               obs["segment_category"], obs["segment_mask"])  # fmt: skip

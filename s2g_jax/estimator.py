@@ -193,6 +193,7 @@ class LoadedEstimator:
         self.sha256 = digest
         self._exported = exported
         self._weights = [jnp.asarray(w) for w in weights]
+        self._call = jax.jit(exported.call)  # compiled once per batch size
 
     def __call__(self, points, point_mask, segments, segment_category, segment_mask) -> dict:
         """Inputs with a leading batch axis -> dict of outputs (numpy)."""
@@ -221,7 +222,7 @@ class LoadedEstimator:
             batch = a.shape[0]
             out_args.append(a.astype(dt))
         try:
-            outs = self._exported.call(self._weights, *out_args)
+            outs = self._call(self._weights, *out_args)
         except jax.errors.JaxRuntimeError as e:
             made = h.get("jax_version", "?")
             raise ArtifactError(

@@ -152,3 +152,28 @@ def stored_batch_fn(
         return out
 
     return batch_fn
+
+
+def simulated_observations(n: int, seed: int = 0, progress: bool = False) -> dict:
+    """``n`` freshly simulated M short-sleeve states, each observed once by the fast
+    path (2048 points, 64 segments), as one batch with the keys of `stored_batch_fn`
+    (in state order). Written to a temporary directory and read back, so it is the
+    `s2g generate` path; for benchmarks that need realistic inputs.
+
+    Example:
+        >>> obs = simulated_observations(4)
+        >>> obs["points"].shape
+        (4, 2048, 3)
+    """
+    import tempfile
+
+    from s2g_jax.sim.dataset import GenerateConfig, generate
+
+    with tempfile.TemporaryDirectory() as d:
+        cfg = GenerateConfig(counts={"train": n}, shard_size=n, seed=seed, store_observations=True)
+        generate(cfg, d, progress=progress)
+        groups = Dataset(d).load_split("train")
+    out = {k: jnp.asarray(np.concatenate([g[k] for g in groups.values()]))
+           for k in (*OBSERVATION_KEYS, "skeleton")}  # fmt: skip
+    out["x_gt"] = out.pop("skeleton")
+    return out
