@@ -22,7 +22,7 @@ def world():
     def start(key):
         off = random_offset(key)
         cloth, grasp, tool = dress(
-            scene.cloth, params, mesh, g, off, free_steps=30, held_steps=30, num_substeps=4
+            scene.cloth, params, mesh, g, off, free_steps=60, held_steps=60, num_substeps=4
         )
         return sc.init_state(scene, cloth, grasp, tool)
 

@@ -70,6 +70,8 @@ class ClothParams:
         thickness: () collision margin kept between cloth and solids (m).
         edge_radius: () rounding of the board's edges (m).
         layer_gap: () minimum separation of the two layers off the board (m).
+        layer_push_speed: () fastest the two layers are pushed apart (m/s); faster
+            separates sooner but pumps energy into the cloth.
         platen: board dimensions (top at z = 0).
         table_z: () height of the table top (m).
         max_speed: () vertex speeds are clamped to this (m/s), a safety net.
@@ -83,6 +85,7 @@ class ClothParams:
     thickness: jax.Array | float = 0.003
     edge_radius: jax.Array | float = 0.005
     layer_gap: jax.Array | float = 0.003
+    layer_push_speed: jax.Array | float = 0.2
     platen: Platen = struct.field(default_factory=Platen)
     table_z: jax.Array | float = -0.75
     max_speed: jax.Array | float = 5.0
@@ -271,7 +274,7 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
     return x
 
 
-def _separate_layers(model: ClothModel, params: ClothParams, x, w):
+def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
     """Keep the outer layer at least layer_gap outside the inner one, off the board."""
     if model.layer_pairs.shape[0] == 0:
         return x
@@ -284,10 +287,13 @@ def _separate_layers(model: ClothModel, params: ClothParams, x, w):
     c = jnp.sum((x[o] - x[i]) * n, -1) - jnp.asarray(params.layer_gap)
     active = (dist > jnp.asarray(params.thickness)) & (c < 0)
     wsum = w[o] + w[i]
-    # A gentle push, at most one cloth thickness per substep: the normal is only a
-    # proxy (from the pair's midpoint), so a large correction could throw a vertex
-    # through the board.
-    push = jnp.minimum(-c, jnp.asarray(params.thickness))
+    # A gentle push, at most layer_push_speed * h per substep. The normal is only a
+    # proxy (from the pair's midpoint), so the pushes of neighbouring pairs disagree
+    # and the distance constraints pull back: each substep's correction becomes
+    # velocity. At the old cap (one thickness, 3 mm per substep, up to ~6 m/s) this
+    # kept the dressed shirt moving for good (median 7 cm/s, max 1.8 m/s after 3 s
+    # held); capped at 0.2 m/s it comes to rest like a shirt with no separation.
+    push = jnp.minimum(-c, jnp.asarray(params.layer_push_speed) * h)
     corr = jnp.where(active & (wsum > 0), push / jnp.maximum(wsum, 1e-12), 0.0)
     x = x.at[o].add((w[o] * corr)[:, None] * n)
     return x.at[i].add(-(w[i] * corr)[:, None] * n)
@@ -392,7 +398,7 @@ def cloth_step(
         pin_pos = start + frac * (pins.target - start)
         x = x.at[pins.index].set(jnp.where(pins.active[:, None], pin_pos, x[pins.index]))
         x = _solve_distances(model, params, x, w, h)
-        x = _separate_layers(model, params, x, w)
+        x = _separate_layers(model, params, x, w, h)
         x = _collide(params, x, x_prev, w)
         v = (x - x_prev) / h
         return (x, v), None
