@@ -228,13 +228,16 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
         de, length = lengths(xs)
         # d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0), times dL/dx
         s = jnp.where(length >= rest, 1.0, -1.0) * lam_len / length
-        out = []
+        # every contribution to a vertex in one scatter: to the closest point's two
+        # edge ends, weighted (1 - t) and t, and the length term's to both ends
+        idx = jnp.concatenate([ia, ib, e0, e1])
+        vals = []
         for d, q in zip(dv, de, strict=True):
             gq = -2.0 * w * d  # dE/dq for each point's closest point q
             gl = s * q
-            g = jax.ops.segment_sum((1.0 - t) * gq, ia, n_v) + jax.ops.segment_sum(t * gq, ib, n_v)
-            out.append(g + jax.ops.segment_sum(gl, e0, n_v) - jax.ops.segment_sum(gl, e1, n_v))
-        return out
+            vals.append(jnp.concatenate([(1.0 - t) * gq, t * gq, gl, -gl]))
+        g = jax.ops.segment_sum(jnp.stack(vals, -1), idx, n_v)  # (V, 3)
+        return [g[:, 0], g[:, 1], g[:, 2]]
 
     return energy, grad, n_end, n_omega, n_used
 
