@@ -6,7 +6,7 @@ exact result.
 
 Inputs (``--inputs``):
 
-- ``rendered`` (default): dressed M shirts from the simulator, observed by the fast
+- ``rendered`` (default): dressed S shirts from the simulator, observed by the fast
   path (2048 points, 64 segments), and the raw skeleton from the shipped Full network,
   so Omega and the raw error are what the estimator meets.
 - ``synthetic``: points and seams sampled round the template's edges (every point

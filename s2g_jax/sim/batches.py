@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from s2g_jax.sim.cameras import make_rig
-from s2g_jax.sim.dataset import OBSERVATION_KEYS, Dataset
+from s2g_jax.sim.dataset import OBSERVATION_KEYS, Dataset, GenerateConfig, generate
 from s2g_jax.sim.observation import Randomization, fast_observation
 from s2g_jax.sim.render import GarmentGeometry, cell_solids, garment_geometry, gripper_solids
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
@@ -155,10 +155,11 @@ def stored_batch_fn(
 
 
 def simulated_observations(n: int, seed: int = 0, progress: bool = False) -> dict:
-    """``n`` freshly simulated M short-sleeve states, each observed once by the fast
-    path (2048 points, 64 segments), as one batch with the keys of `stored_batch_fn`
-    (in state order). Written to a temporary directory and read back, so it is the
-    `s2g generate` path; for benchmarks that need realistic inputs.
+    """``n`` freshly simulated states, each observed once by the fast path (2048
+    points, 64 segments), as one batch with the keys of `stored_batch_fn` (in state
+    order). They are one shard of the train split, so one garment: its first, the S
+    short-sleeve shirt. Written to a temporary directory and read back (the
+    `s2g generate` path); for benchmarks that need realistic inputs.
 
     Example:
         >>> obs = simulated_observations(4)
@@ -166,8 +167,6 @@ def simulated_observations(n: int, seed: int = 0, progress: bool = False) -> dic
         (4, 2048, 3)
     """
     import tempfile
-
-    from s2g_jax.sim.dataset import GenerateConfig, generate
 
     with tempfile.TemporaryDirectory() as d:
         cfg = GenerateConfig(counts={"train": n}, shard_size=n, seed=seed, store_observations=True)
