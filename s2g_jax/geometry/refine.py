@@ -244,7 +244,7 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
 
 def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, params,
                       num_iters, num_candidates, max_omega, unroll):  # fmt: skip
-    """The ``"candidates"`` method: hand-written Adam on `_candidate_problem`.
+    """The ``"candidates"`` method: optax Adam on `_candidate_problem`'s gradient.
 
     Returns (x_fit (V, 3), energy at x0, energy at x_fit, n_end, n_omega, n_used)."""
     energy, grad, n_end, n_omega, n_used = _candidate_problem(
@@ -252,24 +252,15 @@ def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, par
         max_omega,
     )  # fmt: skip
     xs0 = [x0[:, i] for i in range(3)]
-    # Adam with cosine decay, as optax.adam(optax.cosine_decay_schedule(lr, num_iters))
-    b1, b2, eps = 0.9, 0.999, 1e-8
-    lr = optax.cosine_decay_schedule(params.learning_rate, num_iters)
+    opt = optax.adam(optax.cosine_decay_schedule(params.learning_rate, num_iters))
 
-    def step(carry, i):
-        xs, m, v = carry
-        g = grad(xs)
-        m = [b1 * a + (1 - b1) * b for a, b in zip(m, g, strict=True)]
-        v = [b2 * a + (1 - b2) * b * b for a, b in zip(v, g, strict=True)]
-        c1, c2 = 1 - b1 ** (i + 1.0), 1 - b2 ** (i + 1.0)
-        xs = [
-            x - lr(i) * (mi / c1) / (jnp.sqrt(vi / c2) + eps)
-            for x, mi, vi in zip(xs, m, v, strict=True)
-        ]
-        return (xs, m, v), None
+    def step(carry, _):
+        xs, state = carry
+        upd, state = opt.update(grad(xs), state, xs)
+        return (optax.apply_updates(xs, upd), state), None
 
-    zeros = [jnp.zeros_like(c) for c in xs0]
-    (xs, _, _), _ = jax.lax.scan(step, (xs0, zeros, zeros), jnp.arange(num_iters), unroll=unroll)
+    init = (xs0, opt.init(xs0))
+    (xs, _), _ = jax.lax.scan(step, init, None, length=num_iters, unroll=unroll)
     return jnp.stack(xs, -1), energy(xs0), energy(xs), n_end, n_omega, n_used
 
 
