@@ -8,6 +8,8 @@ of the training states, and all are evaluated on the same fixed test batches.
 
     python experiments/perception_ablation.py --data data/sim --train 20000 --steps 3000
     python experiments/perception_ablation.py --quick      # a tiny CPU run of the whole path
+    python experiments/perception_ablation.py --sleeves long --variants full   # M/L long shirts
+    python experiments/perception_ablation.py --mirror-prob 0.5   # left-right mirrored samples
 """
 
 from __future__ import annotations
@@ -47,15 +49,20 @@ class Config:
     stored: bool = False
     export: bool = True  # <out>/<variant>.s2g (network + refinement) per variant
     refine_iters: int = 50  # Eq. 13 iterations for the refined vertex error
+    sleeves: str = "short"  # short: S/M/L short (unseen XL); long: M long (unseen L long)
+    mirror_prob: float = 0.0  # training augmentation, see s2g_jax.augment
+    max_rotation: float = 0.0  # rad
     quick: bool = False
 
 
 def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
     """A minute-sized CPU run of the same path (coarse mesh, few steps)."""
-    cfg = dataclasses.replace(cfg, train=8, test=4, unseen=4, shard_size=4, steps=6,
+    # shard k holds garment k % 4 of its split: long sleeves come in the 4th shard
+    n = {"short": (8, 4, 4), "long": (16, 16, 8)}.get(cfg.sleeves, (8, 4, 4))
+    cfg = dataclasses.replace(cfg, train=n[0], test=n[1], unseen=n[2], shard_size=4, steps=6,
                               batch_size=4, eval_batches=1)  # fmt: skip
     gen = GenerateConfig(
-        counts={"train": 8, "test": 4, "unseen": 4}, shard_size=4, spacing=0.08,
+        counts={"train": n[0], "test": n[1], "unseen": n[2]}, shard_size=4, spacing=0.08,
         free_steps=4, held_steps=4, move_steps=2, num_substeps=2,
     )  # fmt: skip
     net = {"width": 32, "heads": 2, "transformer_layers": 1, "gat_layers": 1}
@@ -76,8 +83,11 @@ def main(cfg: Config) -> dict:
         net, obs_kw = {"width": cfg.width}, {}
     generate(gen, cfg.data)
     ds = Dataset(cfg.data)
-    sk = tshirt_skeleton("M")
-    obs_kw["num_vertices"] = sk.num_vertices  # short-sleeve garments (long ones: own template)
+    if cfg.sleeves not in ("short", "long"):
+        raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
+    long_sleeve = cfg.sleeves == "long"
+    sk = tshirt_skeleton("M", long_sleeve=long_sleeve)
+    obs_kw["num_vertices"] = sk.num_vertices  # the garments with this skeleton's sleeves
     if cfg.stored:  # one stored observation per state (faster on a CPU)
         nv = sk.num_vertices
         src = stored_batch_fn(ds, "train", cfg.batch_size, nv)
@@ -111,9 +121,10 @@ def main(cfg: Config) -> dict:
         use_points, use_seams = VARIANTS[name]
         tcfg = TrainConfig(
             steps=cfg.steps, batch_size=cfg.batch_size, use_points=use_points,
-            use_seams=use_seams, out_dir=os.path.join(cfg.out, name), **net,
+            use_seams=use_seams, mirror_prob=cfg.mirror_prob, max_rotation=cfg.max_rotation,
+            out_dir=os.path.join(cfg.out, name), **net,
         )  # fmt: skip
-        write_run_config(tcfg, "M", n_pts, n_seg, cfg.data)
+        write_run_config(tcfg, "M", n_pts, n_seg, cfg.data, long_sleeve)
         t0 = time.perf_counter()
         state, rows = train(tcfg, sk, src)
         seconds = time.perf_counter() - t0

@@ -51,6 +51,9 @@ def _train_parser(sub) -> None:
         "--data", default="", help="data set from `s2g generate` (default: synthetic batches)"
     )
     p.add_argument("--size", default="M", choices=["S", "M", "L", "XL"], help="garment size")
+    p.add_argument(
+        "--long-sleeve", action="store_true", help="the long-sleeve skeleton (and garments)"
+    )
     p.add_argument("--num-points", type=int, default=2048)
     p.add_argument("--num-segments", type=int, default=64)
 
@@ -60,8 +63,8 @@ def _cmd_train(a) -> int:
     from s2g_jax.train import TrainConfig, train, write_run_config
 
     cfg = TrainConfig(**{f.name: getattr(a, f.name) for f in dataclasses.fields(TrainConfig)})
-    sk = tshirt_skeleton(a.size)
-    write_run_config(cfg, a.size, a.num_points, a.num_segments, a.data)
+    sk = tshirt_skeleton(a.size, long_sleeve=a.long_sleeve)
+    write_run_config(cfg, a.size, a.num_points, a.num_segments, a.data, a.long_sleeve)
     src = _batch_source(a.data, "train", sk, cfg.batch_size, a.num_points, a.num_segments)
     _, rows = train(cfg, sk, src)
     if rows:
@@ -79,7 +82,7 @@ def _batch_source(data: str, split: str, sk, batch_size: int, num_points: int, n
     from s2g_jax.sim.dataset import Dataset
 
     return observation_batch_fn(Dataset(data), split, batch_size, num_points=num_points,
-                                num_segments=num_segments)  # fmt: skip
+                                num_segments=num_segments, num_vertices=sk.num_vertices)  # fmt: skip
 
 
 def _generate_parser(sub) -> None:
@@ -134,7 +137,7 @@ def _fresh_model(saved: dict):
     from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
 
     cfg = TrainConfig(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
-    sk = tshirt_skeleton(saved["size"])
+    sk = tshirt_skeleton(saved["size"], long_sleeve=saved.get("long_sleeve", False))
     model = make_model(cfg, sk)
     shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
     return model, init_state(cfg, model, shapes(jax.random.PRNGKey(0)))
@@ -169,7 +172,7 @@ def _cmd_eval(a) -> int:
         print(f"error: {run}", file=sys.stderr)
         return 2
     saved, model, params, step = run
-    sk = tshirt_skeleton(saved["size"])
+    sk = tshirt_skeleton(saved["size"], long_sleeve=saved.get("long_sleeve", False))
     src = _batch_source(
         saved.get("data", ""), a.split, sk, a.batch_size, saved["num_points"], saved["num_segments"]
     )

@@ -24,6 +24,7 @@ import orbax.checkpoint as ocp
 from flax import struct
 from tqdm import tqdm
 
+from s2g_jax.augment import augment_batch, mirror_permutation
 from s2g_jax.geometry.distance import mean_vertex_to_edge_distance
 from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation
 from s2g_jax.nets.seam_to_graph import SeamToGraph, normalisation, skeleton_loss
@@ -42,6 +43,9 @@ class TrainConfig:
         lambda_vtx, lambda_edge: Eq. 12 weights.
         width, heads, transformer_layers, gat_layers: network size.
         use_points, use_seams: ablation switches.
+        mirror_prob, max_rotation: training-time augmentation (`s2g_jax.augment`):
+        the share of samples mirrored left-right, and the largest rotation about
+        the vertical axis (rad); 0 and 0 train on the batches as they come.
         checkpoint_every: steps between checkpoints; log_every: steps between
         metric lines. seed: run seed. out_dir: checkpoints and metrics.jsonl.
     """
@@ -58,6 +62,8 @@ class TrainConfig:
     gat_layers: int = 3
     use_points: bool = True
     use_seams: bool = True
+    mirror_prob: float = 0.0
+    max_rotation: float = 0.0
     checkpoint_every: int = 200
     log_every: int = 20
     seed: int = 0
@@ -174,6 +180,23 @@ def replicated() -> jax.sharding.NamedSharding:
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
 
+def augmented(
+    cfg: TrainConfig, skeleton: Skeleton, batch_fn: Callable[[jax.Array], dict]
+) -> Callable[[jax.Array], dict]:
+    """``batch_fn`` with the config's augmentation applied (itself when there is
+    none): still a pure ``key -> batch`` function, so resumed runs see the same data."""
+    if cfg.mirror_prob <= 0 and cfg.max_rotation <= 0:
+        return batch_fn
+    perm = jnp.asarray(mirror_permutation(np.asarray(skeleton.template)))
+    aug = jax.jit(augment_batch)
+
+    def fn(key):
+        k_batch, k_aug = jax.random.split(key)
+        return aug(k_aug, batch_fn(k_batch), perm, cfg.mirror_prob, cfg.max_rotation)
+
+    return fn
+
+
 def train(
     cfg: TrainConfig,
     skeleton: Skeleton,
@@ -193,6 +216,7 @@ def train(
         raise ValueError(f"batch_size {cfg.batch_size} must divide over {n_dev} devices")
     os.makedirs(cfg.out_dir, exist_ok=True)
     model = make_model(cfg, skeleton)
+    batch_fn = augmented(cfg, skeleton, batch_fn)
     base = jax.random.PRNGKey(cfg.seed + 1)
     sample = batch_fn(jax.random.fold_in(base, 0))
     state = init_state(cfg, model, sample)
@@ -276,10 +300,16 @@ def evaluate(model: SeamToGraph, params: dict, batches) -> dict[str, float]:
 
 
 def write_run_config(
-    cfg: TrainConfig, size: str, num_points: int, num_segments: int, data: str = ""
+    cfg: TrainConfig,
+    size: str,
+    num_points: int,
+    num_segments: int,
+    data: str = "",
+    long_sleeve: bool = False,
 ) -> str:
-    """Write ``<out_dir>/config.json`` (the training config plus the skeleton size and
-    observation sizes), which `s2g eval` and `s2g export` read back; returns its path."""
+    """Write ``<out_dir>/config.json`` (the training config plus the skeleton's size
+    and sleeves and the observation sizes), which `s2g eval` and `s2g export` read
+    back; returns its path."""
     import dataclasses
     import json
     import os
@@ -289,6 +319,7 @@ def write_run_config(
     doc = {
         **dataclasses.asdict(cfg),
         "size": size,
+        "long_sleeve": long_sleeve,
         "data": data,
         "num_points": num_points,
         "num_segments": num_segments,
