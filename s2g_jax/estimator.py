@@ -221,8 +221,8 @@ class LoadedEstimator:
                 raise ArtifactError(f"{name}: batch {a.shape[0]} differs from {batch}")
             batch = a.shape[0]
             out_args.append(a.astype(dt))
-        try:
-            outs = self._call(self._weights, *out_args)
+        try:  # one batched transfer each way (per-array copies cost ~50 us each on a GPU)
+            outs = self._call(self._weights, *jax.device_put(out_args))
         except jax.errors.JaxRuntimeError as e:
             made = h.get("jax_version", "?")
             raise ArtifactError(
@@ -230,7 +230,7 @@ class LoadedEstimator:
                 f"compiled by jax {jax.__version__} ({str(e).splitlines()[0]}); re-export its "
                 "weights with this jax: `s2g export --artifact OLD.s2g --out NEW.s2g`"
             ) from e
-        return {k: np.asarray(v) for k, v in zip(OUTPUT_NAMES, outs, strict=True)}
+        return dict(zip(OUTPUT_NAMES, jax.device_get(tuple(outs)), strict=True))
 
     @property
     def weights(self) -> list[np.ndarray]:

@@ -2,6 +2,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import RefineParams, refine_skeleton, refinement_energy
@@ -251,3 +253,28 @@ def test_jit_vmap_and_no_recompile_for_new_weights():
     for i in range(3):
         single = f(xs[i], *[obs[i][k] for k in keys], p1)
         np.testing.assert_allclose(np.asarray(batched.x[i]), np.asarray(single.x), atol=1e-5)
+
+
+@given(seed=st.integers(0, 2**16))
+def test_gpu_and_cpu_kernels_of_the_candidate_path_agree(seed):
+    """The nearest-candidate reduction and the vertex sum have a CPU and a GPU form
+    (chosen by `lax.platform_dependent`); both are checked here on the CPU."""
+    from s2g_jax.geometry.refine import _dense_vertex_sum, _pick_nearest, _reduce_nearest
+
+    rng = np.random.default_rng(seed)
+    d2 = rng.integers(0, 4, (8, 50)).astype(np.float32)  # small integers: many ties
+    payload = (rng.integers(0, 46, (8, 50)).astype(np.int32), rng.normal(size=(8, 50)))
+    payload = tuple(jnp.asarray(a) for a in payload)
+    a = _reduce_nearest(jnp.asarray(d2), *payload)
+    b = _pick_nearest(jnp.asarray(d2), *payload)
+    first = np.argmin(d2, 0)  # numpy: the first minimum
+    np.testing.assert_array_equal(a[0], d2.min(0))
+    for pa, x, y in zip(payload, a[1:], b[1:], strict=True):
+        np.testing.assert_array_equal(x, np.asarray(pa)[first, np.arange(50)])
+        np.testing.assert_array_equal(y, np.asarray(pa)[first, np.arange(50)])
+    vals = rng.normal(size=(300, 3))
+    idx = rng.integers(0, 46, 300)
+    want = np.zeros((46, 3))
+    np.add.at(want, idx, vals)
+    got = _dense_vertex_sum(jnp.asarray(vals, jnp.float32), jnp.asarray(idx, jnp.int32), 46)
+    np.testing.assert_allclose(got, want, atol=1e-5)
