@@ -81,8 +81,10 @@ def _batch_source(data: str, split: str, sk, batch_size: int, num_points: int, n
     from s2g_jax.sim.batches import observation_batch_fn
     from s2g_jax.sim.dataset import Dataset
 
-    return observation_batch_fn(Dataset(data), split, batch_size, num_points=num_points,
-                                num_segments=num_segments, num_vertices=sk.num_vertices)  # fmt: skip
+    return observation_batch_fn(
+        Dataset(data), split, batch_size, num_points=num_points, num_segments=num_segments,
+        num_vertices=sk.num_vertices,
+    )  # fmt: skip
 
 
 def _generate_parser(sub) -> None:

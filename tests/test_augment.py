@@ -33,7 +33,8 @@ def test_mirror_permutation_maps_the_skeleton_onto_itself(long_sleeve):
         else:
             assert names[j].rsplit("_", 1)[0] == names[i].rsplit("_", 1)[0], (names[i], names[j])
     # edges go to edges of the same seam category
-    cat = {tuple(sorted(map(int, e))): int(c) for e, c in zip(sk.edges, sk.edge_category)}
+    pairs = zip(sk.edges, sk.edge_category, strict=True)
+    cat = {tuple(sorted(map(int, e))): int(c) for e, c in pairs}
     for (a, b), c in cat.items():
         assert cat[tuple(sorted((int(perm[a]), int(perm[b]))))] == c
 

@@ -177,7 +177,7 @@ def _reduce_nearest(d2, *payload):
     first minimum, in one variadic reduction (one kernel on a GPU)."""
     rank = jax.lax.broadcasted_iota(jnp.int32, d2.shape, 0)
     ops = (d2, rank, *payload)
-    init = tuple(jnp.asarray(v, o.dtype) for v, o in zip((jnp.inf, d2.shape[0]), ops))
+    init = (jnp.asarray(jnp.inf, d2.dtype), jnp.asarray(d2.shape[0], jnp.int32))
     init += tuple(jnp.zeros((), o.dtype) for o in payload)
     out = jax.lax.reduce(ops, init, _first_nearest, (0,))
     return (out[0], *out[2:])
