@@ -49,6 +49,7 @@ class Config:
     ticks: int = 40
     steps_per_tick: int = 180
     estimate_noise: float = 0.001
+    friction: float = 0.4  # cloth on board and table (ClothParams.friction)
     gains: str = ""
     # Comma list of estimators in the loop: "truth" (ground truth + estimate_noise)
     # and/or exported artifacts (.s2g), named by --labels (default: file stems).
@@ -130,6 +131,7 @@ def main(cfg: Config) -> dict:
                 spacing=cfg.spacing,
                 num_ticks=cfg.ticks,
                 steps_per_tick=cfg.steps_per_tick,
+                friction=cfg.friction,
             )
             setup = setup.quick() if cfg.quick else setup
             for label, est in estimators:

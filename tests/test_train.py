@@ -45,6 +45,23 @@ def test_resume_after_kill_gives_the_same_loss_curve(tmp_path, full_run):
     assert int(state.step) == 6
 
 
+def test_augmented_run_resumes_to_the_same_curve(tmp_path):
+    kw = dict(steps=4, checkpoint_every=2, mirror_prob=0.5, max_rotation=0.1, **TINY)
+    full = train(TrainConfig(out_dir=str(tmp_path / "a"), **kw), SK, batches(), progress=False)[1]
+    cfg_b = TrainConfig(out_dir=str(tmp_path / "b"), **kw)
+    train(cfg_b, SK, batches(), stop_after=3, progress=False)
+    _, rest = train(cfg_b, SK, batches(), progress=False)
+    assert [r["step"] for r in rest] == [3, 4]
+    np.testing.assert_allclose(
+        [r["loss"] for r in rest], [r["loss"] for r in full[2:]], rtol=1e-6, atol=1e-9
+    )
+    plain = train(
+        TrainConfig(out_dir=str(tmp_path / "c"), **{**kw, "mirror_prob": 0.0, "max_rotation": 0.0}),
+        SK, batches(), progress=False,
+    )[1]  # fmt: skip
+    assert not np.allclose([r["loss"] for r in plain], [r["loss"] for r in full])
+
+
 def test_loss_decreases_and_evaluation_is_finite(tmp_path):
     cfg = TrainConfig(
         steps=30, checkpoint_every=30, learning_rate=3e-3, out_dir=str(tmp_path), **TINY

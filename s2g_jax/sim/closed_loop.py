@@ -211,6 +211,8 @@ class AlignmentSetup:
         num_substeps: XPBD substeps per step.
         free_steps, held_steps: dressing steps (see `dress`).
         pull: how far past the laid-flat hem the grippers hold it (m).
+        friction: Coulomb coefficient of the cloth on the board and table
+            (`ClothParams.friction`).
     """
 
     garment: str = "M-short"
@@ -224,6 +226,7 @@ class AlignmentSetup:
     free_steps: int = 120
     held_steps: int = 120
     pull: float = 0.02
+    friction: float = 0.4
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -235,6 +238,8 @@ class AlignmentSetup:
             raise ValueError(f"garment must look like 'M-short' or 'L-long', got {self.garment!r}")
         if self.num_ticks < 1 or self.steps_per_tick < 1:
             raise ValueError("num_ticks and steps_per_tick must be positive")
+        if not self.friction >= 0:
+            raise ValueError(f"friction must be >= 0, got {self.friction}")
 
     def quick(self) -> AlignmentSetup:
         """A coarse, short version of this setup for a minute-sized CPU check."""
@@ -294,7 +299,7 @@ def alignment_trials(setup: AlignmentSetup):
     long_sleeve = sleeves == "long"
     mesh = tshirt_mesh(size, long_sleeve, spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
-    params = ClothParams()
+    params = ClothParams(friction=setup.friction)
     skeleton = servo_skeleton(setup)
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
     taught_ids = grasp_vertices(mesh, 0.0)

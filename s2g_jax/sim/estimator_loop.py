@@ -92,7 +92,7 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     skeleton = servo_skeleton(setup)
     mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
-    params = ClothParams()
+    params = ClothParams(friction=setup.friction)
     platen = params.platen
     one_start = dressed_start(setup, mesh, scene, params)
     start = jax.jit(lambda offsets, ids: _over_worlds(lambda o: one_start(o, ids), offsets))
