@@ -24,6 +24,11 @@ How D_X is evaluated inside the loop (static ``method``):
   is written out (the closest point's envelope gradient, scattered to the two edge
   ends) instead of traced by autodiff; `tests/test_refine.py` checks it against
   `jax.grad` of `refinement_energy`. About 5x faster than autodiff on 2 CPU cores.
+  Two steps have a CPU and a GPU form, picked by `lax.platform_dependent` (so one
+  exported artifact holds both): the nearest candidate (argmin and masked sums on
+  the CPU, one variadic reduction elsewhere) and the sum of gradient contributions
+  per vertex (a scatter on the CPU, a fusable one-hot reduction elsewhere). On a GPU
+  at batch 1 the cost is kernel launches per iteration, not arithmetic.
 
 The result is sensitive to its input at the sub-millimetre level: moving X~ by
 0.1 um changes single refined vertices by up to ~0.5 mm (the median by 0.0001 mm),
