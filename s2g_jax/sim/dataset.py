@@ -134,10 +134,18 @@ def plan_shards(cfg: GenerateConfig) -> list[ShardPlan]:
 
 
 def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
-    """A jitted, vmapped ``keys (n,) -> dict of states`` for one garment."""
+    """A ``keys (n,) -> dict of states`` function for one garment and grasp offset."""
+    sim = _simulator(cfg, mesh)
+    ids = jnp.asarray(grasp_vertices(mesh, grasp_offset))
+    return lambda keys: sim(keys, ids)
+
+
+def _simulator(cfg: GenerateConfig, mesh: TShirtMesh):
+    """A jitted, vmapped ``(keys (n,), grasp ids (2, K)) -> dict of states`` for one
+    garment. The grasp vertex ids are traced, so one compile serves every grasp
+    offset (on a GPU each compile takes tens of seconds)."""
     params = ClothParams()
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
-    ids = grasp_vertices(mesh, grasp_offset)
     from s2g_jax.sim.cameras import make_rig
     from s2g_jax.sim.observation import Randomization, fast_observation
     from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
@@ -147,7 +155,7 @@ def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
     ff = jnp.asarray(mesh.faces[mesh.feature_faces])
     fb = jnp.asarray(mesh.feature_bary, jnp.float32)
 
-    def one(key):
+    def one(key, ids):
         ko, kp, km = jax.random.split(key, 3)
         offset = random_offset(ko, cfg.max_shift, cfg.max_angle)
         pull = jax.random.uniform(kp, minval=cfg.min_pull, maxval=cfg.max_pull)
@@ -182,7 +190,7 @@ def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
             out.update({k: obs[k] for k in OBSERVATION_KEYS})
         return out
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
 
 def _sha256(path: str) -> str:
@@ -249,13 +257,13 @@ def generate(
         gk = (plan.size, plan.long_sleeve)
         if gk not in meshes:
             meshes[gk] = tshirt_mesh(plan.size, plan.long_sleeve, spacing=cfg.spacing)
-        sk = (*gk, plan.grasp_offset)
-        if sk not in sims:
-            sims[sk] = _simulate(cfg, meshes[gk], plan.grasp_offset)
+        if gk not in sims:
+            sims[gk] = _simulator(cfg, meshes[gk])
+        ids = jnp.asarray(grasp_vertices(meshes[gk], plan.grasp_offset))
         keys = jax.random.split(
             jax.random.fold_in(jax.random.PRNGKey(cfg.seed), plan.index), plan.count
         )
-        arrays = {k: np.asarray(v) for k, v in sims[sk](keys).items()}
+        arrays = {k: np.asarray(v) for k, v in sims[gk](keys, ids).items()}
         meta = dataclasses.asdict(plan) | {"spacing": cfg.spacing, "seed": cfg.seed}
         buf = io.BytesIO()
         np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)

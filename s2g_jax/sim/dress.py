@@ -90,7 +90,7 @@ def dress(
     model: ClothModel,
     params: ClothParams,
     mesh: TShirtMesh,
-    grasp_ids: np.ndarray,
+    grasp_ids: np.ndarray | jax.Array,
     offset: jax.Array,
     pull: jax.Array | float = 0.02,
     free_steps: int = 120,
