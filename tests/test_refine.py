@@ -278,3 +278,23 @@ def test_gpu_and_cpu_kernels_of_the_candidate_path_agree(seed):
     np.add.at(want, idx, vals)
     got = _dense_vertex_sum(jnp.asarray(vals, jnp.float32), jnp.asarray(idx, jnp.int32), 46)
     np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_gpu_forms_refine_like_the_cpu_forms(monkeypatch):
+    """The whole refinement with the GPU forms swapped in for the CPU ones (under jit,
+    vmap and the scan) gives the CPU forms' skeleton."""
+    import s2g_jax.geometry.refine as refine
+
+    obs = observation(5)
+    x0 = perturb_skeleton(jax.random.PRNGKey(6), SK.template, 0.01, 0.005)
+    xs = jnp.stack([x0, x0 + 0.002])
+    run = jax.vmap(lambda x: refine_skeleton(x, *args_of(obs)).x)
+    want = run(xs)
+    monkeypatch.setattr(refine, "_pick_nearest", refine._reduce_nearest)
+    monkeypatch.setattr(refine, "_scatter_vertex_sum", refine._dense_vertex_sum)
+    jax.clear_caches()
+    got = jax.vmap(lambda x: refine_skeleton(x, *args_of(obs)).x)(xs)
+    monkeypatch.undo()
+    jax.clear_caches()
+    assert np.abs(np.asarray(got) - np.asarray(xs)).max() > 1e-4  # it did refine
+    np.testing.assert_allclose(got, want, atol=2e-5)

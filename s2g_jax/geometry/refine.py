@@ -200,19 +200,20 @@ def _dense_vertex_sum(vals, idx, n_v):
     return jnp.sum(jnp.where(hit[:, :, None], vals[None], 0.0), axis=1)
 
 
+def _scatter_vertex_sum(vals, idx, n_v):
+    """``segment_sum(vals, idx, n_v)`` (faster on XLA's CPU backend)."""
+    return jax.ops.segment_sum(vals, idx, n_v)
+
+
 def _sum_into_vertices(vals, idx, n_v):
     """(V, 3) sums of vals (J, 3) by vertex idx (J,). A scatter on the CPU; on other
     backends a dense one-hot reduction, which XLA fuses with the code that computes
     vals (one kernel launch instead of a zero fill and a scatter per iteration, which
     is what a batch-1 refinement on a GPU pays for)."""
-
-    def dense(vals, idx):
-        return _dense_vertex_sum(vals, idx, n_v)
-
-    def scatter(vals, idx):
-        return jax.ops.segment_sum(vals, idx, n_v)
-
-    return jax.lax.platform_dependent(vals, idx, cpu=scatter, default=dense)
+    return jax.lax.platform_dependent(
+        vals, idx, cpu=lambda v, i: _scatter_vertex_sum(v, i, n_v),
+        default=lambda v, i: _dense_vertex_sum(v, i, n_v),
+    )  # fmt: skip
 
 
 def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, params,
