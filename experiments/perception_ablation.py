@@ -58,7 +58,7 @@ class Config:
 def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
     """A minute-sized CPU run of the same path (coarse mesh, few steps)."""
     # shard k holds garment k % 4 of its split: long sleeves come in the 4th shard
-    n = {"short": (8, 4, 4), "long": (16, 16, 8)}.get(cfg.sleeves, (8, 4, 4))
+    n = {"short": (8, 4, 4), "long": (16, 16, 8)}[cfg.sleeves]
     cfg = dataclasses.replace(cfg, train=n[0], test=n[1], unseen=n[2], shard_size=4, steps=6,
                               batch_size=4, eval_batches=1)  # fmt: skip
     gen = GenerateConfig(
@@ -70,6 +70,8 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
 
 
 def main(cfg: Config) -> dict:
+    if cfg.sleeves not in ("short", "long"):
+        raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
     if cfg.quick:
         cfg, gen, net = _quick(cfg)
         obs_kw = {"num_points": 256, "num_segments": 16, "scale": 0.2, "tile": 8}
@@ -83,8 +85,6 @@ def main(cfg: Config) -> dict:
         net, obs_kw = {"width": cfg.width}, {}
     generate(gen, cfg.data)
     ds = Dataset(cfg.data)
-    if cfg.sleeves not in ("short", "long"):
-        raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
     long_sleeve = cfg.sleeves == "long"
     sk = tshirt_skeleton("M", long_sleeve=long_sleeve)
     obs_kw["num_vertices"] = sk.num_vertices  # the garments with this skeleton's sleeves

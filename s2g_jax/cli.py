@@ -130,16 +130,22 @@ def _cmd_generate(a) -> int:
     return 0
 
 
+def _run_skeleton(saved: dict):
+    """The skeleton a saved run config was trained with (size and sleeves)."""
+    from s2g_jax.skeleton import tshirt_skeleton
+
+    return tshirt_skeleton(saved["size"], long_sleeve=saved.get("long_sleeve", False))
+
+
 def _fresh_model(saved: dict):
     """(model, freshly initialised train state) for a saved run config: the tree and
     shapes that a checkpoint or an artifact's weights are restored into."""
     import jax
 
-    from s2g_jax.skeleton import tshirt_skeleton
     from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
 
     cfg = TrainConfig(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
-    sk = tshirt_skeleton(saved["size"], long_sleeve=saved.get("long_sleeve", False))
+    sk = _run_skeleton(saved)
     model = make_model(cfg, sk)
     shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
     return model, init_state(cfg, model, shapes(jax.random.PRNGKey(0)))
@@ -166,7 +172,6 @@ def _load_run(out_dir: str):
 def _cmd_eval(a) -> int:
     import jax
 
-    from s2g_jax.skeleton import tshirt_skeleton
     from s2g_jax.train import evaluate
 
     run = _load_run(a.out_dir)
@@ -174,7 +179,7 @@ def _cmd_eval(a) -> int:
         print(f"error: {run}", file=sys.stderr)
         return 2
     saved, model, params, step = run
-    sk = tshirt_skeleton(saved["size"], long_sleeve=saved.get("long_sleeve", False))
+    sk = _run_skeleton(saved)
     src = _batch_source(
         saved.get("data", ""), a.split, sk, a.batch_size, saved["num_points"], saved["num_segments"]
     )

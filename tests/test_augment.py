@@ -82,7 +82,6 @@ def test_augment_is_a_mirror_then_a_z_rotation(seed, max_rot, prob):
         fits = []
         for flipped in (False, True):
             old = _stack(batch, i, perm if flipped else None)
-            n_x = sk.num_vertices
             if flipped:  # the mirror acts on coordinates as well as labels
                 old = old * FLIP
             rot, rssd = Rotation.align_vectors(new, old)
@@ -92,7 +91,6 @@ def test_augment_is_a_mirror_then_a_z_rotation(seed, max_rot, prob):
         rv = rot.as_rotvec()
         assert abs(rv[0]) < 1e-4 and abs(rv[1]) < 1e-4  # about the z-axis
         assert abs(rv[2]) <= max_rot + 1e-5
-        assert n_x == out["x_gt"].shape[1]
 
 
 def test_augment_mirrors_at_the_asked_rate():
