@@ -25,7 +25,7 @@ from _timing import parse_config  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.estimator import export_estimator, vertex_errors
 from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
-from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
+from s2g_jax.sim.dataset import SPLIT_GARMENTS, Dataset, GenerateConfig, garments_by_split, generate
 from s2g_jax.skeleton import tshirt_skeleton
 from s2g_jax.train import TrainConfig, evaluate, make_model, train, write_run_config
 
@@ -83,9 +83,10 @@ def main(cfg: Config) -> dict:
             store_observations=cfg.stored,
         )
         net, obs_kw = {"width": cfg.width}, {}
+    long_sleeve = cfg.sleeves == "long"
+    _check_splits(gen, long_sleeve)  # before hours of generation, not after
     generate(gen, cfg.data)
     ds = Dataset(cfg.data)
-    long_sleeve = cfg.sleeves == "long"
     sk = tshirt_skeleton("M", long_sleeve=long_sleeve)
     obs_kw["num_vertices"] = sk.num_vertices  # the garments with this skeleton's sleeves
     if cfg.stored:  # one stored observation per state (faster on a CPU)
@@ -111,7 +112,7 @@ def main(cfg: Config) -> dict:
             [np.linalg.norm(np.asarray(b["x_gt"]) - np.asarray(sk.template), axis=-1) for b in bs]
         )
         results.setdefault("template", {})[split] = {
-            "L_vtx": float("nan"), "L_edge": float("nan"), "MV2E": float("nan"),
+            "L_vtx": None, "L_edge": None, "MV2E": None,  # no network, no loss
             "vertex_median_mm": float(np.median(err) * 1000),
             "vertex_p95_mm": float(np.percentile(err, 95) * 1000),
         }  # fmt: skip
@@ -151,13 +152,30 @@ def main(cfg: Config) -> dict:
               f"{'refined p95':>11s}")  # fmt: skip
         for name, r in results.items():
             m = r[split]
-            cells = [m["L_vtx"], m["L_edge"], m["MV2E"]]
+            cells = [float("nan") if m[k] is None else m[k] for k in ("L_vtx", "L_edge", "MV2E")]
             mm = [m["vertex_median_mm"], m["vertex_p95_mm"]]
             mm += [m.get("refined_median_mm", float("nan")), m.get("refined_p95_mm", float("nan"))]
             print(" " * (len(split) + 2) + f"{name:8s} " + " ".join(f"{c:9.5f}" for c in cells)
                   + " " + " ".join(f"{c:11.2f}" for c in mm))  # fmt: skip
     _write(cfg, results)
     return results
+
+
+def _check_splits(gen: GenerateConfig, long_sleeve: bool) -> None:
+    """Refuse a data set whose train, test or unseen shards hold no garment with the
+    requested sleeves (shards rotate through a split's garments, so a split of fewer
+    shards than garments misses some)."""
+    have = garments_by_split(gen)
+    for split in ("train", "test", "unseen"):
+        got = sorted(g for g in have.get(split, ()) if g.endswith("-long") == long_sleeve)
+        if not got:
+            n = gen.counts.get(split, 0)
+            raise SystemExit(
+                f"the {split} split ({n} states in shards of {gen.shard_size}) holds no "
+                f"{'long' if long_sleeve else 'short'}-sleeve garment: it has "
+                f"{sorted(have.get(split, ())) or 'none'}. Use a --shard-size of at most "
+                f"{max(1, n // len(SPLIT_GARMENTS[split]))} so every garment gets a shard."
+            )
 
 
 def _write(cfg: Config, results: dict) -> None:

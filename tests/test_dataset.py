@@ -12,6 +12,7 @@ from s2g_jax.sim.dataset import (
     CorruptShardError,
     Dataset,
     GenerateConfig,
+    garments_by_split,
     generate,
     plan_shards,
 )
@@ -43,6 +44,18 @@ def test_plan_covers_counts_and_rotates_garments():
     assert len({p.index for p in plans}) == len(plans)
     with pytest.raises(ValueError, match="unknown split"):
         GenerateConfig(counts={"bogus": 3})
+
+
+def test_garments_by_split_follows_the_shard_plan():
+    cfg = GenerateConfig(counts={"train": 40, "test": 20, "unseen": 10}, shard_size=10)
+    got = garments_by_split(cfg)
+    want = {}
+    for p in plan_shards(cfg):
+        want.setdefault(p.split, set()).add(f"{p.size}-{'long' if p.long_sleeve else 'short'}")
+    assert got == want
+    assert got["train"] == {"S-short", "M-short", "L-short", "M-long"}
+    assert got["test"] == {"S-short", "M-short"}  # two shards: no long sleeves
+    assert got["unseen"] == {"XL-short"}
 
 
 def test_generated_shards_are_sound_and_resume_gives_the_same_bytes(tiny, tmp_path):

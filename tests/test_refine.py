@@ -2,8 +2,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import RefineParams, refine_skeleton, refinement_energy
@@ -253,48 +251,3 @@ def test_jit_vmap_and_no_recompile_for_new_weights():
     for i in range(3):
         single = f(xs[i], *[obs[i][k] for k in keys], p1)
         np.testing.assert_allclose(np.asarray(batched.x[i]), np.asarray(single.x), atol=1e-5)
-
-
-@given(seed=st.integers(0, 2**16))
-def test_gpu_and_cpu_kernels_of_the_candidate_path_agree(seed):
-    """The nearest-candidate reduction and the vertex sum have a CPU and a GPU form
-    (chosen by `lax.platform_dependent`); both are checked here on the CPU."""
-    from s2g_jax.geometry.refine import _dense_vertex_sum, _pick_nearest, _reduce_nearest
-
-    rng = np.random.default_rng(seed)
-    d2 = rng.integers(0, 4, (8, 50)).astype(np.float32)  # small integers: many ties
-    payload = (rng.integers(0, 46, (8, 50)).astype(np.int32), rng.normal(size=(8, 50)))
-    payload = tuple(jnp.asarray(a) for a in payload)
-    a = _reduce_nearest(jnp.asarray(d2), *payload)
-    b = _pick_nearest(jnp.asarray(d2), *payload)
-    first = np.argmin(d2, 0)  # numpy: the first minimum
-    np.testing.assert_array_equal(a[0], d2.min(0))
-    for pa, x, y in zip(payload, a[1:], b[1:], strict=True):
-        np.testing.assert_array_equal(x, np.asarray(pa)[first, np.arange(50)])
-        np.testing.assert_array_equal(y, np.asarray(pa)[first, np.arange(50)])
-    vals = rng.normal(size=(300, 3))
-    idx = rng.integers(0, 46, 300)
-    want = np.zeros((46, 3))
-    np.add.at(want, idx, vals)
-    got = _dense_vertex_sum(jnp.asarray(vals, jnp.float32), jnp.asarray(idx, jnp.int32), 46)
-    np.testing.assert_allclose(got, want, atol=1e-5)
-
-
-def test_gpu_forms_refine_like_the_cpu_forms(monkeypatch):
-    """The whole refinement with the GPU forms swapped in for the CPU ones (under jit,
-    vmap and the scan) gives the CPU forms' skeleton."""
-    import s2g_jax.geometry.refine as refine
-
-    obs = observation(5)
-    x0 = perturb_skeleton(jax.random.PRNGKey(6), SK.template, 0.01, 0.005)
-    xs = jnp.stack([x0, x0 + 0.002])
-    run = jax.vmap(lambda x: refine_skeleton(x, *args_of(obs)).x)
-    want = run(xs)
-    monkeypatch.setattr(refine, "_pick_nearest", refine._reduce_nearest)
-    monkeypatch.setattr(refine, "_scatter_vertex_sum", refine._dense_vertex_sum)
-    jax.clear_caches()
-    got = jax.vmap(lambda x: refine_skeleton(x, *args_of(obs)).x)(xs)
-    monkeypatch.undo()
-    jax.clear_caches()
-    assert np.abs(np.asarray(got) - np.asarray(xs)).max() > 1e-4  # it did refine
-    np.testing.assert_allclose(got, want, atol=2e-5)

@@ -24,11 +24,9 @@ How D_X is evaluated inside the loop (static ``method``):
   is written out (the closest point's envelope gradient, scattered to the two edge
   ends) instead of traced by autodiff; `tests/test_refine.py` checks it against
   `jax.grad` of `refinement_energy`. About 5x faster than autodiff on 2 CPU cores.
-  Two steps have a CPU and a GPU form, picked by `lax.platform_dependent` (so one
-  exported artifact holds both): the nearest candidate (argmin and masked sums on
-  the CPU, one variadic reduction elsewhere) and the sum of gradient contributions
-  per vertex (a scatter on the CPU, a fusable one-hot reduction elsewhere). On a GPU
-  at batch 1 the cost is kernel launches per iteration, not arithmetic.
+  One form serves CPUs and GPUs: a GPU-specific variant (one variadic reduction for
+  the nearest candidate, a one-hot sum in place of the scatter) was measured on an
+  H100 and was slower (1.27 vs 0.78 ms at batch 1, 22 vs 16 us per skeleton at 256).
 
 The result is sensitive to its input at the sub-millimetre level: moving X~ by
 0.1 um changes single refined vertices by up to ~0.5 mm (the median by 0.0001 mm),
@@ -170,52 +168,6 @@ def _sq(v):
     return v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
 
 
-def _first_nearest(a, b):
-    """Reduction step over (d2, rank, payload...): keep the smaller d2, on a tie the
-    lower rank (associative and commutative, as XLA's reduce requires)."""
-    take_b = (b[0] < a[0]) | ((b[0] == a[0]) & (b[1] < a[1]))
-    return tuple(jnp.where(take_b, y, x) for x, y in zip(a, b, strict=True))
-
-
-def _reduce_nearest(d2, *payload):
-    """Over axis 0 (the candidates) of d2 (k, N): (d2, *payload) of each column's
-    first minimum, in one variadic reduction (one kernel on a GPU)."""
-    rank = jax.lax.broadcasted_iota(jnp.int32, d2.shape, 0)
-    ops = (d2, rank, *payload)
-    init = (jnp.asarray(jnp.inf, d2.dtype), jnp.asarray(d2.shape[0], jnp.int32))
-    init += tuple(jnp.zeros((), o.dtype) for o in payload)
-    out = jax.lax.reduce(ops, init, _first_nearest, (0,))
-    return (out[0], *out[2:])
-
-
-def _pick_nearest(d2, *payload):
-    """`_reduce_nearest` by argmin and masked sums (faster on XLA's CPU backend)."""
-    sel = jax.lax.broadcasted_iota(jnp.int32, d2.shape, 0) == jnp.argmin(d2, 0)
-    return (jnp.min(d2, 0), *[jnp.sum(jnp.where(sel, a, 0), 0) for a in payload])
-
-
-def _dense_vertex_sum(vals, idx, n_v):
-    """``segment_sum(vals, idx, n_v)`` as a masked reduction over (V, J, 3)."""
-    hit = idx[None, :] == jnp.arange(n_v, dtype=idx.dtype)[:, None]  # (V, J)
-    return jnp.sum(jnp.where(hit[:, :, None], vals[None], 0.0), axis=1)
-
-
-def _scatter_vertex_sum(vals, idx, n_v):
-    """``segment_sum(vals, idx, n_v)`` (faster on XLA's CPU backend)."""
-    return jax.ops.segment_sum(vals, idx, n_v)
-
-
-def _sum_into_vertices(vals, idx, n_v):
-    """(V, 3) sums of vals (J, 3) by vertex idx (J,). A scatter on the CPU; on other
-    backends a dense one-hot reduction, which XLA fuses with the code that computes
-    vals (one kernel launch instead of a zero fill and a scatter per iteration, which
-    is what a batch-1 refinement on a GPU pays for)."""
-    return jax.lax.platform_dependent(
-        vals, idx, cpu=lambda v, i: _scatter_vertex_sum(v, i, n_v),
-        default=lambda v, i: _dense_vertex_sum(v, i, n_v),
-    )  # fmt: skip
-
-
 def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, params,
                        num_candidates, max_omega=None):  # fmt: skip
     """Eq. 13 with candidate edges in structure-of-arrays form (module docstring).
@@ -257,14 +209,13 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
     lam_len = params.lambda_len / n_e
 
     def nearest(xs):
-        """Per point: the nearest candidate's end vertices, t, offset p - q and squared
-        distance (ties: the first candidate)."""
+        """Per point: the nearest candidate's end vertices, t and offset p - q."""
         t, dv = _soa_segments([c[None] for c in p], [c[ia_k] for c in xs],
                               [c[ib_k] for c in xs])  # fmt: skip
-        out = jax.lax.platform_dependent(
-            _sq(dv), ia_k, ib_k, t, *dv, cpu=_pick_nearest, default=_reduce_nearest
-        )  # fmt: skip
-        return out[1], out[2], out[3], list(out[4:]), out[0]
+        d2 = _sq(dv)
+        sel = jnp.arange(k)[:, None] == jnp.argmin(d2, 0)
+        pick = lambda a: jnp.sum(jnp.where(sel, a, 0), 0)  # noqa: E731
+        return pick(ia_k), pick(ib_k), pick(t), [pick(d) for d in dv], jnp.min(d2, 0)
 
     def lengths(xs):
         de = [c[e0] - c[e1] for c in xs]
@@ -288,7 +239,7 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
             gq = -2.0 * w * d  # dE/dq for each point's closest point q
             gl = s * q
             vals.append(jnp.concatenate([(1.0 - t) * gq, t * gq, gl, -gl]))
-        g = _sum_into_vertices(jnp.stack(vals, -1), idx, n_v)  # (V, 3)
+        g = jax.ops.segment_sum(jnp.stack(vals, -1), idx, n_v)  # (V, 3)
         return [g[:, 0], g[:, 1], g[:, 2]]
 
     return energy, grad, n_end, n_omega, n_used

@@ -17,7 +17,13 @@ from s2g_jax.sim.cloth import (
     kinetic_energy,
     stretch_ratio,
 )
-from s2g_jax.sim.dataset import CorruptShardError, Dataset, GenerateConfig, generate
+from s2g_jax.sim.dataset import (
+    CorruptShardError,
+    Dataset,
+    GenerateConfig,
+    garments_by_split,
+    generate,
+)
 from s2g_jax.sim.dress import Grasp, dress, dressed_positions, grasp_vertices, random_offset, settle
 from s2g_jax.sim.observation import (
     Randomization,
@@ -84,6 +90,7 @@ __all__ = [
     "edge_stretch",
     "fast_observation",
     "garment_geometry",
+    "garments_by_split",
     "generate",
     "grasp_vertices",
     "image_observation",

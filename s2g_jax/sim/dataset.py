@@ -133,6 +133,21 @@ def plan_shards(cfg: GenerateConfig) -> list[ShardPlan]:
     return plans
 
 
+def garments_by_split(cfg: GenerateConfig) -> dict[str, set[str]]:
+    """The garments (``"M-long"``, ...) each split of a data set will hold. Shards take
+    turns through a split's garments, so a split of fewer shards than garments lacks
+    some; check this before generating.
+
+    Example:
+        >>> sorted(garments_by_split(GenerateConfig(counts={"test": 1000}, shard_size=500))["test"])
+        ['M-short', 'S-short']
+    """
+    out: dict[str, set[str]] = {}
+    for p in plan_shards(cfg):
+        out.setdefault(p.split, set()).add(p.garment)
+    return out
+
+
 def _simulate(cfg: GenerateConfig, mesh: TShirtMesh, grasp_offset: float):
     """A ``keys (n,) -> dict of states`` function for one garment and grasp offset."""
     sim = _simulator(cfg, mesh)
