@@ -185,6 +185,28 @@ def export_estimator(
     return header | {"sha256": digest}
 
 
+def _pack_inputs(args: list[np.ndarray]) -> np.ndarray:
+    """The five inputs (batch first) as one (B, F) float32 array, for one transfer.
+    Masks become 0/1 and categories small integers, both exact in float32."""
+    b = args[0].shape[0]
+    return np.concatenate([np.asarray(a, np.float32).reshape(b, -1) for a in args], axis=1)
+
+
+def _unpack_inputs(buf: jax.Array, n_pts: int, n_seg: int) -> tuple[jax.Array, ...]:
+    """Inverse of `_pack_inputs` (traced): points, point_mask, segments,
+    segment_category, segment_mask."""
+    b = buf.shape[0]
+    ends = np.cumsum([3 * n_pts, n_pts, 6 * n_seg, n_seg, n_seg])
+    pts, pmask, segs, cat, smask = jnp.split(buf, ends[:-1], axis=1)
+    return (
+        pts.reshape(b, n_pts, 3),
+        pmask != 0,
+        segs.reshape(b, n_seg, 2, 3),
+        cat.astype(jnp.int32),
+        smask != 0,
+    )
+
+
 class LoadedEstimator:
     """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations."""
 
@@ -193,7 +215,23 @@ class LoadedEstimator:
         self.sha256 = digest
         self._exported = exported
         self._weights = [jnp.asarray(w) for w in weights]
-        self._call = jax.jit(exported.call)  # compiled once per batch size
+        # per-sample output shapes and dtypes (the exported batch axis comes first)
+        self._out_specs = [(tuple(a.shape[1:]), a.dtype) for a in exported.out_avals]
+        sizes = [int(np.prod(shape)) for shape, _ in self._out_specs]
+        self._out_splits = np.cumsum(sizes)[:-1]
+
+        n_pts, n_seg = header["num_points"], header["num_segments"]
+
+        def packed(w, buf):  # one buffer in, one out (`_pack_inputs`)
+            outs = exported.call(w, *_unpack_inputs(buf, n_pts, n_seg))
+            return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
+
+        self._packed_call = jax.jit(packed)  # compiled once per batch size
+        self._call = jax.jit(exported.call)
+        #: batches up to this size travel as one packed buffer each way. On an H100 that
+        #: took batch 1 from 2.29 to 1.90 ms, but batch 256 from 12.9 to 14.8 ms (the
+        #: host-side copy into one buffer costs more than it saves there).
+        self.pack_max_batch = 16
 
     def __call__(self, points, point_mask, segments, segment_category, segment_mask) -> dict:
         """Inputs with a leading batch axis -> dict of outputs (numpy)."""
@@ -221,8 +259,12 @@ class LoadedEstimator:
                 raise ArtifactError(f"{name}: batch {a.shape[0]} differs from {batch}")
             batch = a.shape[0]
             out_args.append(a.astype(dt))
-        try:  # one batched transfer each way (per-array copies cost ~50 us each on a GPU)
-            outs = self._call(self._weights, *jax.device_put(out_args))
+        try:
+            if batch > self.pack_max_batch:  # one transfer per array (large batches)
+                outs = self._call(self._weights, *jax.device_put(out_args))
+                return dict(zip(OUTPUT_NAMES, jax.device_get(tuple(outs)), strict=True))
+            # one transfer each way: each array's own costs ~0.05 ms on a GPU
+            flat = self._packed_call(self._weights, jax.device_put(_pack_inputs(out_args)))
         except jax.errors.JaxRuntimeError as e:
             made = h.get("jax_version", "?")
             raise ArtifactError(
@@ -230,7 +272,12 @@ class LoadedEstimator:
                 f"compiled by jax {jax.__version__} ({str(e).splitlines()[0]}); re-export its "
                 "weights with this jax: `s2g export --artifact OLD.s2g --out NEW.s2g`"
             ) from e
-        return dict(zip(OUTPUT_NAMES, jax.device_get(tuple(outs)), strict=True))
+        parts = np.split(np.asarray(jax.device_get(flat)), self._out_splits, axis=1)
+        outs = [
+            p.reshape(batch, *shape).astype(dtype)
+            for p, (shape, dtype) in zip(parts, self._out_specs, strict=True)
+        ]
+        return dict(zip(OUTPUT_NAMES, outs, strict=True))
 
     @property
     def weights(self) -> list[np.ndarray]:

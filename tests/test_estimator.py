@@ -52,6 +52,15 @@ def test_exported_matches_in_process_for_any_batch_size(exported):
                 np.asarray(out[k], float), np.asarray(ref[k], float), atol=1e-5
             )
         _close_refined(out["x"], ref["x"])
+        # small batches travel packed into one buffer; the per-array path agrees
+        est.pack_max_batch = 0
+        unpacked = est(*args)
+        est.pack_max_batch = 16
+        for k in OUTPUT_NAMES:
+            assert unpacked[k].dtype == out[k].dtype and unpacked[k].shape == out[k].shape
+        for k in ("x_raw", "valid", "num_points", "num_segments", "seam_distance"):
+            np.testing.assert_allclose(np.asarray(unpacked[k], float), out[k], atol=1e-5)
+        _close_refined(unpacked["x"], out["x"])
     one = estimate(model, params, {k: batch[k][0] for k in INPUT_NAMES}, num_iters=5)
     _close_refined(one["x"][None], est(*[np.asarray(batch[k])[:1] for k in INPUT_NAMES])["x"])
 
