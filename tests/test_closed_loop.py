@@ -14,7 +14,9 @@ from s2g_jax.servo.gains import GainsFileError, load_gains, save_gains
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
+    feature_rmse_xy,
     global_skeleton,
+    rigid_floor_xy,
     servo_skeleton,
     trial_starts,
     with_global_region,
@@ -86,6 +88,39 @@ def test_pareto_front_matches_brute_force(points):
         )
         assert got[i] == (not dominated)
     assert not pareto_front(np.array([np.nan, 1.0]), np.array([0.0, 1.0]))[0]
+
+
+@settings(deadline=None, max_examples=25)
+@given(seed=st.integers(0, 2**16), scale=st.floats(0.0, 0.02))
+def test_rigid_floor_matches_a_brute_force_fit(seed, scale):
+    """The rigid floor is the RMSE after the best SE(2) fit: zero for a rigid motion
+    of the features, the minimum of a float64 scipy search otherwise."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(seed)
+    desired = np.c_[rng.uniform(-0.1, 0.1, (4, 2)), rng.uniform(0, 0.01, 4)]
+    th, t = rng.uniform(-0.3, 0.3), rng.uniform(-0.05, 0.05, 2)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    moved = desired.copy()
+    moved[:, :2] = desired[:, :2] @ rot.T + t + scale * rng.normal(size=(4, 2))
+
+    def rmse(q):
+        c, s_ = np.cos(q[0]), np.sin(q[0])
+        d = moved[:, :2] @ np.array([[c, -s_], [s_, c]]).T + q[1:] - desired[:, :2]
+        return np.sqrt(np.mean(np.sum(d * d, -1)))
+
+    best = min(
+        (minimize(rmse, [a, 0.0, 0.0], method="Nelder-Mead",
+                  options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 4000})
+         for a in (-th, -th + 0.2, -th - 0.2)),
+        key=lambda r: r.fun,
+    )  # fmt: skip
+    f32 = (jnp.asarray(moved, jnp.float32), jnp.asarray(desired, jnp.float32))
+    floor = float(rigid_floor_xy(*f32))
+    assert floor == pytest.approx(best.fun, abs=2e-5)
+    assert floor <= float(feature_rmse_xy(jnp.asarray(moved), jnp.asarray(desired))) + 1e-6
+    if scale == 0.0:
+        assert floor < 1e-5
 
 
 def test_candidates_lie_in_their_ranges():

@@ -27,6 +27,7 @@ import numpy as np
 from flax import struct
 
 from s2g_jax.garment import SIZES
+from s2g_jax.geometry.kabsch import kabsch_2d
 from s2g_jax.servo.controller import (
     ALIGNED,
     MAX_LOOPS,
@@ -79,6 +80,16 @@ def feature_rmse_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
     """() RMS distance in the xy-plane of the feature points (4, 3) to their desired
     positions (m)."""
     d = features[..., :2] - desired[..., :2]
+    return jnp.sqrt(jnp.mean(jnp.sum(d * d, -1), -1))
+
+
+def rigid_floor_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
+    """() feature RMSE in the xy-plane (m) left after the best in-plane rigid motion of
+    ``features`` (4, 3) onto ``desired``: the part of the error that no rigid move of
+    the garment can remove (it deformed differently, e.g. a drape set by friction)."""
+    fit = kabsch_2d(features[..., :2], desired[..., :2])
+    moved = features[..., :2] @ fit.R.T + fit.t
+    d = moved - desired[..., :2]
     return jnp.sqrt(jnp.mean(jnp.sum(d * d, -1), -1))
 
 
@@ -287,7 +298,9 @@ def alignment_trials(setup: AlignmentSetup):
     dresses N starting states (and, on its first call, the taught state at offset 0),
     servos each one toward the taught skeleton plus one fixed noise draw, and
     returns numpy arrays: ``rmse`` (N,) final feature RMSE in the xy-plane (m),
-    ``initial_rmse`` (N,), ``first_errors`` (N, R, 3) the regional errors the servo
+    ``initial_rmse`` (N,), ``rigid_floor`` and ``initial_rigid_floor`` (N,) what
+    remains of the final and starting RMSE after the best rigid in-plane fit
+    (`rigid_floor_xy`), ``first_errors`` (N, R, 3) the regional errors the servo
     saw at its first tick, ``errors_per_tick`` (N, T, R, 3) those errors at every tick,
     ``region_per_tick`` (N, T) the region each tick corrected (-1: none),
     ``rmse_per_tick`` (N, T), ``loops`` (N,) regional loops,
@@ -327,6 +340,8 @@ def alignment_trials(setup: AlignmentSetup):
         return {
             "rmse": per_tick[-1],
             "initial_rmse": feature_rmse_xy(f0, desired_features),
+            "rigid_floor": rigid_floor_xy(recs["features"][-1], desired_features),
+            "initial_rigid_floor": rigid_floor_xy(f0, desired_features),
             "first_errors": recs["errors"][0],
             "errors_per_tick": recs["errors"],
             "region_per_tick": recs["region"],

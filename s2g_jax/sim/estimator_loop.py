@@ -35,6 +35,7 @@ from s2g_jax.sim.closed_loop import (
     TrialConfig,
     dressed_start,
     feature_rmse_xy,
+    rigid_floor_xy,
     servo_skeleton,
 )
 from s2g_jax.sim.cloth import ClothParams
@@ -213,6 +214,12 @@ def estimated_trials(
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
+            "rigid_floor": np.asarray(
+                jax.vmap(rigid_floor_xy, (0, None))(jnp.asarray(out["features"][:, -1]), goal_f)
+            ),
+            "initial_rigid_floor": np.asarray(
+                jax.vmap(rigid_floor_xy, (0, None))(jnp.asarray(out["features"][:, 0]), goal_f)
+            ),
             "loops": np.asarray(servo.regional_loops),
             "aligned": done & (stop == ALIGNED),
             "reason": np.where(done, stop, MOVING),
