@@ -208,7 +208,10 @@ def _unpack_inputs(buf: jax.Array, n_pts: int, n_seg: int) -> tuple[jax.Array, .
 
 
 class LoadedEstimator:
-    """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations."""
+    """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations.
+
+    Batches of at most ``pack_max_batch`` (default 16) cross to and from the device as
+    one packed float32 buffer each way; larger ones as one transfer per array."""
 
     def __init__(self, header: dict, exported, weights: list[np.ndarray], digest: str) -> None:
         self.header = header
@@ -263,7 +266,7 @@ class LoadedEstimator:
             if batch > self.pack_max_batch:  # one transfer per array (large batches)
                 outs = self._call(self._weights, *jax.device_put(out_args))
                 return dict(zip(OUTPUT_NAMES, jax.device_get(tuple(outs)), strict=True))
-            # one transfer each way: each array's own costs ~0.05 ms on a GPU
+            # one transfer each way: each array's own cost ~0.04 ms on an H100
             flat = self._packed_call(self._weights, jax.device_put(_pack_inputs(out_args)))
         except jax.errors.JaxRuntimeError as e:
             made = h.get("jax_version", "?")
