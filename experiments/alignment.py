@@ -48,6 +48,7 @@ class Config:
     spacing: float = 0.04
     ticks: int = 40
     steps_per_tick: int = 180
+    substeps: int = 8  # XPBD substeps per cell step, in dressing and servo
     estimate_noise: float = 0.001
     friction: float = 0.4  # cloth on board and table (ClothParams.friction)
     gains: str = ""
@@ -134,6 +135,7 @@ def main(cfg: Config) -> dict:
                 spacing=cfg.spacing,
                 num_ticks=cfg.ticks,
                 steps_per_tick=cfg.steps_per_tick,
+                num_substeps=cfg.substeps,
                 friction=cfg.friction,
             )
             setup = setup.quick() if cfg.quick else setup
