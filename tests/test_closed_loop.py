@@ -94,9 +94,8 @@ def test_pareto_front_matches_brute_force(points):
 @given(seed=st.integers(0, 2**16), scale=st.floats(0.0, 0.02))
 def test_rigid_floor_matches_a_brute_force_fit(seed, scale):
     """The rigid floor is the RMSE after the best SE(2) fit: zero for a rigid motion
-    of the features, the minimum of a float64 scipy search otherwise."""
-    from scipy.optimize import minimize
-
+    of the features, the minimum of a float64 brute-force search over the angle
+    (with each angle's optimal translation) otherwise."""
     rng = np.random.default_rng(seed)
     desired = np.c_[rng.uniform(-0.1, 0.1, (4, 2)), rng.uniform(0, 0.01, 4)]
     th, t = rng.uniform(-0.3, 0.3), rng.uniform(-0.05, 0.05, 2)
@@ -104,20 +103,21 @@ def test_rigid_floor_matches_a_brute_force_fit(seed, scale):
     moved = desired.copy()
     moved[:, :2] = desired[:, :2] @ rot.T + t + scale * rng.normal(size=(4, 2))
 
-    def rmse(q):
-        c, s_ = np.cos(q[0]), np.sin(q[0])
-        d = moved[:, :2] @ np.array([[c, -s_], [s_, c]]).T + q[1:] - desired[:, :2]
-        return np.sqrt(np.mean(np.sum(d * d, -1)))
+    def rmse(angles):  # (A,) -> (A,), each angle with its optimal translation
+        c, s_ = np.cos(angles)[:, None], np.sin(angles)[:, None]
+        x, y = moved[:, 0][None], moved[:, 1][None]
+        rx, ry = c * x - s_ * y, s_ * x + c * y
+        dx = rx - desired[:, 0][None]
+        dy = ry - desired[:, 1][None]
+        dx, dy = dx - dx.mean(1, keepdims=True), dy - dy.mean(1, keepdims=True)
+        return np.sqrt(np.mean(dx * dx + dy * dy, 1))
 
-    best = min(
-        (minimize(rmse, [a, 0.0, 0.0], method="Nelder-Mead",
-                  options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 4000})
-         for a in (-th, -th + 0.2, -th - 0.2)),
-        key=lambda r: r.fun,
-    )  # fmt: skip
+    grid = np.linspace(-np.pi, np.pi, 20001)  # brute force, then a finer grid
+    a0 = grid[np.argmin(rmse(grid))]
+    best = float(rmse(np.linspace(a0 - 1e-3, a0 + 1e-3, 20001)).min())
     f32 = (jnp.asarray(moved, jnp.float32), jnp.asarray(desired, jnp.float32))
     floor = float(rigid_floor_xy(*f32))
-    assert floor == pytest.approx(best.fun, abs=2e-5)
+    assert floor == pytest.approx(best, abs=2e-5)
     assert floor <= float(feature_rmse_xy(jnp.asarray(moved), jnp.asarray(desired))) + 1e-6
     if scale == 0.0:
         assert floor < 1e-5
