@@ -88,9 +88,7 @@ def rigid_floor_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
     ``features`` (4, 3) onto ``desired``: the part of the error that no rigid move of
     the garment can remove (it deformed differently, e.g. a drape set by friction)."""
     fit = kabsch_2d(features[..., :2], desired[..., :2])
-    moved = features[..., :2] @ fit.R.T + fit.t
-    d = moved - desired[..., :2]
-    return jnp.sqrt(jnp.mean(jnp.sum(d * d, -1), -1))
+    return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired)
 
 
 def global_skeleton(skeleton: Skeleton) -> Skeleton:

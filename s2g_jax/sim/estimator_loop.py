@@ -211,15 +211,12 @@ def estimated_trials(
         per_tick = np.asarray(feature_rmse_xy(jnp.asarray(out["features"]), jnp.asarray(goal_f)))
         done, stop = np.asarray(servo.done), np.asarray(servo.stop_reason)
         est_err = np.linalg.norm(out["estimates"] - out["truth"], axis=-1)
+        floor = jax.vmap(rigid_floor_xy, (0, None))  # (N, 4, 3) features -> (N,)
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
-            "rigid_floor": np.asarray(
-                jax.vmap(rigid_floor_xy, (0, None))(jnp.asarray(out["features"][:, -1]), goal_f)
-            ),
-            "initial_rigid_floor": np.asarray(
-                jax.vmap(rigid_floor_xy, (0, None))(jnp.asarray(out["features"][:, 0]), goal_f)
-            ),
+            "rigid_floor": np.asarray(floor(jnp.asarray(out["features"][:, -1]), goal_f)),
+            "initial_rigid_floor": np.asarray(floor(jnp.asarray(out["features"][:, 0]), goal_f)),
             "loops": np.asarray(servo.regional_loops),
             "aligned": done & (stop == ALIGNED),
             "reason": np.where(done, stop, MOVING),
