@@ -162,9 +162,9 @@ def test_gains_file_round_trip_and_bad_files(tmp_path):
             load_gains(str(bad))
 
 
-def test_tune_resumes_to_the_same_result(tmp_path):
+def test_tune_resumes_to_the_same_result_and_validates_its_finalists(tmp_path):
     cfg = TuneConfig(
-        candidates=2,
+        candidates=3,
         trials_per_candidate=1,
         batch_size=1,
         spacing=0.08,
@@ -172,19 +172,43 @@ def test_tune_resumes_to_the_same_result(tmp_path):
         steps_per_tick=8,
         num_substeps=2,
         dress_steps=8,
+        finalists=1,
+        validation_trials=1,
     )
+    # 3 search trials, then the finalist and the default gains on 1 validation start
     part = tune(cfg, str(tmp_path / "a"), progress=False, stop_after=1)
-    assert part == {"done": 1, "total": 2}
+    assert part == {"done": 1, "total": 5}
+    part = tune(cfg, str(tmp_path / "a"), progress=False, stop_after=3)  # into validation
+    assert part == {"done": 4, "total": 5}
     resumed = tune(cfg, str(tmp_path / "a"), progress=False)
     whole = tune(cfg, str(tmp_path / "b"), progress=False)
-    np.testing.assert_allclose(
-        resumed["all_median_rmse_mm"], whole["all_median_rmse_mm"], rtol=1e-5
-    )
+    for key in ("all_median_rmse_mm", "validation"):
+        a = [r["median_rmse_mm"] for r in resumed[key]] if key == "validation" else resumed[key]
+        b = [r["median_rmse_mm"] for r in whole[key]] if key == "validation" else whole[key]
+        np.testing.assert_allclose(a, b, rtol=1e-5)
     assert np.all(np.isfinite(whole["all_median_rmse_mm"]))
+    # the finalist is the lowest search median; the last row is the default gains
+    rows = whole["validation"]
+    assert [r["candidate"] for r in rows] == [int(np.argmin(whole["all_median_rmse_mm"])), -1]
+    assert rows[-1]["search_median_rmse_mm"] is None
+    assert rows[-1]["k_min"] == pytest.approx(float(ServoParams().k_min))
+    best = min(rows, key=lambda r: (r["median_rmse_mm"], r["mean_loops"]))
+    assert whole["chosen"] == best["candidate"]
     chosen = load_gains(str(tmp_path / "a" / "gains.json"))
+    assert float(chosen.k_min) == pytest.approx(best["k_min"])
     assert 0 < float(chosen.k_min) <= float(chosen.k_max)
+    doc = json.loads((tmp_path / "a" / "gains.json").read_text())
+    assert doc["median_rmse_mm"] == pytest.approx(best["median_rmse_mm"])
     with pytest.raises(ValueError, match="another configuration"):
         tune(TuneConfig(candidates=3, spacing=0.08), str(tmp_path / "a"), progress=False)
+
+
+def test_validation_trials_start_elsewhere_than_the_search():
+    from s2g_jax.sim.tuning import VALIDATION_SEED_OFFSET
+
+    search, _ = trial_starts(0, 4)
+    val, _ = trial_starts(VALIDATION_SEED_OFFSET, 4)
+    assert not np.any(np.all(np.isclose(np.asarray(search)[:, None], np.asarray(val)[None]), -1))
 
 
 def test_a_trial_does_not_depend_on_how_trials_are_batched():

@@ -3,7 +3,11 @@ simulated closed-loop trials, the Pareto front of final error against regional
 loops, and the chosen gains written for the controller (`s2g tune`).
 
 Every candidate runs the same trial starts (common random numbers), so candidates
-differ only by their gains. Candidates x trials are flattened into batches of one
+differ only by their gains. The best of many candidates scored on a few trials is
+flattered by luck (its own trials), so the ``finalists`` with the lowest search
+median, and the default gains as a baseline, are run again on fresh validation
+starts; the one with the lowest validation median is chosen and that median is what
+gets reported. Candidates x trials are flattened into batches of one
 jit/vmap call each; gains are traced, so the whole search compiles once. The search
 state is saved atomically after every batch and a rerun resumes where it stopped.
 """
@@ -11,6 +15,7 @@ state is saved atomically after every batch and a rerun resumes where it stopped
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import tempfile
@@ -49,10 +54,14 @@ class TuneConfig:
     tolerance_rot: tuple[float, float] = (0.003, 0.02)
     max_inner_ticks: int = 8
     stall_ratio: float = float("inf")
+    finalists: int = 8
+    validation_trials: int = 8
 
     def __post_init__(self) -> None:
         if self.candidates < 1 or self.trials_per_candidate < 1 or self.batch_size < 1:
             raise ValueError("candidates, trials_per_candidate and batch_size must be positive")
+        if self.finalists < 1 or self.validation_trials < 1:
+            raise ValueError("finalists and validation_trials must be positive")
         for name in (
             "k_min",
             "k_max",
@@ -115,6 +124,65 @@ def _save_npz(path: str, **arrays) -> None:
     os.replace(tmp, path)
 
 
+VALIDATION_SEED_OFFSET = 1_000_003
+"""Validation trials are `trial_starts(seed + VALIDATION_SEED_OFFSET, n)`: other
+starts than the search's ``trial_starts(seed, n)``."""
+
+_KEYS = ("rmse", "loops", "aligned")
+
+
+def _empty(n: int) -> dict[str, np.ndarray]:
+    return {"rmse": np.full(n, np.nan), "loops": np.full(n, np.nan), "aligned": np.zeros(n, bool)}
+
+
+def _run_stage(run, params, starts, arrays, done, per, cfg, config, save, bar, max_batches):
+    """Fill ``arrays`` (flattened rows x ``per`` trials) from index ``done`` in batches
+    of ``cfg.batch_size``, calling ``save(done)`` after each; returns (done, batches)."""
+    offsets, keys = starts
+    total, batches = arrays["rmse"].size, 0
+    while done < total and (max_batches is None or batches < max_batches):
+        idx = np.minimum(np.arange(done, done + cfg.batch_size), total - 1)
+        row, trial = idx // per, idx % per
+        res = run(offsets[trial], keys[trial], jax.tree.map(lambda a, r=row: a[r], params), config)
+        hi = min(total, done + cfg.batch_size)
+        for k in _KEYS:
+            arrays[k][done:hi] = res[k][: hi - done]
+        bar.update(hi - done)
+        done, batches = hi, batches + 1
+        save(done)
+    return done, batches
+
+
+def _per_row(arrays: dict, per: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Median RMSE (a non-finite trial counts as the worst), mean loops, aligned share."""
+    rmse = arrays["rmse"].reshape(-1, per)
+    rmse = np.where(np.isfinite(rmse), rmse, np.inf)
+    return (
+        np.median(rmse, axis=1),
+        np.mean(arrays["loops"].reshape(-1, per), axis=1),
+        np.mean(arrays["aligned"].reshape(-1, per), axis=1),
+    )
+
+
+def with_defaults(cands: ServoParams, rows: np.ndarray) -> ServoParams:
+    """The candidates ``rows`` followed by the default `ServoParams` (leading axis)."""
+    return jax.tree.map(
+        lambda a, d: jnp.concatenate([a[rows], jnp.asarray(d, a.dtype)[None]]),
+        cands,
+        ServoParams(),
+    )
+
+
+def _row(params: ServoParams, i: int, **extra) -> dict:
+    return {
+        **extra,
+        "k_min": float(params.k_min[i]),
+        "k_max": float(params.k_max[i]),
+        "epsilon": np.asarray(params.epsilon[i]).tolist(),
+        "tolerance": np.asarray(params.tolerance[i]).tolist(),
+    }
+
+
 def tune(
     cfg: TuneConfig,
     out: str,
@@ -122,39 +190,44 @@ def tune(
     stop_after: int | None = None,
     config: TrialConfig | None = None,
 ) -> dict:
-    """Run (or resume) the search in folder ``out``; returns the summary it writes.
+    """Run (or resume) the search and its validation in folder ``out``; returns the
+    summary it writes.
 
     Writes ``out/search.npz`` (state after each batch), ``out/summary.json`` (the
-    Pareto front and the chosen gains) and ``out/gains.json`` (`load_gains` reads
-    it). A folder holding a search of another configuration is refused.
-    ``stop_after`` stops after that many batches (to test resuming).
+    Pareto front, the validated finalists and the choice) and ``out/gains.json``
+    (`load_gains` reads it). A folder holding a search of another configuration is
+    refused. ``stop_after`` stops after that many batches (to test resuming).
     """
     from tqdm.auto import tqdm
 
     os.makedirs(out, exist_ok=True)
     cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True)
     state_path = os.path.join(out, "search.npz")
-    n_c, n_t = cfg.candidates, cfg.trials_per_candidate
-    total = n_c * n_t
-    rmse = np.full(total, np.nan)
-    loops = np.full(total, np.nan)
-    aligned = np.zeros(total, bool)
-    done = 0
+    n_c, n_t, n_v = cfg.candidates, cfg.trials_per_candidate, cfg.validation_trials
+    n_f = min(cfg.finalists, n_c)
+    search, val = _empty(n_c * n_t), _empty((n_f + 1) * n_v)
+    done = {"search": 0, "val": 0}
     if os.path.exists(state_path):
         try:
             with np.load(state_path) as z:
-                saved_cfg = str(z["config"])
-                if saved_cfg != cfg_json:
+                if str(z["config"]) != cfg_json:
                     raise ValueError(
                         f"{out} holds a search with another configuration; use a new folder"
                     )
-                done = int(z["done"])
-                rmse, loops, aligned = z["rmse"].copy(), z["loops"].copy(), z["aligned"].copy()
+                for name, arrays in (("search", search), ("val", val)):
+                    done[name] = int(z[f"{name}_done"])
+                    for k in _KEYS:
+                        arrays[k] = z[f"{name}_{k}"].copy()
         except (OSError, KeyError, EOFError) as e:  # a corrupt state: start over
             print(f"warning: {state_path} unreadable ({e}); starting the search again")
-            done = 0
+            search, val, done = _empty(n_c * n_t), _empty((n_f + 1) * n_v), {"search": 0, "val": 0}
+
+    def save(_=None):
+        arrays = {f"{n}_{k}": a[k] for n, a in (("search", search), ("val", val)) for k in _KEYS}
+        _save_npz(state_path, config=cfg_json, search_done=done["search"],
+                  val_done=done["val"], **arrays)  # fmt: skip
+
     cands = sample_candidates(jax.random.PRNGKey(cfg.seed + 1), cfg)
-    offsets, keys = trial_starts(cfg.seed, n_t)
     setup = AlignmentSetup(
         garment=cfg.garment,
         method=cfg.method,
@@ -166,54 +239,62 @@ def tune(
         free_steps=cfg.dress_steps,
         held_steps=cfg.dress_steps,
     )
-    run = alignment_trials(setup) if done < total else None
     config = TrialConfig() if config is None else config
-    bar = tqdm(total=total, initial=done, desc="tune", disable=not progress)
-    batches = 0
-    while done < total and (stop_after is None or batches < stop_after):
-        idx = np.minimum(np.arange(done, done + cfg.batch_size), total - 1)
-        c, t = idx // n_t, idx % n_t
-        params = jax.tree.map(lambda a, c=c: a[c], cands)
-        res = run(offsets[t], keys[t], params, config)
-        hi = min(total, done + cfg.batch_size)
-        m = hi - done
-        rmse[done:hi], loops[done:hi] = res["rmse"][:m], res["loops"][:m]
-        aligned[done:hi] = res["aligned"][:m]
-        done = hi
-        batches += 1
-        _save_npz(state_path, config=cfg_json, done=done, rmse=rmse, loops=loops, aligned=aligned)
-        bar.update(m)
+    total = n_c * n_t + (n_f + 1) * n_v
+    run = alignment_trials(setup) if sum(done.values()) < total else None
+    bar = tqdm(total=total, initial=sum(done.values()), desc="tune", disable=not progress)
+    stage = functools.partial(_run_stage, run, cfg=cfg, config=config, bar=bar)
+
+    def saving(name):
+        return lambda d: (done.__setitem__(name, d), save())
+
+    done["search"], used = stage(cands, trial_starts(cfg.seed, n_t), search, done["search"],
+                                 n_t, save=saving("search"), max_batches=stop_after)  # fmt: skip
+    med, mean_loops, share = _per_row(search, n_t)
+    # finalists: the lowest search medians (stable order), then the defaults
+    fin = np.argsort(med, kind="stable")[:n_f]
+    finalists = with_defaults(cands, fin)
+    left = None if stop_after is None else stop_after - used
+    if done["search"] == n_c * n_t and (left is None or left > 0):
+        starts = trial_starts(cfg.seed + VALIDATION_SEED_OFFSET, n_v)
+        done["val"], _ = stage(finalists, starts, val, done["val"], n_v,
+                               save=saving("val"), max_batches=left)  # fmt: skip
     bar.close()
-    if done < total:
-        return {"done": done, "total": total}
-    per_rmse = rmse.reshape(n_c, n_t)
-    # A trial whose RMSE is not finite counts as the worst possible outcome.
-    per_rmse = np.where(np.isfinite(per_rmse), per_rmse, np.inf)
-    med = np.median(per_rmse, axis=1)
-    mean_loops = np.mean(loops.reshape(n_c, n_t), axis=1)
-    share = np.mean(aligned.reshape(n_c, n_t), axis=1)
+    if sum(done.values()) < total:
+        return {"done": sum(done.values()), "total": total}
+    v_med, v_loops, v_share = _per_row(val, n_v)
+    best = int(np.lexsort((v_loops, v_med))[0])  # lowest validation median, then loops
+    labels = [int(i) for i in fin] + [-1]  # -1: the default gains
     front = pareto_front(med, mean_loops)
     order = np.nonzero(front)[0]
-    best = int(order[np.lexsort((mean_loops[order], med[order]))[0]])
-    chosen = jax.tree.map(lambda a: a[best], cands)
-    rows = [
-        {
-            "candidate": int(i),
-            "median_rmse_mm": float(med[i] * 1000),
-            "mean_loops": float(mean_loops[i]),
-            "aligned_share": float(share[i]),
-            "k_min": float(cands.k_min[i]),
-            "k_max": float(cands.k_max[i]),
-            "epsilon": np.asarray(cands.epsilon[i]).tolist(),
-            "tolerance": np.asarray(cands.tolerance[i]).tolist(),
-        }
-        for i in order[np.argsort(mean_loops[order])]
-    ]
     summary = {
         "config": json.loads(cfg_json),
-        "trials": total,
-        "front": rows,
-        "chosen": int(best),
+        "trials": n_c * n_t,
+        "validation_trials_total": (n_f + 1) * n_v,
+        "front": [
+            _row(
+                cands,
+                int(i),
+                candidate=int(i),
+                median_rmse_mm=float(med[i] * 1000),
+                mean_loops=float(mean_loops[i]),
+                aligned_share=float(share[i]),
+            )
+            for i in order[np.argsort(mean_loops[order])]
+        ],
+        "validation": [
+            _row(
+                finalists,
+                j,
+                candidate=labels[j],
+                search_median_rmse_mm=float(med[labels[j]] * 1000) if labels[j] >= 0 else None,
+                median_rmse_mm=float(v_med[j] * 1000),
+                mean_loops=float(v_loops[j]),
+                aligned_share=float(v_share[j]),
+            )
+            for j in range(n_f + 1)
+        ],
+        "chosen": labels[best],
         "all_median_rmse_mm": (med * 1000).tolist(),
         "all_mean_loops": mean_loops.tolist(),
     }
@@ -221,11 +302,16 @@ def tune(
         json.dump(summary, f, indent=1)
     save_gains(
         os.path.join(out, "gains.json"),
-        chosen,
-        chosen_by="lowest median feature RMSE on the Pareto front of RMSE vs regional loops",
-        median_rmse_mm=float(med[best] * 1000),
-        mean_loops=float(mean_loops[best]),
+        jax.tree.map(lambda a: a[best], finalists),
+        chosen_by="lowest median feature RMSE on validation trials, among the search's "
+        f"{n_f} lowest medians and the default gains",
+        median_rmse_mm=float(v_med[best] * 1000),
+        mean_loops=float(v_loops[best]),
         garment=cfg.garment,
+        method=cfg.method,
+        regions=cfg.regions,
+        validation_trials=n_v,
         trials_per_candidate=n_t,
+        candidate=labels[best],
     )
     return summary
