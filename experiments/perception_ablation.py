@@ -25,7 +25,7 @@ from _timing import parse_config  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.estimator import export_estimator, vertex_errors
 from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
-from s2g_jax.sim.dataset import SPLIT_GARMENTS, Dataset, GenerateConfig, garments_by_split, generate
+from s2g_jax.sim.dataset import Dataset, GenerateConfig, garments_by_split, generate
 from s2g_jax.skeleton import tshirt_skeleton
 from s2g_jax.train import TrainConfig, evaluate, make_model, train, write_run_config
 
@@ -50,6 +50,8 @@ class Config:
     export: bool = True  # <out>/<variant>.s2g (network + refinement) per variant
     refine_iters: int = 50  # Eq. 13 iterations for the refined vertex error
     sleeves: str = "short"  # short: S/M/L short (unseen XL); long: M long (unseen L long)
+    # Garments the data set holds: "both" (one set serves both models) or only --sleeves'
+    data_sleeves: str = "both"
     mirror_prob: float = 0.0  # training augmentation, see s2g_jax.augment
     max_rotation: float = 0.0  # rad
     quick: bool = False
@@ -63,7 +65,7 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
                               batch_size=4, eval_batches=1)  # fmt: skip
     gen = GenerateConfig(
         counts={"train": n[0], "test": n[1], "unseen": n[2]}, shard_size=4, spacing=0.08,
-        free_steps=4, held_steps=4, move_steps=2, num_substeps=2,
+        free_steps=4, held_steps=4, move_steps=2, num_substeps=2, sleeves=cfg.data_sleeves,
     )  # fmt: skip
     net = {"width": 32, "heads": 2, "transformer_layers": 1, "gat_layers": 1}
     return cfg, gen, net
@@ -72,6 +74,8 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
 def main(cfg: Config) -> dict:
     if cfg.sleeves not in ("short", "long"):
         raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
+    if cfg.data_sleeves not in ("both", cfg.sleeves):
+        raise SystemExit(f"--data-sleeves must be both or {cfg.sleeves}, got {cfg.data_sleeves!r}")
     if cfg.quick:
         cfg, gen, net = _quick(cfg)
         obs_kw = {"num_points": 256, "num_segments": 16, "scale": 0.2, "tile": 8}
@@ -81,6 +85,7 @@ def main(cfg: Config) -> dict:
             shard_size=cfg.shard_size,
             spacing=cfg.spacing,
             store_observations=cfg.stored,
+            sleeves=cfg.data_sleeves,
         )
         net, obs_kw = {"width": cfg.width}, {}
     long_sleeve = cfg.sleeves == "long"
@@ -174,7 +179,7 @@ def _check_splits(gen: GenerateConfig, long_sleeve: bool) -> None:
                 f"the {split} split ({n} states in shards of {gen.shard_size}) holds no "
                 f"{'long' if long_sleeve else 'short'}-sleeve garment: it has "
                 f"{sorted(have.get(split, ())) or 'none'}. Use a --shard-size of at most "
-                f"{max(1, n // len(SPLIT_GARMENTS[split]))} so every garment gets a shard."
+                f"{max(1, n // len(gen.garments(split)))} so every garment gets a shard."
             )
 
 

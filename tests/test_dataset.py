@@ -58,6 +58,27 @@ def test_garments_by_split_follows_the_shard_plan():
     assert got["unseen"] == {"XL-short"}
 
 
+@pytest.mark.parametrize("sleeves", ["long", "short"])
+def test_a_one_sleeve_data_set_plans_only_those_garments(sleeves):
+    cfg = GenerateConfig(
+        counts={"train": 40, "test": 20, "unseen": 10}, shard_size=10, sleeves=sleeves
+    )
+    got = garments_by_split(cfg)
+    assert all(g.endswith("-" + sleeves) for gs in got.values() for g in gs)
+    want_train = {"M-long"} if sleeves == "long" else {"S-short", "M-short", "L-short"}
+    assert got["train"] == want_train
+    assert got["unseen"] == ({"L-long"} if sleeves == "long" else {"XL-short"})
+    assert sum(p.count for p in plan_shards(cfg) if p.split == "train") == 40
+    assert cfg.to_json()["sleeves"] == sleeves
+
+
+def test_the_sleeves_field_leaves_older_manifests_resumable():
+    # a data set written before the field has no "sleeves" in its manifest config
+    assert "sleeves" not in GenerateConfig().to_json()
+    with pytest.raises(ValueError, match="sleeves must be"):
+        GenerateConfig(sleeves="sleeveless")
+
+
 def test_generated_shards_are_sound_and_resume_gives_the_same_bytes(tiny, tmp_path):
     ds = Dataset(tiny)
     assert ds.verify() == []

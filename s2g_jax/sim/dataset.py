@@ -65,6 +65,9 @@ class GenerateConfig:
         min_pull, max_pull: how far the grippers pull past the hem (m; < 0 is slack).
         store_observations: also store one observation per state (fast path, default
             randomization, 2048 points, 64 segments), for `stored_batch_fn`.
+        sleeves: "both" (every garment of a split's `SPLIT_GARMENTS`), or "short" or
+            "long" to simulate only those garments (a long-sleeve model's data set
+            then takes a quarter of the time).
     """
 
     counts: dict[str, int] = dataclasses.field(default_factory=lambda: {"train": 1000, "test": 200})
@@ -81,6 +84,7 @@ class GenerateConfig:
     min_pull: float = -0.01
     max_pull: float = 0.03
     store_observations: bool = False
+    sleeves: str = "both"
 
     def __post_init__(self) -> None:
         for split, n in self.counts.items():
@@ -92,9 +96,19 @@ class GenerateConfig:
             raise ValueError(f"shard_size must be >= 1, got {self.shard_size}")
         if not self.min_pull <= self.max_pull:
             raise ValueError("need min_pull <= max_pull")
+        if self.sleeves not in ("both", "short", "long"):
+            raise ValueError(f"sleeves must be both, short or long, got {self.sleeves!r}")
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if d["sleeves"] == "both":  # data sets written before the field stay resumable
+            del d["sleeves"]
+        return d
+
+    def garments(self, split: str) -> tuple[tuple[str, bool], ...]:
+        """(size, long_sleeve) of the garments this config simulates for ``split``."""
+        keep = {"both": (False, True), "short": (False,), "long": (True,)}[self.sleeves]
+        return tuple(g for g in SPLIT_GARMENTS[split] if g[1] in keep)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +137,7 @@ def plan_shards(cfg: GenerateConfig) -> list[ShardPlan]:
     plans, index = [], 0
     for split in SPLIT_GARMENTS:
         n = cfg.counts.get(split, 0)
-        garments = SPLIT_GARMENTS[split]
+        garments = cfg.garments(split)
         for k, start in enumerate(range(0, n, cfg.shard_size)):
             size, long_sleeve = garments[k % len(garments)]
             offset = GRASP_OFFSETS[(k // len(garments)) % len(GRASP_OFFSETS)]
