@@ -151,11 +151,16 @@ def test_hand_written_candidate_gradient_matches_autodiff(seed):
     )  # fmt: skip
     x = x_raw + 0.004 * jax.random.normal(jax.random.PRNGKey(40 + seed), x_raw.shape)
     xs = [x[:, i] for i in range(3)]
-    auto = jax.grad(refinement_energy)(x, x_raw, *args_of(obs), params, method="candidates")
-    hand = jnp.stack(grad(xs), -1)
+    # jitted (op-by-op dispatch of these graphs took ~30 s); same values as eager
+    ref = jax.jit(
+        jax.value_and_grad(
+            lambda x: refinement_energy(x, x_raw, *args_of(obs), params, method="candidates")
+        )
+    )
+    e_ref, auto = ref(x)
+    hand = jax.jit(lambda xs: jnp.stack(grad(xs), -1))(xs)
     np.testing.assert_allclose(hand, auto, atol=1e-6 * float(jnp.abs(auto).max()) + 1e-9)
-    e_ref = refinement_energy(x, x_raw, *args_of(obs), params, method="candidates")
-    np.testing.assert_allclose(float(energy(xs)), float(e_ref), rtol=1e-5)
+    np.testing.assert_allclose(float(jax.jit(energy)(xs)), float(e_ref), rtol=1e-5)
 
 
 def test_omega_cap_keeps_all_of_a_thin_band_and_reports_a_cut():
