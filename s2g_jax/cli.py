@@ -330,9 +330,6 @@ def _cmd_tune(a) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if "front" not in summary:  # not finished (cannot happen without stop_after)
-        print(json.dumps(summary))
-        return 1
     print(f"Pareto front ({summary['trials']} trials): median final feature RMSE vs loops")
     print(f"{'cand':>5s} {'rmse mm':>8s} {'loops':>6s} {'aligned':>8s} {'k_min':>6s} {'k_max':>6s}")
     for r in summary["front"]:

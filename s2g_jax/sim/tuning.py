@@ -135,22 +135,24 @@ def _empty(n: int) -> dict[str, np.ndarray]:
     return {"rmse": np.full(n, np.nan), "loops": np.full(n, np.nan), "aligned": np.zeros(n, bool)}
 
 
-def _run_stage(run, params, starts, arrays, done, per, cfg, config, save, bar, max_batches):
-    """Fill ``arrays`` (flattened rows x ``per`` trials) from index ``done`` in batches
-    of ``cfg.batch_size``, calling ``save(done)`` after each; returns (done, batches)."""
+def _run_stage(run, params, starts, arrays, per, done, name, cfg, config, save, bar, max_batches):
+    """Fill ``arrays`` (flattened rows x ``per`` trials) from index ``done[name]`` in
+    batches of ``cfg.batch_size``, advancing ``done[name]`` and calling ``save()``
+    after each batch; returns the number of batches run."""
     offsets, keys = starts
     total, batches = arrays["rmse"].size, 0
-    while done < total and (max_batches is None or batches < max_batches):
-        idx = np.minimum(np.arange(done, done + cfg.batch_size), total - 1)
+    while done[name] < total and (max_batches is None or batches < max_batches):
+        lo = done[name]
+        idx = np.minimum(np.arange(lo, lo + cfg.batch_size), total - 1)
         row, trial = idx // per, idx % per
         res = run(offsets[trial], keys[trial], jax.tree.map(lambda a, r=row: a[r], params), config)
-        hi = min(total, done + cfg.batch_size)
+        hi = min(total, lo + cfg.batch_size)
         for k in _KEYS:
-            arrays[k][done:hi] = res[k][: hi - done]
-        bar.update(hi - done)
-        done, batches = hi, batches + 1
-        save(done)
-    return done, batches
+            arrays[k][lo:hi] = res[k][: hi - lo]
+        bar.update(hi - lo)
+        done[name], batches = hi, batches + 1
+        save()
+    return batches
 
 
 def _per_row(arrays: dict, per: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -164,7 +166,7 @@ def _per_row(arrays: dict, per: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     )
 
 
-def with_defaults(cands: ServoParams, rows: np.ndarray) -> ServoParams:
+def _with_defaults(cands: ServoParams, rows: np.ndarray) -> ServoParams:
     """The candidates ``rows`` followed by the default `ServoParams` (leading axis)."""
     return jax.tree.map(
         lambda a, d: jnp.concatenate([a[rows], jnp.asarray(d, a.dtype)[None]]),
@@ -222,7 +224,7 @@ def tune(
             print(f"warning: {state_path} unreadable ({e}); starting the search again")
             search, val, done = _empty(n_c * n_t), _empty((n_f + 1) * n_v), {"search": 0, "val": 0}
 
-    def save(_=None):
+    def save():
         arrays = {f"{n}_{k}": a[k] for n, a in (("search", search), ("val", val)) for k in _KEYS}
         _save_npz(state_path, config=cfg_json, search_done=done["search"],
                   val_done=done["val"], **arrays)  # fmt: skip
@@ -243,22 +245,19 @@ def tune(
     total = n_c * n_t + (n_f + 1) * n_v
     run = alignment_trials(setup) if sum(done.values()) < total else None
     bar = tqdm(total=total, initial=sum(done.values()), desc="tune", disable=not progress)
-    stage = functools.partial(_run_stage, run, cfg=cfg, config=config, bar=bar)
-
-    def saving(name):
-        return lambda d: (done.__setitem__(name, d), save())
-
-    done["search"], used = stage(cands, trial_starts(cfg.seed, n_t), search, done["search"],
-                                 n_t, save=saving("search"), max_batches=stop_after)  # fmt: skip
+    stage = functools.partial(
+        _run_stage, run, done=done, cfg=cfg, config=config, save=save, bar=bar
+    )
+    used = stage(cands, trial_starts(cfg.seed, n_t), search, n_t, name="search",
+                 max_batches=stop_after)  # fmt: skip
     med, mean_loops, share = _per_row(search, n_t)
     # finalists: the lowest search medians (stable order), then the defaults
     fin = np.argsort(med, kind="stable")[:n_f]
-    finalists = with_defaults(cands, fin)
+    finalists = _with_defaults(cands, fin)
     left = None if stop_after is None else stop_after - used
     if done["search"] == n_c * n_t and (left is None or left > 0):
         starts = trial_starts(cfg.seed + VALIDATION_SEED_OFFSET, n_v)
-        done["val"], _ = stage(finalists, starts, val, done["val"], n_v,
-                               save=saving("val"), max_batches=left)  # fmt: skip
+        stage(finalists, starts, val, n_v, name="val", max_batches=left)
     bar.close()
     if sum(done.values()) < total:
         return {"done": sum(done.values()), "total": total}
