@@ -178,13 +178,11 @@ def simulated_cell(args, sk) -> dict:
 
 def estimate_skeleton(args, obs, x_true, template) -> dict:
     """Run the exported estimator on one observation; errors against the truth."""
-    from s2g_jax.assets import ESTIMATOR, asset_path
+    from s2g_jax.assets import estimator_asset
     from s2g_jax.estimator import load_estimator
 
-    if args.long_sleeve:
-        return {"skipped": "the shipped estimator has the short-sleeve skeleton"}
     t0 = time.perf_counter()
-    est = load_estimator(args.estimator or asset_path(ESTIMATOR))
+    est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
     names = ("points", "point_mask", "segments", "segment_category", "segment_mask")
     out = est(*[np.asarray(obs[k])[None] for k in names])
     err = np.linalg.norm(out["x"][0] - x_true, axis=-1) * 1000
@@ -202,22 +200,21 @@ def estimate_skeleton(args, obs, x_true, template) -> dict:
 def closed_loop(args) -> dict:
     """Servo a coarse simulated shirt from a random start with the shipped estimator
     in the loop and the shipped tuned gains; pictures of the run."""
-    from s2g_jax.assets import ESTIMATOR, SERVO_GAINS, asset_path
+    from s2g_jax.assets import SERVO_GAINS, asset_path, estimator_asset
     from s2g_jax.estimator import load_estimator
     from s2g_jax.servo.gains import load_gains
     from s2g_jax.sim.closed_loop import AlignmentSetup, random_start_offset
     from s2g_jax.sim.estimator_loop import estimated_servo_loop
 
-    if args.long_sleeve:
-        return {"skipped": "the shipped estimator has the short-sleeve skeleton"}
     t0 = time.perf_counter()
     gains_path = args.gains or asset_path(SERVO_GAINS)
+    sleeves = "long" if args.long_sleeve else "short"
     setup = AlignmentSetup(
-        garment=f"{args.size}-short", method=args.method, regions="board", spacing=0.05,
+        garment=f"{args.size}-{sleeves}", method=args.method, regions="board", spacing=0.05,
         num_ticks=args.ticks, steps_per_tick=150,
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
-    est = load_estimator(args.estimator or asset_path(ESTIMATOR))
+    est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
     rec = estimated_servo_loop(est, setup, offset, load_gains(gains_path), args.seed)
     if not args.no_plot:
         plot_closed_loop(rec, args.out)

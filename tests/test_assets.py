@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from s2g_jax.assets import ESTIMATOR, SERVO_GAINS, asset_path
+from s2g_jax.assets import ESTIMATOR, SERVO_GAINS, asset_path, estimator_asset
 from s2g_jax.estimator import load_estimator
 from s2g_jax.servo.gains import load_gains
 from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices
@@ -21,10 +21,11 @@ def test_shipped_gains_load():
     assert 0 < float(g.k_min) <= float(g.k_max)
 
 
-def test_shipped_estimator_beats_the_template_on_a_fresh_state():
-    est = load_estimator(asset_path(ESTIMATOR))
-    assert est.header["num_vertices"] == 46
-    mesh = tshirt_mesh("M", spacing=0.04)
+@pytest.mark.parametrize("long_sleeve", [False, True])
+def test_shipped_estimator_beats_the_template_on_a_fresh_state(long_sleeve):
+    est = load_estimator(estimator_asset(long_sleeve))
+    assert est.header["num_vertices"] == (50 if long_sleeve else 46)
+    mesh = tshirt_mesh("M", long_sleeve, spacing=0.04)
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
     offset = np.array([0.02, -0.015, 0.05], np.float32)  # not a training draw
     state, _, tool = jax.jit(
@@ -50,7 +51,9 @@ def test_shipped_estimator_beats_the_template_on_a_fresh_state():
     out = est(*[np.asarray(obs[k])[None] for k in names])
     truth = np.asarray(state.x)[mesh.skeleton_ids]
     err = np.median(np.linalg.norm(out["x"][0] - truth, axis=-1))
-    err_template = np.median(np.linalg.norm(np.asarray(tshirt_skeleton("M").template) - truth, -1))
+    err_template = np.median(
+        np.linalg.norm(np.asarray(tshirt_skeleton("M", long_sleeve).template) - truth, -1)
+    )
     assert bool(out["valid"][0])
     assert err < 0.6 * err_template, (err, err_template)
 

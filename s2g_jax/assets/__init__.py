@@ -3,6 +3,8 @@
 - ``tshirt_short_full.s2g``: the Full Seam-to-Graph estimator (46-vertex short-sleeve
   skeleton), exported by ``s2g export``; trained on simulated data as recorded in
   ``tshirt_short_full.train.json`` and evaluated in ``tshirt_short_full.table1.json``.
+- ``tshirt_long_full.s2g``: the same for the 50-vertex long-sleeve skeleton, trained on
+  long-sleeve shirts only (``tshirt_long_full.train.json``, ``tshirt_long_full.table1.json``).
 - ``servo_gains.json``: gains chosen by ``s2g tune`` (see the file for how).
 """
 
@@ -11,6 +13,7 @@ from __future__ import annotations
 import os
 
 ESTIMATOR = "tshirt_short_full.s2g"
+LONG_SLEEVE_ESTIMATOR = "tshirt_long_full.s2g"
 SERVO_GAINS = "servo_gains.json"
 
 
@@ -20,3 +23,8 @@ def asset_path(name: str) -> str:
     if not os.path.exists(path):
         raise FileNotFoundError(f"no shipped asset {name!r} at {path}")
     return path
+
+
+def estimator_asset(long_sleeve: bool = False) -> str:
+    """Path of the shipped estimator for the short- or long-sleeve skeleton."""
+    return asset_path(LONG_SLEEVE_ESTIMATOR if long_sleeve else ESTIMATOR)
