@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/python -m s2g_jax.demo --out outputs/demo
+	$(VENV)/bin/python -m s2g_jax.demo --out outputs/demo $(ARGS)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
