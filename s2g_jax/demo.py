@@ -19,6 +19,7 @@ Writes ``report.json`` and pictures to ``--out``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import time
@@ -58,6 +59,14 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         help="servo (default global: it aligned better in simulation, see README)",
     )
     ap.add_argument("--ticks", type=int, default=12, help="servo ticks at most")
+    ap.add_argument(
+        "--sim-device",
+        default="auto",
+        choices=["auto", "cpu", "default"],
+        help="where the one simulated shirt runs: auto (default) puts it on the host CPU "
+        "when the default device is an accelerator (one world of cloth is faster there); "
+        "the estimator runs on the default device either way",
+    )
     ap.add_argument(
         "--no-compile-cache",
         action="store_true",
@@ -117,6 +126,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         "regions_valid": [bool(v) for v in valid],
     }
     if not args.no_sim:
+        args.sim_dev = _sim_device(args.sim_device)
+        report["sim_device"] = (args.sim_dev or jax.devices()[0]).platform
         report["simulated_cell"] = simulated_cell(args, sk)
         report["closed_loop"] = closed_loop(args)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
@@ -125,6 +136,18 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         plot(sk, obs, x_raw, res.x, platen, args.out / "skeleton.png")
         print(f"picture: {args.out / 'skeleton.png'}")
     return report
+
+
+def _sim_device(choice: str) -> jax.Device | None:
+    """The device for the simulated cell (None: the default device)."""
+    if choice == "cpu" or (choice == "auto" and jax.default_backend() != "cpu"):
+        return jax.devices("cpu")[0]
+    return None
+
+
+def _on(device):
+    """Context placing new computations on ``device`` (no-op for None)."""
+    return contextlib.nullcontext() if device is None else jax.default_device(device)
 
 
 def simulated_cell(args, sk) -> dict:
@@ -141,17 +164,18 @@ def simulated_cell(args, sk) -> dict:
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
     key = jax.random.PRNGKey(args.seed + 1)
     offset = random_offset(key)
-    state, _, tool = jax.jit(
-        lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o)
-    )(offset)
-    t_dress = time.perf_counter() - t0
-    geo, rig = garment_geometry(mesh), make_rig()
-    t0 = time.perf_counter()
-    obs, views = image_observation(
-        jax.random.fold_in(key, 1), rig, state.x, geo, gripper_solids(cell_solids(), tool),
-        Randomization(), 2048, 64, 3,
-    )  # fmt: skip
-    t_obs = time.perf_counter() - t0
+    with _on(args.sim_dev):
+        state, _, tool = jax.jit(
+            lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o)
+        )(offset)
+        t_dress = time.perf_counter() - t0
+        geo, rig = garment_geometry(mesh), make_rig()
+        t0 = time.perf_counter()
+        obs, views = image_observation(
+            jax.random.fold_in(key, 1), rig, state.x, geo, gripper_solids(cell_solids(), tool),
+            Randomization(), 2048, 64, 3,
+        )  # fmt: skip
+        t_obs = time.perf_counter() - t0
     seen = np.asarray(views.seam_visible).any(0)
     acc = seam_accuracy(
         obs, np.asarray(geo.seam_points(state.x)), np.asarray(geo.seam_category), seen
@@ -215,7 +239,9 @@ def closed_loop(args) -> dict:
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
     est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
-    rec = estimated_servo_loop(est, setup, offset, load_gains(gains_path), args.seed)
+    rec = estimated_servo_loop(
+        est, setup, offset, load_gains(gains_path), args.seed, sim_device=args.sim_dev
+    )
     if not args.no_plot:
         plot_closed_loop(rec, args.out)
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000

@@ -79,7 +79,8 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
     # Batched: the same trial next to another gives the same result; all arrays per trial.
     from s2g_jax.sim.estimator_loop import estimated_trials
 
-    run = estimated_trials(est, setup.quick())
+    # The cell placed on an explicit device (the host CPU) runs as on the default one.
+    run = estimated_trials(est, setup.quick(), sim_device=jax.devices("cpu")[0])
     offsets = np.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]], np.float32)  # 2nd: the taught start
     keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)
     res = run(offsets, keys, ServoParams(), TrialConfig())

@@ -9,6 +9,7 @@ the estimate of the taught state, as in the paper.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import types
@@ -140,6 +141,7 @@ def estimated_trials(
     setup: AlignmentSetup,
     keep_states: bool = False,
     progress: bool = False,
+    sim_device: jax.Device | None = None,
 ):
     """``run(offsets (N, 3), keys (N, 2), servo_params, config) -> dict``, like
     `closed_loop.alignment_trials` but with ``estimator`` in the loop: every tick all N
@@ -154,6 +156,11 @@ def estimated_trials(
     ``x`` (N, S, Nv, 3), ``features``, ``estimates``, ``truth`` (N, S, V, 3),
     ``valid`` (N, S), and ``desired`` (V, 3), ``desired_features``, ``taught_truth``.
     The goal is the estimate of the taught state (offset 0), as in the paper.
+
+    ``sim_device`` runs the cell (dressing, rendering, servo ticks) there instead of
+    on the default device, while the estimator stays on the default device: a few
+    worlds simulate faster on the host CPU than on a GPU, whose many small kernels
+    per cloth step leave it idle (see README, "Demo").
     """
     if setup.method == "open_loop":
         raise ValueError("estimated_trials runs the feedback methods only")
@@ -167,14 +174,26 @@ def estimated_trials(
     cell = _cell_functions(setup, h["num_points"], h["num_segments"])
     mesh, start, sense, tick = cell.mesh, cell.start, cell.sense, cell.tick
 
+    if sim_device is None:
+        on_sim = on_estimator = contextlib.nullcontext
+    else:
+        default = jax.devices()[0]  # the default backend's, where the estimator runs
+        on_sim = functools.partial(jax.default_device, sim_device)
+        on_estimator = functools.partial(jax.default_device, default)
+
     def estimate(keys, st):
         obs, truth = sense(keys, st)
-        out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
+        with on_estimator():
+            out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
         return out["x"], out["valid"], truth
 
     goals: dict = {}  # batch size -> (estimated goal skeleton, truth of the taught state)
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
+        with on_sim():  # the cell's arrays live there, the estimator's on the default
+            return _run(offsets, keys, servo_params, config)
+
+    def _run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         n = len(offsets)
         # The taught state is dressed and estimated at the batch size of the trials
         # (N identical copies), so every function compiles for one shape only; once
@@ -253,6 +272,7 @@ def estimated_servo_loop(
     seed: int = 0,
     move_duration: float = 0.5,
     progress: bool = True,
+    sim_device: jax.Device | None = None,
 ) -> LoopRecord:
     """Servo one shirt dressed at ``offset`` (3,) toward the taught state (offset 0),
     with ``estimator`` in the loop (`estimated_trials` with one trial).
@@ -260,9 +280,10 @@ def estimated_servo_loop(
     Uses ``setup``'s garment, method (``hierarchical``, ``global`` or
     ``coarse_to_fine``), regions, mesh spacing and tick counts. The estimator's
     skeleton must match the garment's. Stops when the servo is done or after
-    ``setup.num_ticks`` ticks.
+    ``setup.num_ticks`` ticks. ``sim_device``: see `estimated_trials`.
     """
-    run = estimated_trials(estimator, setup, keep_states=True, progress=progress)
+    run = estimated_trials(estimator, setup, keep_states=True, progress=progress,
+                           sim_device=sim_device)  # fmt: skip
     key = jax.random.PRNGKey(seed)[None]
     r = run(np.asarray(offset, np.float32)[None], key, servo_params,
             TrialConfig(move_duration=move_duration))  # fmt: skip
