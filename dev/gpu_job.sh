@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The project's GPU runs, one step after another, logging to /tmp/res (STEPS picks them).
+# Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
+# whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
+# Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels, see README).
+cd "$(dirname "$0")/.."
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+R=/tmp/res; mkdir -p $R
+log() { echo "[$(date +%T)] $*" >> $R/job.log; }
+run() { local name=$1; shift; log "start $name"; local t=$(date +%s); "$@" > $R/$name.log 2>&1; log "done $name rc=$? $(( $(date +%s) - t ))s"; }
+nvidia-smi -L >> $R/job.log 2>&1
+python3 -c "import jax, mujoco; print(jax.__version__, jax.devices(), mujoco.__version__)" >> $R/job.log 2>&1
+for step in ${STEPS:-long tune_h tune_g bench align_est}; do
+  case $step in
+  long) run long python3 experiments/perception_ablation.py --data /tmp/dsl --out $R/perc_long \
+        --sleeves long --data-sleeves long --shard-size 250 --train 17500 --test 1000 --unseen 500 \
+        --steps 10000 --batch-size 256 --stored --variants full ;;
+  tune_h) run tune_h timeout ${TUNE_LIMIT:-420} python3 -m s2g_jax.cli tune --out $R/tune_h --method hierarchical --regions paper \
+        --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
+  tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \
+        --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
+  bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
+         run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20
+         run est_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_estimator.py --batch 256 --repeats 20
+         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20
+         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 ;;
+  bench_est) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
+         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20
+         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 ;;
+  align_est) run align_est bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g --labels truth,Full,WoS --trials 100 --batch-size 100 --out $R/align_est" ;;
+  esac
+done
+log ALLDONE
