@@ -331,22 +331,29 @@ def _cmd_tune(a) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"Pareto front ({summary['trials']} trials): median final feature RMSE vs loops")
-    print(f"{'cand':>5s} {'rmse mm':>8s} {'loops':>6s} {'aligned':>8s} {'k_min':>6s} {'k_max':>6s}")
+    print(
+        f"{'cand':>5s} {'rmse mm':>8s} {'loops':>6s} {'aligned':>8s} {'k_min':>6s} "
+        f"{'k_max':>6s} {'stall':>6s}"
+    )
     for r in summary["front"]:
         print(
             f"{r['candidate']:5d} {r['median_rmse_mm']:8.2f} {r['mean_loops']:6.2f} "
-            f"{100 * r['aligned_share']:7.0f}% {r['k_min']:6.2f} {r['k_max']:6.2f}"
+            f"{100 * r['aligned_share']:7.0f}% {r['k_min']:6.2f} {r['k_max']:6.2f} "
+            f"{r['stall_ratio']:6.2f}"
         )
     n_v = summary["config"]["validation_trials"]
     print(f"\nvalidation on {n_v} other starts (-1: the default gains)")
-    print(f"{'cand':>5s} {'search mm':>9s} {'valid mm':>9s} {'loops':>6s} {'aligned':>8s}")
+    print(
+        f"{'cand':>5s} {'search mm':>9s} {'valid mm':>9s} {'loops':>6s} {'aligned':>8s} "
+        f"{'stall':>6s}"
+    )
     for r in summary["validation"]:
         mark = "  <- chosen" if r["candidate"] == summary["chosen"] else ""
         s_mm = r["search_median_rmse_mm"]
         print(
             f"{r['candidate']:5d} {'-' if s_mm is None else f'{s_mm:.2f}':>9s} "
             f"{r['median_rmse_mm']:9.2f} {r['mean_loops']:6.2f} "
-            f"{100 * r['aligned_share']:7.0f}%{mark}"
+            f"{100 * r['aligned_share']:7.0f}% {r['stall_ratio']:6.2f}{mark}"
         )
     best = next(r for r in summary["validation"] if r["candidate"] == summary["chosen"])
     print(json.dumps({"gains": os.path.join(a.out, "gains.json"), "chosen": best,

@@ -132,8 +132,17 @@ def test_candidates_lie_in_their_ranges():
     eps, tol = np.asarray(c.epsilon), np.asarray(c.tolerance)
     assert np.all((eps[:, 0] >= 0.002 - 1e-7) & (eps[:, 0] <= 0.03 + 1e-7))
     assert np.all((tol[:, 2] >= 0.003) & (tol[:, 2] <= 0.02)) and np.all(eps[:, 0] == eps[:, 1])
+    stall = np.asarray(c.stall_ratio)
+    assert np.all((stall >= 0.8) & (stall <= 1.0)) and np.ptp(stall) > 0.1
+    off = sample_candidates(
+        jax.random.PRNGKey(0), TuneConfig(candidates=5, stall_ratio=(np.inf,) * 2)
+    )
+    assert np.all(np.isinf(np.asarray(off.stall_ratio)))  # the paper's loop
     with pytest.raises(ValueError, match="range"):
         TuneConfig(k_min=(0.5, 0.1))
+    for bad in ((0.9, np.inf), (0.0, 1.0), (1.0, 0.9)):
+        with pytest.raises(ValueError, match="stall_ratio"):
+            TuneConfig(stall_ratio=bad)
 
 
 def test_gains_file_round_trip_and_bad_files(tmp_path):

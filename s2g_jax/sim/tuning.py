@@ -32,7 +32,9 @@ from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig, alignment_trial
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
     """What to search and on which trials (ranges are (low, high); the epsilons are
-    sampled log-uniformly, the rest uniformly; k_max is drawn in [k_min, high])."""
+    sampled log-uniformly, the rest uniformly; k_max is drawn in [k_min, high]).
+    ``stall_ratio`` (`ServoParams.stall_ratio`) is a range too; (inf, inf) keeps the
+    paper's loop, which never gives a stalled region up."""
 
     garment: str = "M-short"
     method: str = "hierarchical"
@@ -53,7 +55,7 @@ class TuneConfig:
     tolerance_trans: tuple[float, float] = (0.001, 0.004)
     tolerance_rot: tuple[float, float] = (0.003, 0.02)
     max_inner_ticks: int = 8
-    stall_ratio: float = float("inf")
+    stall_ratio: tuple[float, float] = (0.8, 1.0)
     finalists: int = 8
     validation_trials: int = 8
 
@@ -73,6 +75,12 @@ class TuneConfig:
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"{name} range must satisfy 0 < low <= high, got {(lo, hi)}")
+        lo, hi = self.stall_ratio
+        if not (0 < lo <= hi and (np.isfinite(hi) or lo == hi)):
+            raise ValueError(
+                f"stall_ratio range must satisfy 0 < low <= high, finite or (inf, inf); "
+                f"got {(lo, hi)}"
+            )
         if self.k_min[1] > self.k_max[1]:
             raise ValueError("the k_min range must not reach above the k_max range")
 
@@ -80,7 +88,7 @@ class TuneConfig:
 def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
     """``cfg.candidates`` random gain sets, as one ServoParams with a leading axis."""
     n = cfg.candidates
-    u = jax.random.uniform(key, (6, n))
+    u = jax.random.uniform(key, (7, n))
 
     def lin(r, x):
         return r[0] + (r[1] - r[0]) * x
@@ -92,6 +100,8 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
     k_max = jnp.maximum(cfg.k_max[0], k_min + (cfg.k_max[1] - k_min) * u[1])
     e_t, e_r = log(cfg.epsilon_trans, u[2]), log(cfg.epsilon_rot, u[3])
     t_t, t_r = lin(cfg.tolerance_trans, u[4]), lin(cfg.tolerance_rot, u[5])
+    lo, hi = cfg.stall_ratio
+    stall = jnp.full((n,), lo, jnp.float32) if lo == hi else lin(cfg.stall_ratio, u[6])
     return ServoParams(
         k_min=k_min,
         k_max=k_max,
@@ -99,7 +109,7 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
         tolerance=jnp.stack([t_t, t_t, t_r], -1),
         max_regional_loops=jnp.full((n,), 10, jnp.int32),
         max_inner_ticks=jnp.full((n,), cfg.max_inner_ticks, jnp.int32),
-        stall_ratio=jnp.full((n,), cfg.stall_ratio, jnp.float32),
+        stall_ratio=stall.astype(jnp.float32),
     )
 
 
@@ -182,6 +192,7 @@ def _row(params: ServoParams, i: int, **extra) -> dict:
         "k_max": float(params.k_max[i]),
         "epsilon": np.asarray(params.epsilon[i]).tolist(),
         "tolerance": np.asarray(params.tolerance[i]).tolist(),
+        "stall_ratio": float(params.stall_ratio[i]),
     }
 
 
