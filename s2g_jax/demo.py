@@ -19,7 +19,6 @@ Writes ``report.json`` and pictures to ``--out``.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import pathlib
 import time
@@ -145,16 +144,12 @@ def _sim_device(choice: str) -> jax.Device | None:
     return None
 
 
-def _on(device):
-    """Context placing new computations on ``device`` (no-op for None)."""
-    return contextlib.nullcontext() if device is None else jax.default_device(device)
-
-
 def simulated_cell(args, sk) -> dict:
     """Dress a shirt, render the cell's views, extract seams, build P and S."""
     from s2g_jax.plots import plot_observation_3d, plot_views_with_seams
     from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices, random_offset
     from s2g_jax.sim.cameras import make_rig
+    from s2g_jax.sim.estimator_loop import on_device
     from s2g_jax.sim.observation import Randomization, image_observation, seam_accuracy
     from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
     from s2g_jax.sim.tshirt_mesh import tshirt_mesh
@@ -164,7 +159,7 @@ def simulated_cell(args, sk) -> dict:
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
     key = jax.random.PRNGKey(args.seed + 1)
     offset = random_offset(key)
-    with _on(args.sim_dev):
+    with on_device(args.sim_dev):
         state, _, tool = jax.jit(
             lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o)
         )(offset)

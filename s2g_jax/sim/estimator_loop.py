@@ -77,6 +77,11 @@ class LoopRecord:
     faces: np.ndarray
 
 
+def on_device(device: jax.Device | None):
+    """Context that places new computations on ``device`` (None: no change)."""
+    return contextlib.nullcontext() if device is None else jax.default_device(device)
+
+
 def _over_worlds(f, *args):
     """``jax.vmap(f)(*args)`` over the leading (world) axis; one world is run
     unbatched (on a CPU the batched cloth step of one world is slower)."""
@@ -174,12 +179,10 @@ def estimated_trials(
     cell = _cell_functions(setup, h["num_points"], h["num_segments"])
     mesh, start, sense, tick = cell.mesh, cell.start, cell.sense, cell.tick
 
-    if sim_device is None:
-        on_sim = on_estimator = contextlib.nullcontext
-    else:
-        default = jax.devices()[0]  # the default backend's, where the estimator runs
-        on_sim = functools.partial(jax.default_device, sim_device)
-        on_estimator = functools.partial(jax.default_device, default)
+    # the estimator runs on the default backend's device, the cell on sim_device
+    est_device = None if sim_device is None else jax.devices()[0]
+    on_sim = functools.partial(on_device, sim_device)
+    on_estimator = functools.partial(on_device, est_device)
 
     def estimate(keys, st):
         obs, truth = sense(keys, st)
