@@ -79,7 +79,9 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
     # Batched: the same trial next to another gives the same result; all arrays per trial.
     from s2g_jax.sim.estimator_loop import estimated_trials
 
-    # The cell placed on an explicit device (the host CPU) runs as on the default one.
+    # The cell placed on an explicit device (the host CPU) gives what the unbatched
+    # default-device loop above gave; on a CPU-only machine that checks the placement
+    # plumbing only, not a transfer between devices.
     run = estimated_trials(est, setup.quick(), sim_device=jax.devices("cpu")[0])
     offsets = np.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]], np.float32)  # 2nd: the taught start
     keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)

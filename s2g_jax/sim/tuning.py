@@ -109,7 +109,7 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
         tolerance=jnp.stack([t_t, t_t, t_r], -1),
         max_regional_loops=jnp.full((n,), 10, jnp.int32),
         max_inner_ticks=jnp.full((n,), cfg.max_inner_ticks, jnp.int32),
-        stall_ratio=stall.astype(jnp.float32),
+        stall_ratio=stall,
     )
 
 
