@@ -22,11 +22,19 @@ for step in ${STEPS:-long tune_h tune_g bench align_est}; do
   bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20
          run est_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_estimator.py --batch 256 --repeats 20
-         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20
-         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 ;;
+         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
+         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5 ;;
   bench_est) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
-         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20
-         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 ;;
+         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
+         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5 ;;
+  demo) for sd in auto default; do
+          run demo_$sd python3 -m s2g_jax.cli demo --out $R/demo_$sd --no-plot --sim-device $sd --no-compile-cache
+        done
+        run demo_auto_cached python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
+        run demo_auto_cached2 python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
+  tune40) run tune40 timeout ${TUNE_LIMIT:-540} python3 -m s2g_jax.cli tune --out $R/tune40 --method global --regions board \
+        --spacing 0.05 --num-ticks 40 --steps-per-tick 180 --stall-ratio 0.8 1.0 \
+        --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   align_est) run align_est bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g --labels truth,Full,WoS --trials 100 --batch-size 100 --out $R/align_est" ;;
   esac
 done
