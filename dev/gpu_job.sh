@@ -19,6 +19,7 @@ for step in ${STEPS:-long tune_h tune_g bench align_est}; do
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
+  sim) run sim python3 experiments/bench_sim.py --envs 1 1024 --parts cloth coupled --updates gather scatter ;;
   bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20
          run est_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_estimator.py --batch 256 --repeats 20
