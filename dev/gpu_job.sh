@@ -28,11 +28,9 @@ for step in ${STEPS:-long tune_h tune_g bench align_est}; do
   bench_est) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
          run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5 ;;
-  demo) for sd in auto default; do
-          run demo_$sd python3 -m s2g_jax.cli demo --out $R/demo_$sd --no-plot --sim-device $sd --no-compile-cache
-        done
-        run demo_auto_cached python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
-        run demo_auto_cached2 python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
+  demo) run demo_default python3 -m s2g_jax.cli demo --out $R/demo_default --no-plot --sim-device default --no-compile-cache
+        run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
+        run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
   tune40) run tune40 timeout ${TUNE_LIMIT:-540} python3 -m s2g_jax.cli tune --out $R/tune40 --method global --regions board \
         --spacing 0.05 --num-ticks 40 --steps-per-tick 180 --stall-ratio 0.8 1.0 \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
