@@ -20,14 +20,15 @@ for step in ${STEPS:-long tune_h tune_g bench align_est}; do
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   sim) run sim python3 experiments/bench_sim.py --envs 1 1024 --parts cloth coupled --updates gather scatter ;;
-  bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
-         run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20
-         run est_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_estimator.py --batch 256 --repeats 20
-         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
-         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5 ;;
-  bench_est) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
-         run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
-         run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5 ;;
+  geo|est|bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
+         if [ $step != est ]; then
+           run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
+           run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
+         fi
+         if [ $step != geo ]; then
+           run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20
+           run est_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_estimator.py --batch 256 --repeats 20
+         fi ;;
   demo) run demo_default python3 -m s2g_jax.cli demo --out $R/demo_default --no-plot --sim-device default --no-compile-cache
         run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
