@@ -41,7 +41,7 @@ class Config:
     size: str = "M"
     parts: tuple[str, ...] = ("cloth", "arms", "coupled")
     out: str = ""
-    updates: tuple[str, ...] = ("auto",)  # ClothModel.update forms timed for the cloth
+    updates: tuple[str, ...] = ("gather",)  # ClothModel.update forms timed for the cloth
 
 
 def _time(fn, *args, repeats: int) -> float:
@@ -99,7 +99,7 @@ def main(cfg: Config) -> list[dict]:
             rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
             rows.append(
                 {
-                    "part": "cloth" if u == "auto" else f"cloth/{u}",
+                    "part": "cloth" if u == "gather" else f"cloth/{u}",
                     "envs": n,
                     "env_steps_s": rate,
                     "vertex_substeps_s": rate * nv * cfg.substeps,
@@ -152,7 +152,7 @@ def parse(argv=None) -> Config:
     p.add_argument("--out", default="", help="write the rows as JSON here")
     p.add_argument(
         "--updates", nargs="+", default=list(Config.updates),
-        choices=["auto", "gather", "scatter"], help="ClothModel.update forms to time",
+        choices=["gather", "scatter"], help="ClothModel.update forms to time",
     )  # fmt: skip
     a = p.parse_args(argv)
     return Config(

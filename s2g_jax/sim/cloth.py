@@ -40,11 +40,13 @@ class ClothModel:
         layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
             outside the board the outer one is kept ``layer_gap`` farther from it.
         faces: (F, 3) int32, triangles (for rendering and area).
-        update: static, how a colour's corrections reach the vertices: "gather" (each
-            vertex reads its constraint's correction through ``con_slot``; touches all
-            V vertices per colour, fastest on the CPU, whose scatters are slow),
-            "scatter" (the 2M constraint ends are added in place; touches only the
-            colour's vertices), or "auto": scatter on a GPU, gather elsewhere.
+        update: static, how a colour's corrections reach the vertices: "gather" (the
+            default: each vertex reads its constraint's correction through
+            ``con_slot``, touching all V vertices per colour) or "scatter" (the 2M
+            constraint ends are added in place). One H100, M shirt, 8 substeps
+            (``bench_sim.py --updates gather scatter``): scatter 5.8e6 against 5.2e6
+            vertex-substeps/s for one world, but 5.6e8 against 9.1e8 at 1024 worlds;
+            on 2 CPU cores the two are within noise.
     """
 
     inv_mass: jax.Array
@@ -56,7 +58,7 @@ class ClothModel:
     con_sign: jax.Array
     layer_pairs: jax.Array
     faces: jax.Array
-    update: str = struct.field(pytree_node=False, default="auto")
+    update: str = struct.field(pytree_node=False, default="gather")
 
     @property
     def num_vertices(self) -> int:
@@ -301,9 +303,7 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
         return run(gather)(x)
     if model.update == "scatter":
         return run(scatter)(x)
-    if model.update != "auto":
-        raise ValueError(f"ClothModel.update must be auto, gather or scatter, got {model.update!r}")
-    return jax.lax.platform_dependent(x, cuda=run(scatter), rocm=run(scatter), default=run(gather))
+    raise ValueError(f"ClothModel.update must be gather or scatter, got {model.update!r}")
 
 
 def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
