@@ -19,7 +19,7 @@ for step in ${STEPS:-long tune_h tune_g bench align_est}; do
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
-  sim) run sim python3 experiments/bench_sim.py --envs 1 1024 --parts cloth coupled --updates gather scatter ;;
+  sim) run sim python3 experiments/bench_sim.py --envs 1 1024 --parts cloth coupled ;;
   geo|est|bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          if [ $step != est ]; then
            run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5

@@ -41,7 +41,6 @@ class Config:
     size: str = "M"
     parts: tuple[str, ...] = ("cloth", "arms", "coupled")
     out: str = ""
-    updates: tuple[str, ...] = ("gather",)  # ClothModel.update forms timed for the cloth
 
 
 def _time(fn, *args, repeats: int) -> float:
@@ -69,8 +68,8 @@ def main(cfg: Config) -> list[dict]:
     def scan(step, x):
         return jax.lax.scan(lambda s, _: (step(s), None), x, None, length=cfg.steps)[0]
 
-    def cloth_one(c, model):
-        return scan(lambda s: cloth_step(model, params, s, pins, 1 / 240, cfg.substeps), c)
+    def cloth_one(c):
+        return scan(lambda s: cloth_step(scene.cloth, params, s, pins, 1 / 240, cfg.substeps), c)
 
     def arms_one(d):
         return scan(lambda s: mjx.step(scene.mjx_model, s), d)
@@ -78,11 +77,7 @@ def main(cfg: Config) -> list[dict]:
     def coupled_one(st):
         return scan(lambda s: scene_step(scene, params, s, cfg.substeps), st)
 
-    cloth_runs = {
-        u: jax.jit(lambda c, m=dataclasses.replace(scene.cloth, update=u): jax.vmap(
-            lambda ci: cloth_one(ci, m))(c).x)
-        for u in cfg.updates
-    }  # fmt: skip
+    cloth_run = jax.jit(lambda c: jax.vmap(cloth_one)(c).x)
     arms_run = jax.jit(lambda d: jax.vmap(arms_one)(d).qpos)
     coupled_run = jax.jit(lambda st: jax.vmap(coupled_one)(st).cloth.x)
     # Worlds are split over all local devices (GPUs, or CPU "devices" with
@@ -95,11 +90,11 @@ def main(cfg: Config) -> list[dict]:
         if n % len(devices) == 0 and len(devices) > 1:
             shard = jax.sharding.NamedSharding(mesh_env, jax.sharding.PartitionSpec("env"))
             batch = jax.device_put(batch, shard)
-        for u, cloth_run in cloth_runs.items() if "cloth" in cfg.parts else ():
+        if "cloth" in cfg.parts:
             rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
             rows.append(
                 {
-                    "part": "cloth" if u == "gather" else f"cloth/{u}",
+                    "part": "cloth",
                     "envs": n,
                     "env_steps_s": rate,
                     "vertex_substeps_s": rate * nv * cfg.substeps,
@@ -127,11 +122,11 @@ def main(cfg: Config) -> list[dict]:
         f"{nv} cloth vertices, {cfg.substeps} substeps per 1/240 s step"
     )
     head = ("part", "envs", "env-steps/s", "vertex-substeps/s", "1000x30s (s)")
-    print(f"{head[0]:14s} {head[1]:>6s} {head[2]:>14s} {head[3]:>18s} {head[4]:>13s}")
+    print(f"{head[0]:8s} {head[1]:>6s} {head[2]:>14s} {head[3]:>18s} {head[4]:>13s}")
     for r in rows:
         vs = f"{r['vertex_substeps_s']:.3e}" if "vertex_substeps_s" in r else "-"
         t30 = f"{r['s_for_1000x30s']:.1f}" if "s_for_1000x30s" in r else "-"
-        print(f"{r['part']:14s} {r['envs']:6d} {r['env_steps_s']:14.4g} {vs:>18s} {t30:>13s}")
+        print(f"{r['part']:8s} {r['envs']:6d} {r['env_steps_s']:14.4g} {vs:>18s} {t30:>13s}")
     if cfg.out:
         os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
         with open(cfg.out, "w") as f:
@@ -150,15 +145,8 @@ def parse(argv=None) -> Config:
     p.add_argument("--size", default=Config.size, choices=["S", "M", "L", "XL"])
     p.add_argument("--parts", nargs="+", default=list(Config.parts), choices=list(Config.parts))
     p.add_argument("--out", default="", help="write the rows as JSON here")
-    p.add_argument(
-        "--updates", nargs="+", default=list(Config.updates),
-        choices=["gather", "scatter"], help="ClothModel.update forms to time",
-    )  # fmt: skip
     a = p.parse_args(argv)
-    return Config(
-        tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.out,
-        tuple(a.updates),
-    )  # fmt: skip
+    return Config(tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.out)
 
 
 if __name__ == "__main__":

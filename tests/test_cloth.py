@@ -153,25 +153,6 @@ def test_jit_and_vmap_match_plain_call(rng):
     np.testing.assert_allclose(jax.vmap(step)(xs), plain, atol=1e-6)
 
 
-def test_scatter_and_gather_updates_agree(rng):
-    import dataclasses
-
-    xy, f = grid(6, 0.2)
-    model = build_cloth(xy, f)
-    assert model.update == "gather"
-    x = np.concatenate([xy * 1.05, rng.normal(0, 0.01, (len(xy), 1))], 1)  # stretched
-    state = ClothState(jnp.asarray(x, jnp.float32), jnp.zeros((len(x), 3)))
-    pins = Pins(jnp.array([0]), jnp.asarray(x[:1] + 0.01, jnp.float32), jnp.array([True]))
-    out = {}
-    for update in ("gather", "scatter"):
-        m = dataclasses.replace(model, update=update)
-        out[update] = np.asarray(run(m, ClothParams(), state, pins, 5).x)
-    assert np.abs(out["gather"] - x).max() > 1e-3  # it moved
-    np.testing.assert_allclose(out["scatter"], out["gather"], atol=2e-6)
-    with pytest.raises(ValueError, match="update"):
-        run(dataclasses.replace(model, update="atomic"), ClothParams(), state, pins, 1)
-
-
 def test_bad_input():
     xy, f = grid(3, 0.1)
     with pytest.raises(ValueError, match="zero area"):

@@ -40,13 +40,6 @@ class ClothModel:
         layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
             outside the board the outer one is kept ``layer_gap`` farther from it.
         faces: (F, 3) int32, triangles (for rendering and area).
-        update: static, how a colour's corrections reach the vertices: "gather" (the
-            default: each vertex reads its constraint's correction through
-            ``con_slot``, touching all V vertices per colour) or "scatter" (the 2M
-            constraint ends are added in place). One H100, M shirt, 8 substeps
-            (``bench_sim.py --updates gather scatter``): scatter 5.8e6 against 5.2e6
-            vertex-substeps/s for one world, but 5.6e8 against 9.1e8 at 1024 worlds;
-            on 2 CPU cores the two are within noise.
     """
 
     inv_mass: jax.Array
@@ -58,7 +51,6 @@ class ClothModel:
     con_sign: jax.Array
     layer_pairs: jax.Array
     faces: jax.Array
-    update: str = struct.field(pytree_node=False, default="gather")
 
     @property
     def num_vertices(self) -> int:
@@ -265,11 +257,7 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
     alpha = jnp.asarray(params.stretch_compliance) / h**2
     alpha_b = jnp.asarray(params.bend_compliance) / h**2
 
-    n_v = x.shape[0]
-
-    def correction(x, k):
-        """The colour's constraint ends (2, M), their weighted moves (2, M, 3), and
-        the per-constraint multiplier step and normal."""
+    def colour(x, k):
         idx, rest = model.con_idx[k], model.con_rest[k]
         i, j = idx[:, 0], idx[:, 1]
         d = x[i] - x[j]
@@ -278,32 +266,12 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
         wi, wj = w[i], w[j]
         a = jnp.where(model.con_bend[k], alpha_b, alpha)
         dl = -(dist - rest) / (wi + wj + a + 1e-12)
-        return i, j, jnp.where(model.con_valid[k], dl, 0.0), n
-
-    def gather(x, k):
-        _, _, dl, n = correction(x, k)
+        dl = jnp.where(model.con_valid[k], dl, 0.0)
         corr = jnp.concatenate([dl[:, None] * n, jnp.zeros((1, 3), x.dtype)])
         return x + (w * model.con_sign[k])[:, None] * corr[model.con_slot[k]], None
 
-    def scatter(x, k):
-        i, j, dl, n = correction(x, k)
-        valid = model.con_valid[k]
-        # no two constraints of a colour share a vertex, and each pad gets its own
-        # out-of-range index (dropped), so the indices really are unique
-        pad = n_v + jnp.arange(2 * i.shape[0])
-        ends = jnp.where(jnp.concatenate([valid, valid]), jnp.concatenate([i, j]), pad)
-        step = dl[:, None] * n
-        moves = jnp.concatenate([w[i][:, None] * step, -w[j][:, None] * step])
-        return x.at[ends].add(moves, mode="drop", unique_indices=True), None
-
-    def run(body):
-        return lambda x: jax.lax.scan(body, x, jnp.arange(model.con_idx.shape[0]))[0]
-
-    if model.update == "gather":
-        return run(gather)(x)
-    if model.update == "scatter":
-        return run(scatter)(x)
-    raise ValueError(f"ClothModel.update must be gather or scatter, got {model.update!r}")
+    x, _ = jax.lax.scan(colour, x, jnp.arange(model.con_idx.shape[0]))
+    return x
 
 
 def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
