@@ -78,11 +78,17 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
 
     platen = Platen()
     sk = tshirt_skeleton(args.size, long_sleeve=args.long_sleeve, platen=platen)
-    k_obs, k_pert = jax.random.split(jax.random.PRNGKey(args.seed))
-    obs = sample_skeleton_observation(
-        k_obs, sk.template, sk.edges, sk.edge_category, 2048, 64, surface_spread=0.01, noise=0.001
-    )
-    x_raw = perturb_skeleton(k_pert, sk.template, rigid=0.006, local=0.002)
+
+    @jax.jit
+    def sample(key):
+        k_obs, k_pert = jax.random.split(key)
+        obs = sample_skeleton_observation(
+            k_obs, sk.template, sk.edges, sk.edge_category, 2048, 64, surface_spread=0.01,
+            noise=0.001,
+        )  # fmt: skip
+        return obs, perturb_skeleton(k_pert, sk.template, rigid=0.006, local=0.002)
+
+    obs, x_raw = sample(jax.random.PRNGKey(args.seed))
     refine = jax.jit(
         lambda x, o: refine_skeleton(
             x, sk.edges, o["points"], o["point_mask"], o["segments"], o["segment_mask"]
@@ -95,12 +101,15 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     res = jax.block_until_ready(refine(x_raw, obs))
     t_run = time.perf_counter() - t0
 
-    def seam_dist(x):
+    @jax.jit  # one program for both skeletons (eager, each small op compiles alone)
+    def measures(x):
         ends = obs["segments"].reshape(-1, 3)
-        return float(mean_vertex_to_edge_distance(ends, x, sk.edges))
+        errors = regional_errors(x, sk.template, sk.region_vertices, sk.region_mask, platen)
+        return (mean_vertex_to_edge_distance(ends, x, sk.edges),
+                mean_vertex_to_edge_distance(x, sk.template, sk.edges), *errors)  # fmt: skip
 
-    e_raw, _ = regional_errors(x_raw, sk.template, sk.region_vertices, sk.region_mask, platen)
-    e_ref, valid = regional_errors(res.x, sk.template, sk.region_vertices, sk.region_mask, platen)
+    seam_raw, mv2e_raw, e_raw, _ = measures(x_raw)
+    seam_ref, mv2e_ref, e_ref, valid = measures(res.x)
     report = {
         "garment": f"{args.size} {'long' if args.long_sleeve else 'short'} sleeve",
         "vertices": sk.num_vertices,
@@ -109,11 +118,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         "refine_ms_first_call_incl_compile": round(1e3 * t_first, 1),
         "refine_ms": round(1e3 * t_run, 2),
         "energy": [float(res.energy_initial), float(res.energy_final)],
-        "seam_endpoint_to_skeleton_mm": [1e3 * seam_dist(x_raw), 1e3 * seam_dist(res.x)],
-        "mv2e_to_truth_mm": [
-            1e3 * float(mean_vertex_to_edge_distance(x_raw, sk.template, sk.edges)),
-            1e3 * float(mean_vertex_to_edge_distance(res.x, sk.template, sk.edges)),
-        ],
+        "seam_endpoint_to_skeleton_mm": [1e3 * float(seam_raw), 1e3 * float(seam_ref)],
+        "mv2e_to_truth_mm": [1e3 * float(mv2e_raw), 1e3 * float(mv2e_ref)],
         "region_se2_error_raw_mm_mrad": {
             r: [round(1e3 * float(v), 2) for v in e]
             for r, e in zip(sk.region_names, e_raw, strict=True)

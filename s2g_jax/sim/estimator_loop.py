@@ -91,6 +91,11 @@ def _over_worlds(f, *args):
     return jax.vmap(f)(*args)
 
 
+_feature_rmse = jax.jit(feature_rmse_xy)  # jitted: eager, each op compiles on its own
+_rigid_floors = jax.jit(jax.vmap(rigid_floor_xy, (0, None)))
+_unfold = jax.jit(unfold_to_platen)
+
+
 @functools.lru_cache(maxsize=8)
 def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     """The jitted pieces of the loop for ``setup`` and one observation size, cached
@@ -162,10 +167,11 @@ def estimated_trials(
     ``valid`` (N, S), and ``desired`` (V, 3), ``desired_features``, ``taught_truth``.
     The goal is the estimate of the taught state (offset 0), as in the paper.
 
-    ``sim_device`` runs the cell (dressing, rendering, servo ticks) there instead of
-    on the default device, while the estimator stays on the default device: a few
-    worlds simulate faster on the host CPU than on a GPU, whose many small kernels
-    per cloth step leave it idle (see README, "Demo").
+    ``sim_device`` runs the cloth and arms (dressing, servo ticks) there instead of
+    on the default device, while rendering and the estimator stay on the default
+    device: a few worlds simulate faster on the host CPU than on a GPU, whose many
+    small kernels per cloth step leave it idle, but rendering four views is faster
+    on the GPU (see README, "Demo"). The state crosses over once per tick.
     """
     if setup.method == "open_loop":
         raise ValueError("estimated_trials runs the feedback methods only")
@@ -185,8 +191,12 @@ def estimated_trials(
     on_estimator = functools.partial(on_device, est_device)
 
     def estimate(keys, st):
-        obs, truth = sense(keys, st)
+        # Rendering and the seam detector are image-sized work: they run with the
+        # estimator (on a GPU when there is one), not with the one-world cloth.
+        if est_device is not None:
+            keys, st = jax.device_put((keys, st), est_device)
         with on_estimator():
+            obs, truth = sense(keys, st)
             out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
         return out["x"], out["valid"], truth
 
@@ -230,10 +240,10 @@ def estimated_trials(
             ticks["reason"].append(np.asarray(info.reason))
         out = {k: np.stack(v, axis=1) for k, v in rec.items()}
         goal_f = np.asarray(taught_truth["features"][0])
-        per_tick = np.asarray(feature_rmse_xy(jnp.asarray(out["features"]), jnp.asarray(goal_f)))
+        per_tick = np.asarray(_feature_rmse(jnp.asarray(out["features"]), jnp.asarray(goal_f)))
         done, stop = np.asarray(servo.done), np.asarray(servo.stop_reason)
         est_err = np.linalg.norm(out["estimates"] - out["truth"], axis=-1)
-        floor = jax.vmap(rigid_floor_xy, (0, None))  # (N, 4, 3) features -> (N,)
+        floor = _rigid_floors  # (N, 4, 3) features -> (N,)
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
@@ -291,7 +301,7 @@ def estimated_servo_loop(
     r = run(np.asarray(offset, np.float32)[None], key, servo_params,
             TrialConfig(move_duration=move_duration))  # fmt: skip
     platen = run.platen
-    unf = [np.asarray(unfold_to_platen(jnp.asarray(s), platen)) for s in
+    unf = [np.asarray(_unfold(jnp.asarray(s), platen)) for s in
            (r["truth"][0, 0], r["truth"][0, -1], r["taught_truth"])]  # fmt: skip
     sk = run.skeleton
     t = r["ticks_run"]
