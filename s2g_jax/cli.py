@@ -188,6 +188,12 @@ def _cmd_eval(a) -> int:
     return 0
 
 
+def _default_delta() -> float:
+    from s2g_jax.geometry import RefineParams
+
+    return float(RefineParams().delta)
+
+
 def _cmd_export(a) -> int:
     from s2g_jax.estimator import ArtifactError, export_estimator
 
@@ -207,9 +213,12 @@ def _cmd_export(a) -> int:
         print(f"error: {run}", file=sys.stderr)
         return 2
     saved, model, params, step = run
+    from s2g_jax.geometry import RefineParams
+
     header = export_estimator(
         a.out, model, params, saved["num_points"], saved["num_segments"],
         num_iters=a.num_iters, metadata={"run": saved, "step": step, **extra},
+        refine_params=RefineParams(delta=a.delta),
     )  # fmt: skip
     print(json.dumps({"out": a.out, "sha256": header["sha256"], "step": step}))
     return 0
@@ -383,6 +392,11 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     x.add_argument("--out", default="outputs/estimator.s2g", help="artifact to write")
     x.add_argument("--num-iters", type=int, default=50, help="refinement iterations")
+    x.add_argument(
+        "--delta", type=float, default=_default_delta(),
+        help="refinement: radius (m) round the raw skeleton's edges whose points enter "
+        "the surface term (default %(default)s)",
+    )  # fmt: skip
     m = sub.add_parser(
         "estimate",
         help="run an exported estimator on observation or calibrated-frame files (.npz)",

@@ -13,6 +13,7 @@ segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -129,14 +130,22 @@ def export_estimator(
     num_iters: int = 50,
     min_points: int = 32,
     metadata: dict | None = None,
+    refine_params=None,
 ) -> dict:
     """Write the estimator (batch size symbolic) to ``path``; returns its header.
+
+    ``refine_params`` (a `RefineParams`; None: its defaults) are compiled into the
+    artifact as constants and recorded in the header under ``"refine"``.
 
     Example:
         >>> export_estimator("s2g_estimator.s2g", model, params, 2048, 64)
     """
+    from s2g_jax.geometry import RefineParams
+
+    rp = RefineParams() if refine_params is None else refine_params
     leaves, treedef = jax.tree_util.tree_flatten(params)
-    one = make_estimate_fn(model.apply, model.edges, num_iters=num_iters, min_points=min_points)
+    one = make_estimate_fn(model.apply, model.edges, rp, num_iters=num_iters,
+                           min_points=min_points)  # fmt: skip
 
     def batched(flat, p, pm, s, sc, sm):
         prm = jax.tree_util.tree_unflatten(treedef, flat)
@@ -162,6 +171,7 @@ def export_estimator(
         "num_vertices": int(model.template.shape[0]),
         "edges": np.asarray(model.edges).tolist(),
         "num_iters": num_iters,
+        "refine": {f.name: float(getattr(rp, f.name)) for f in dataclasses.fields(rp)},
         "min_points": min_points,
         "jax_version": jax.__version__,
         "inputs": list(INPUT_NAMES),

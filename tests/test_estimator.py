@@ -65,6 +65,23 @@ def test_exported_matches_in_process_for_any_batch_size(exported):
     _close_refined(one["x"][None], est(*[np.asarray(batch[k])[:1] for k in INPUT_NAMES])["x"])
 
 
+def test_refinement_settings_are_compiled_in_and_recorded(exported, tmp_path):
+    from s2g_jax.geometry import RefineParams
+
+    model, params, batch, _ = exported
+    rp = RefineParams(delta=0.005, lambda_len=0.3)
+    path = str(tmp_path / "delta.s2g")
+    header = export_estimator(path, model, params, NP, NS, num_iters=5, refine_params=rp)
+    assert header["refine"]["delta"] == pytest.approx(0.005)
+    assert header["refine"]["lambda_len"] == pytest.approx(0.3)
+    est = load_estimator(path)
+    assert est.header["refine"] == header["refine"]
+    args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
+    f = make_estimate_fn(model.apply, model.edges, rp, num_iters=5)
+    ref = dict(zip(OUTPUT_NAMES, jax.jit(jax.vmap(lambda *a: f(params, *a)))(*args), strict=True))
+    _close_refined(est(*args)["x"], ref["x"])
+
+
 def _close_refined(a, b):
     """Refined skeletons of two XLA compilations of the same function. The refinement
     makes discrete choices (Omega, each point's candidate edge, the sign of the
