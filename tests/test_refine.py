@@ -35,7 +35,7 @@ def seg_d2_np(p, a, b):
     return np.sum(d * d, -1)
 
 
-def energy_np(x, x_raw, pts, pmask, segs, smask, lam=(0.7, 0.2, 0.1), delta=0.02):
+def energy_np(x, x_raw, pts, pmask, segs, smask, lam=(0.7, 0.2, 0.1), delta=0.01):
     """Eq. 13 in float64 NumPy, written independently of the library."""
     x, x_raw = np.asarray(x, np.float64), np.asarray(x_raw, np.float64)
     pts, segs = np.asarray(pts, np.float64), np.asarray(segs, np.float64)

@@ -68,14 +68,18 @@ class RefineParams:
         learning_rate: () float, Adam's initial step (m), decayed by a cosine to 0.
             The paper's 0.01 is in its normalised units; in metres 0.01 overshoots
             (see the closing note of the foundation issue), 1e-3 converges.
-        delta: () float, radius (m) around X~'s edges that selects Omega.
+        delta: () float, radius (m) around X~'s edges that selects Omega. 0.01: on
+            rendered observations of simulated shirts and the shipped model, the
+            design's starting value of 0.02 let in surface points that pulled the
+            skeleton off its seams (refined median vertex error 10.21 mm against
+            9.91 mm at 0.01, 240 held-out states; 0.005-0.01 are equal).
     """
 
     lambda_seg: jax.Array | float = 0.7
     lambda_pcd: jax.Array | float = 0.2
     lambda_len: jax.Array | float = 0.1
     learning_rate: jax.Array | float = 1e-3
-    delta: jax.Array | float = 0.02
+    delta: jax.Array | float = 0.01
 
 
 @struct.dataclass
