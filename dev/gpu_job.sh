@@ -32,6 +32,8 @@ for step in ${STEPS:-long tune_h tune_g bench align_est}; do
   demo) run demo_default python3 -m s2g_jax.cli demo --out $R/demo_default --no-plot --sim-device default --no-compile-cache
         run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
+  demo_auto) run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
+        run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
   tune40) run tune40 timeout ${TUNE_LIMIT:-540} python3 -m s2g_jax.cli tune --out $R/tune40 --method global --regions board \
         --spacing 0.05 --num-ticks 40 --steps-per-tick 180 --stall-ratio 0.8 1.0 \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
