@@ -30,7 +30,7 @@ from _timing import median_time, parse_config  # experiments/_timing.py
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import refine_skeleton
-from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation
+from s2g_jax.geometry.synthetic import refinement_problem
 
 KEYS = ("points", "point_mask", "segments", "segment_mask")
 
@@ -51,12 +51,7 @@ def synthetic_inputs(n: int, seed: int = 0):
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
 
     def one(k):
-        k1, k2 = jax.random.split(k)
-        obs = sample_skeleton_observation(
-            k1, sk.template, sk.edges, sk.edge_category, 2048, 64, surface_spread=0.01,
-            noise=0.001,
-        )  # fmt: skip
-        return perturb_skeleton(k2, sk.template, 0.005, 0.002), obs
+        return refinement_problem(k, sk.template, sk.edges, sk.edge_category, 0.005, 0.002)
 
     return jax.vmap(one)(keys)
 

@@ -35,7 +35,7 @@ from s2g_jax.geometry import (
     refine_skeleton,
     unfold_to_platen,
 )
-from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation
+from s2g_jax.geometry.synthetic import refinement_problem
 from s2g_jax.servo import regional_errors
 
 
@@ -79,16 +79,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     platen = Platen()
     sk = tshirt_skeleton(args.size, long_sleeve=args.long_sleeve, platen=platen)
 
-    @jax.jit
-    def sample(key):
-        k_obs, k_pert = jax.random.split(key)
-        obs = sample_skeleton_observation(
-            k_obs, sk.template, sk.edges, sk.edge_category, 2048, 64, surface_spread=0.01,
-            noise=0.001,
-        )  # fmt: skip
-        return obs, perturb_skeleton(k_pert, sk.template, rigid=0.006, local=0.002)
-
-    obs, x_raw = sample(jax.random.PRNGKey(args.seed))
+    sample = jax.jit(lambda key: refinement_problem(
+        key, sk.template, sk.edges, sk.edge_category, rigid=0.006, local=0.002))  # fmt: skip
+    x_raw, obs = sample(jax.random.PRNGKey(args.seed))
     refine = jax.jit(
         lambda x, o: refine_skeleton(
             x, sk.edges, o["points"], o["point_mask"], o["segments"], o["segment_mask"]

@@ -81,3 +81,31 @@ def perturb_skeleton(
     rz = jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     centre = jnp.mean(x, 0)
     return (x - centre) @ rz.T + centre + tr + jnp.asarray(local) * jax.random.normal(kn, x.shape)
+
+
+def refinement_problem(
+    key: jax.Array,
+    template: jax.Array,
+    edges: jax.Array,
+    edge_category: jax.Array,
+    rigid: float = 0.005,
+    local: float = 0.002,
+    num_points: int = 2048,
+    num_segments: int = 64,
+) -> tuple[jax.Array, dict]:
+    """A skeleton to refine and what it is refined against: an observation sampled
+    round ``template`` (points within 1 cm of its edges, 1 mm noise) and the template
+    perturbed (`perturb_skeleton` with ``rigid`` and ``local``, m) as the raw X~.
+
+    Returns:
+        (x_raw (V, 3), observation dict of `sample_skeleton_observation`).
+
+    Example:
+        >>> x_raw, obs = refinement_problem(key, sk.template, sk.edges, sk.edge_category)
+    """
+    k_obs, k_pert = jax.random.split(key)
+    obs = sample_skeleton_observation(
+        k_obs, template, edges, edge_category, num_points, num_segments,
+        surface_spread=0.01, noise=0.001,
+    )  # fmt: skip
+    return perturb_skeleton(k_pert, template, rigid, local), obs
