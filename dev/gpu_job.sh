@@ -3,6 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels, see README).
+# Steps: long tune_h tune_g tune40 sim geo est bench demo demo_auto align_est.
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -10,7 +11,7 @@ log() { echo "[$(date +%T)] $*" >> $R/job.log; }
 run() { local name=$1; shift; log "start $name"; local t=$(date +%s); "$@" > $R/$name.log 2>&1; log "done $name rc=$? $(( $(date +%s) - t ))s"; }
 nvidia-smi -L >> $R/job.log 2>&1
 python3 -c "import jax, mujoco; print(jax.__version__, jax.devices(), mujoco.__version__)" >> $R/job.log 2>&1
-for step in ${STEPS:-long tune_h tune_g bench align_est}; do
+for step in ${STEPS:-tune40 demo_auto align_est}; do
   case $step in
   long) run long python3 experiments/perception_ablation.py --data /tmp/dsl --out $R/perc_long \
         --sleeves long --data-sleeves long --shard-size 250 --train 17500 --test 1000 --unseen 500 \
