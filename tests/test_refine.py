@@ -163,31 +163,6 @@ def test_hand_written_candidate_gradient_matches_autodiff(seed):
     np.testing.assert_allclose(float(jax.jit(energy)(xs)), float(e_ref), rtol=1e-5)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_loop_adam_matches_optax_adam_with_cosine_decay(seed):
-    import optax
-
-    from s2g_jax.geometry.refine import _adam_cosine
-
-    rng = np.random.default_rng(seed)
-    a, b = rng.uniform(0.5, 20.0, (2, 7)), rng.normal(size=(2, 7))
-    x0 = [jnp.asarray(rng.normal(size=7), jnp.float32) for _ in range(2)]
-
-    def grad(x):  # a separable quadratic with very different curvatures per coordinate
-        return [jnp.asarray(a[i], jnp.float32) * (xi - b[i]) for i, xi in enumerate(x)]
-
-    lr, n = 0.01 + 0.05 * seed, 30
-    opt = optax.adam(optax.cosine_decay_schedule(lr, n))
-    x, state = x0, opt.init(x0)
-    for _ in range(n):
-        upd, state = opt.update(grad(x), state, x)
-        x = optax.apply_updates(x, upd)
-    mine = jax.jit(lambda x0, lr: _adam_cosine(grad, x0, lr, n, unroll=3))(x0, lr)
-    for m, r in zip(mine, x, strict=True):
-        np.testing.assert_allclose(m, r, rtol=1e-5, atol=1e-6)
-    assert float(jnp.abs(mine[0] - x0[0]).max()) > 1e-3  # it moved
-
-
 def test_omega_cap_keeps_all_of_a_thin_band_and_reports_a_cut():
     obs = observation(13, n_pts=400, n_seg=32, spread=0.05, noise=0.001)
     x_raw = perturb_skeleton(jax.random.PRNGKey(14), SK.template, 0.005, 0.002)

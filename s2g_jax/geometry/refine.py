@@ -249,39 +249,9 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
     return energy, grad, n_end, n_omega, n_used
 
 
-def _adam_cosine(grad, x0, learning_rate, num_iters: int, unroll: int = 1,
-                 b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8):  # fmt: skip
-    """``num_iters`` steps of Adam with a cosine-decayed step size from x0 (a pytree),
-    the same arithmetic as ``optax.adam(optax.cosine_decay_schedule(lr, num_iters))``.
-
-    The per-step scalars (step size, both bias corrections) are computed once, before
-    the loop, and fed to `lax.scan` as inputs: the loop body is then the gradient and
-    one elementwise update, without the scalar step counter and schedule kernels that
-    optax's state adds to every iteration (they dominate on a GPU at batch 1)."""
-    i = jnp.arange(num_iters, dtype=jnp.float32)
-    lr = learning_rate * 0.5 * (1.0 + jnp.cos(jnp.pi * i / num_iters))
-    c1 = 1.0 / (1.0 - b1 ** (i + 1.0))
-    c2 = 1.0 / (1.0 - b2 ** (i + 1.0))
-    zeros = jax.tree.map(jnp.zeros_like, x0)
-
-    def step(carry, coef):
-        x, m, v = carry
-        lr_t, c1_t, c2_t = coef
-        g = grad(x)
-        m = jax.tree.map(lambda mi, gi: b1 * mi + (1.0 - b1) * gi, m, g)
-        v = jax.tree.map(lambda vi, gi: b2 * vi + (1.0 - b2) * gi * gi, v, g)
-        x = jax.tree.map(
-            lambda xi, mi, vi: xi - lr_t * (mi * c1_t) / (jnp.sqrt(vi * c2_t) + eps), x, m, v
-        )
-        return (x, m, v), None
-
-    (x, _, _), _ = jax.lax.scan(step, (x0, zeros, zeros), (lr, c1, c2), unroll=unroll)
-    return x
-
-
 def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, params,
                       num_iters, num_candidates, max_omega, unroll):  # fmt: skip
-    """The ``"candidates"`` method: Adam (`_adam_cosine`) on `_candidate_problem`'s gradient.
+    """The ``"candidates"`` method: optax Adam on `_candidate_problem`'s gradient.
 
     Returns (x_fit (V, 3), energy at x0, energy at x_fit, n_end, n_omega, n_used)."""
     energy, grad, n_end, n_omega, n_used = _candidate_problem(
@@ -289,7 +259,15 @@ def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, par
         max_omega,
     )  # fmt: skip
     xs0 = [x0[:, i] for i in range(3)]
-    xs = _adam_cosine(grad, xs0, params.learning_rate, num_iters, unroll)
+    opt = optax.adam(optax.cosine_decay_schedule(params.learning_rate, num_iters))
+
+    def step(carry, _):
+        xs, state = carry
+        upd, state = opt.update(grad(xs), state, xs)
+        return (optax.apply_updates(xs, upd), state), None
+
+    init = (xs0, opt.init(xs0))
+    (xs, _), _ = jax.lax.scan(step, init, None, length=num_iters, unroll=unroll)
     return jnp.stack(xs, -1), energy(xs0), energy(xs), n_end, n_omega, n_used
 
 
