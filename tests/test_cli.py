@@ -71,8 +71,15 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
     )  # fmt: skip
     # Re-exported from the artifact alone (as on a cell with another jax): same outputs.
     again = str(tmp_path / "again.s2g")
-    assert main(["export", "--artifact", art, "--out", again, "--num-iters", "3"]) == 0
+    argv = ["export", "--artifact", art, "--out", again, "--num-iters", "3", "--delta", "0.005"]
+    assert main(argv) == 0
     assert main(["export", "--artifact", str(tmp_path / "none.s2g"), "--out", again]) == 2
+    from s2g_jax.estimator import load_estimator
+    from s2g_jax.geometry import RefineParams
+
+    # the refinement radius is part of the artifact: default for the first, as set here
+    assert load_estimator(art).header["refine"]["delta"] == pytest.approx(RefineParams().delta)
+    assert load_estimator(again).header["refine"]["delta"] == pytest.approx(0.005)
     capsys.readouterr()
     assert main(["estimate", "--artifact", again, obs]) == 0
     re_out = json.loads(capsys.readouterr().out)
