@@ -51,11 +51,6 @@ def held_out_states(cfg: Config) -> tuple[dict, np.ndarray]:
     return obs, np.concatenate([g["skeleton"] for g in groups])
 
 
-def _median_p95_mm(x: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    e = 1000 * np.linalg.norm(np.asarray(x) - truth, axis=-1)
-    return float(np.median(e)), float(np.percentile(e, 95))
-
-
 def main(cfg: Config) -> list[dict]:
     obs, truth = held_out_states(cfg)
     sk = tshirt_skeleton("M", long_sleeve=cfg.sleeves == "long")
@@ -89,8 +84,9 @@ def main(cfg: Config) -> list[dict]:
 
 
 def _row(x, truth) -> dict:
-    m, p = _median_p95_mm(x, truth)
-    return {"median_mm": m, "p95_mm": p}
+    """Median and 95th percentile of the vertex error (mm)."""
+    e = 1000 * np.linalg.norm(np.asarray(x) - truth, axis=-1)
+    return {"median_mm": float(np.median(e)), "p95_mm": float(np.percentile(e, 95))}
 
 
 if __name__ == "__main__":

@@ -196,6 +196,7 @@ def _default_delta() -> float:
 
 def _cmd_export(a) -> int:
     from s2g_jax.estimator import ArtifactError, export_estimator
+    from s2g_jax.geometry import RefineParams
 
     extra = {}
     if a.artifact:  # re-export the weights of an artifact with this jax
@@ -213,8 +214,6 @@ def _cmd_export(a) -> int:
         print(f"error: {run}", file=sys.stderr)
         return 2
     saved, model, params, step = run
-    from s2g_jax.geometry import RefineParams
-
     header = export_estimator(
         a.out, model, params, saved["num_points"], saved["num_segments"],
         num_iters=a.num_iters, metadata={"run": saved, "step": step, **extra},

@@ -92,7 +92,7 @@ def _over_worlds(f, *args):
 
 
 _feature_rmse = jax.jit(feature_rmse_xy)  # jitted: eager, each op compiles on its own
-_rigid_floors = jax.jit(jax.vmap(rigid_floor_xy, (0, None)))
+_rigid_floors = jax.jit(jax.vmap(rigid_floor_xy, (0, None)))  # (N, 4, 3), (4, 3) -> (N,)
 _unfold = jax.jit(unfold_to_platen)
 
 
@@ -243,12 +243,13 @@ def estimated_trials(
         per_tick = np.asarray(_feature_rmse(jnp.asarray(out["features"]), jnp.asarray(goal_f)))
         done, stop = np.asarray(servo.done), np.asarray(servo.stop_reason)
         est_err = np.linalg.norm(out["estimates"] - out["truth"], axis=-1)
-        floor = _rigid_floors  # (N, 4, 3) features -> (N,)
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
-            "rigid_floor": np.asarray(floor(jnp.asarray(out["features"][:, -1]), goal_f)),
-            "initial_rigid_floor": np.asarray(floor(jnp.asarray(out["features"][:, 0]), goal_f)),
+            "rigid_floor": np.asarray(_rigid_floors(jnp.asarray(out["features"][:, -1]), goal_f)),
+            "initial_rigid_floor": np.asarray(
+                _rigid_floors(jnp.asarray(out["features"][:, 0]), goal_f)
+            ),
             "loops": np.asarray(servo.regional_loops),
             "aligned": done & (stop == ALIGNED),
             "reason": np.where(done, stop, MOVING),
