@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels, see README).
-# Steps: long tune_h tune_g tune40 sim geo est bench demo demo_auto align_est.
+# Steps: long tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -20,6 +20,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
+  estd) run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   sim) run sim python3 experiments/bench_sim.py --envs 1 1024 --parts cloth coupled ;;
   geo|est|bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          if [ $step != est ]; then
@@ -35,10 +36,18 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
   demo_auto) run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
+  demo_dev) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
+        run demo_dev_cold python3 -m s2g_jax.cli demo --out $R/demo_dev_c1 --no-plot --sim-device default
+        run demo_dev_warm python3 -m s2g_jax.cli demo --out $R/demo_dev_c2 --no-plot --sim-device default
+        run demo_cb_cold env XLA_FLAGS=$CB python3 -m s2g_jax.cli demo --out $R/demo_cb_c1 --no-plot --sim-device default
+        run demo_cb_warm env XLA_FLAGS=$CB python3 -m s2g_jax.cli demo --out $R/demo_cb_c2 --no-plot --sim-device default ;;
   tune40) run tune40 timeout ${TUNE_LIMIT:-540} python3 -m s2g_jax.cli tune --out $R/tune40 --method global --regions board \
         --spacing 0.05 --num-ticks 40 --steps-per-tick 180 --stall-ratio 0.8 1.0 \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   align_est) run align_est bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g --labels truth,Full,WoS --trials 100 --batch-size 100 --out $R/align_est" ;;
+  align_gains) G=../s2g_jax/assets/servo_gains.json
+        run align_gains bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g --labels truth,Full,WoS --trials 100 --batch-size 100 --gains $G --out $R/align_gains"
+        run align_long bash -c "cd experiments && python3 alignment.py --garments M-long --methods global --regions board --estimators truth,../s2g_jax/assets/tshirt_long_full.s2g --labels truth,Full --trials 100 --batch-size 100 --gains $G --out $R/align_long" ;;
   esac
 done
 log ALLDONE

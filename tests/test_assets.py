@@ -82,7 +82,7 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
     # The cell placed on an explicit device (the host CPU) gives what the unbatched
     # default-device loop above gave; on a CPU-only machine that checks the placement
     # plumbing only, not a transfer between devices.
-    run = estimated_trials(est, setup.quick(), sim_device=jax.devices("cpu")[0])
+    run = estimated_trials(est, setup.quick(), keep_states=True, sim_device=jax.devices("cpu")[0])
     offsets = np.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]], np.float32)  # 2nd: the taught start
     keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)
     res = run(offsets, keys, ServoParams(), TrialConfig())
@@ -93,3 +93,9 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
     np.testing.assert_allclose(res["initial_rmse"][0], rec.rmse[0], atol=1e-3)
     np.testing.assert_allclose(res["rmse"][0], rec.rmse[-1], atol=1e-3)
     assert res["initial_rmse"][1] < 1e-3 < rec.rmse[0] - 0.01
+    # The goal is the taught state of the ground-truth trials, to the bit.
+    from s2g_jax.sim.closed_loop import alignment_trials
+
+    truth_run = alignment_trials(setup.quick())
+    truth_run(offsets[:1], keys[:1], ServoParams(), TrialConfig())
+    np.testing.assert_array_equal(res["desired_features"], truth_run.taught["features"])

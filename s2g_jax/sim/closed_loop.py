@@ -273,6 +273,16 @@ def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams
     return start
 
 
+def dress_taught(start, mesh):
+    """The taught state (offset 0, symmetric grasp) dressed as one world by ``start``
+    (from `dressed_start`). The ground-truth trials and the estimator-in-the-loop
+    trials both take their goal from this one program: the drape is chaotic, and
+    dressing the same offset at another batch size (another XLA program) moved the
+    print points by centimetres, so the two kinds of rows would servo toward
+    different goals."""
+    return jax.jit(lambda: start(jnp.zeros(3), grasp_vertices(mesh, 0.0)))()
+
+
 def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
     """The skeleton whose control regions the servo of ``setup`` corrects (one merged
     region for the global and open-loop methods)."""
@@ -313,7 +323,6 @@ def alignment_trials(setup: AlignmentSetup):
     params = ClothParams(friction=setup.friction)
     skeleton = servo_skeleton(setup)
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
-    taught_ids = grasp_vertices(mesh, 0.0)
 
     start = dressed_start(setup, mesh, scene, params)
 
@@ -364,7 +373,7 @@ def alignment_trials(setup: AlignmentSetup):
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         if not taught:
-            taught.update(jax.jit(lambda: observe(scene, start(jnp.zeros(3), taught_ids)))())
+            taught.update(jax.jit(observe)(scene, dress_taught(start, mesh)))
         n = len(offsets)
         per_trial = (
             jax.tree.map(
@@ -383,6 +392,7 @@ def alignment_trials(setup: AlignmentSetup):
         )  # fmt: skip
         return {k: np.asarray(v) for k, v in out.items()}
 
+    run.taught = taught  # observe() of the taught state, once the first batch has run
     return run
 
 

@@ -34,6 +34,7 @@ from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
+    dress_taught,
     dressed_start,
     feature_rmse_xy,
     rigid_floor_xy,
@@ -143,7 +144,7 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
         return _over_worlds(one, servo, st, x_hat, valid)
 
     return types.SimpleNamespace(mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
-                                 start=start, sense=sense, tick=tick)  # fmt: skip
+                                 one_start=one_start, start=start, sense=sense, tick=tick)  # fmt: skip
 
 
 def estimated_trials(
@@ -208,11 +209,13 @@ def estimated_trials(
 
     def _run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         n = len(offsets)
-        # The taught state is dressed and estimated at the batch size of the trials
-        # (N identical copies), so every function compiles for one shape only; once
-        # per batch size, not once per batch.
+        # The taught state is dressed once as one world, by the same program as the
+        # ground-truth trials' goal (`dress_taught`), then estimated as N identical
+        # copies so that the estimator runs at one batch size only; once per batch
+        # size, not once per batch.
         if n not in goals:
-            taught = start(jnp.zeros((n, 3)), grasp_vertices(mesh, 0.0))
+            one = dress_taught(cell.one_start, mesh)
+            taught = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), one)
             goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
             x_goal, _, truth_goal = estimate(goal_keys, taught)
             goals[n] = (jnp.asarray(x_goal[0]), truth_goal)
