@@ -143,8 +143,10 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
 
         return _over_worlds(one, servo, st, x_hat, valid)
 
-    return types.SimpleNamespace(mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
-                                 one_start=one_start, start=start, sense=sense, tick=tick)  # fmt: skip
+    return types.SimpleNamespace(
+        mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
+        one_start=one_start, start=start, sense=sense, tick=tick,
+    )  # fmt: skip
 
 
 def estimated_trials(
