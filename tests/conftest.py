@@ -22,3 +22,21 @@ settings.load_profile("ci")
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def taught_features():
+    """``f(setup) -> (4, 3)``: the print points of `closed_loop.dress_taught`'s taught
+    state for an `AlignmentSetup`, computed here, apart from the trial runners."""
+
+    def features(setup):
+        from s2g_jax.sim import ClothParams, make_scene, observe, tshirt_mesh
+        from s2g_jax.sim.closed_loop import dress_taught, dressed_start
+
+        size, _, sleeves = setup.garment.partition("-")
+        mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
+        scene = make_scene(mesh, ik_iters=2)
+        start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
+        return np.asarray(jax.jit(observe)(scene, dress_taught(start, mesh))["features"])
+
+    return features

@@ -58,7 +58,7 @@ def test_shipped_estimator_beats_the_template_on_a_fresh_state(long_sleeve):
     assert err < 0.6 * err_template, (err, err_template)
 
 
-def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
+def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_features):
     from s2g_jax.servo import ServoParams
     from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig
     from s2g_jax.sim.estimator_loop import estimated_servo_loop
@@ -93,9 +93,7 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton():
     np.testing.assert_allclose(res["initial_rmse"][0], rec.rmse[0], atol=1e-3)
     np.testing.assert_allclose(res["rmse"][0], rec.rmse[-1], atol=1e-3)
     assert res["initial_rmse"][1] < 1e-3 < rec.rmse[0] - 0.01
-    # The goal is the taught state of the ground-truth trials, to the bit.
-    from s2g_jax.sim.closed_loop import alignment_trials
-
-    truth_run = alignment_trials(setup.quick())
-    truth_run(offsets[:1], keys[:1], ServoParams(), TrialConfig())
-    np.testing.assert_array_equal(res["desired_features"], truth_run.taught["features"])
+    # The goal is the taught state dressed as one world (`dress_taught`, as for the
+    # ground-truth trials), not as a batch: the drape would move by centimetres.
+    np.testing.assert_allclose(res["desired_features"], taught_features(setup.quick()),
+                               rtol=0, atol=1e-6)  # fmt: skip

@@ -220,7 +220,7 @@ def test_validation_trials_start_elsewhere_than_the_search():
     assert not np.any(np.all(np.isclose(np.asarray(search)[:, None], np.asarray(val)[None]), -1))
 
 
-def test_a_trial_does_not_depend_on_how_trials_are_batched():
+def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
     from s2g_jax.sim.closed_loop import run_alignment
 
     setup = AlignmentSetup(method="global", spacing=0.08, num_ticks=2, steps_per_tick=8,
@@ -237,3 +237,8 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched():
     assert one["errors_per_tick"].shape == (2, 2, 1, 3)
     np.testing.assert_array_equal(one["errors_per_tick"][:, 0], one["first_errors"])
     assert set(np.unique(one["region_per_tick"])) <= {-1, 0}
+    # The goal is the taught state dressed as one world by `dress_taught`.
+    from s2g_jax.sim.closed_loop import alignment_trials
+
+    taught = alignment_trials(setup).taught["features"]
+    np.testing.assert_allclose(taught, taught_features(setup), rtol=0, atol=1e-6)

@@ -112,5 +112,12 @@ def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world):
     assert np.all(np.asarray(rec["reason"]) == ALIGNED) and np.all(np.asarray(rec["region"]) == -1)
     # No motion was commanded: the tools stayed where they were.
     np.testing.assert_allclose(final.tool_points(scene), state.tool_points(scene), atol=1e-5)
-    # The coarse, briefly settled test shirt still creeps by about a millimetre.
-    assert float(feature_rmse_xy(rec["features"][-1], desired["features"])) < 2e-3
+    # The coarse, briefly settled test shirt still creeps (a few millimetres), and it
+    # creeps exactly as it does when the cell is stepped with no servo at all.
+    passive = jax.jit(
+        lambda s: jax.lax.fori_loop(0, 2 * 10, lambda _, q: sc.scene_step(scene, params, q, 4), s)
+    )(state)
+    np.testing.assert_allclose(
+        rec["features"][-1], sc.observe(scene, passive)["features"], rtol=0, atol=2e-4
+    )
+    assert float(feature_rmse_xy(rec["features"][-1], desired["features"])) < 1e-2

@@ -253,24 +253,24 @@ def _greedy_colouring(pairs: np.ndarray, nv: int) -> np.ndarray:
 
 
 def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
-    """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep)."""
+    """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep).
+
+    The colours are a Python loop, unrolled into the compiled program: on 2 CPU cores
+    one world of the 5 cm shirt stepped 1.7x faster than with a ``lax.scan`` over the
+    colours (whose dynamic slices and loop keep XLA from fusing one colour into the
+    next), and 64 worlds of the 3 cm shirt (1786 vertices) ran at the same rate."""
     alpha = jnp.asarray(params.stretch_compliance) / h**2
     alpha_b = jnp.asarray(params.bend_compliance) / h**2
-
-    def colour(x, k):
-        idx, rest = model.con_idx[k], model.con_rest[k]
-        i, j = idx[:, 0], idx[:, 1]
+    for k in range(model.con_idx.shape[0]):
+        i, j = model.con_idx[k, :, 0], model.con_idx[k, :, 1]
         d = x[i] - x[j]
         dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-18)
         n = d / dist[:, None]
-        wi, wj = w[i], w[j]
         a = jnp.where(model.con_bend[k], alpha_b, alpha)
-        dl = -(dist - rest) / (wi + wj + a + 1e-12)
+        dl = -(dist - model.con_rest[k]) / (w[i] + w[j] + a + 1e-12)
         dl = jnp.where(model.con_valid[k], dl, 0.0)
         corr = jnp.concatenate([dl[:, None] * n, jnp.zeros((1, 3), x.dtype)])
-        return x + (w * model.con_sign[k])[:, None] * corr[model.con_slot[k]], None
-
-    x, _ = jax.lax.scan(colour, x, jnp.arange(model.con_idx.shape[0]))
+        x = x + (w * model.con_sign[k])[:, None] * corr[model.con_slot[k]]
     return x
 
 
