@@ -37,6 +37,6 @@ def taught_features():
         mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
         scene = make_scene(mesh, ik_iters=2)
         start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
-        return np.asarray(jax.jit(observe)(scene, dress_taught(start, mesh))["features"])
+        return np.asarray(jax.jit(observe)(scene, dress_taught(start, mesh, scene))["features"])
 
     return features

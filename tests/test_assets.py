@@ -93,7 +93,7 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     np.testing.assert_allclose(res["initial_rmse"][0], rec.rmse[0], atol=1e-3)
     np.testing.assert_allclose(res["rmse"][0], rec.rmse[-1], atol=1e-3)
     assert res["initial_rmse"][1] < 1e-3 < rec.rmse[0] - 0.01
-    # The goal is the taught state dressed as one world (`dress_taught`, as for the
-    # ground-truth trials), not as a batch: the drape would move by centimetres.
+    # The goal is `dress_taught`'s taught state, as for the ground-truth trials, not
+    # the taught offset dressed in the trials' batch (0.5 mm off here, cm elsewhere).
     np.testing.assert_allclose(res["desired_features"], taught_features(setup.quick()),
                                rtol=0, atol=1e-6)  # fmt: skip

@@ -237,8 +237,21 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
     assert one["errors_per_tick"].shape == (2, 2, 1, 3)
     np.testing.assert_array_equal(one["errors_per_tick"][:, 0], one["first_errors"])
     assert set(np.unique(one["region_per_tick"])) <= {-1, 0}
-    # The goal is the taught state dressed as one world by `dress_taught`.
+    # The goal is `dress_taught`'s taught state.
     from s2g_jax.sim.closed_loop import alignment_trials
 
     taught = alignment_trials(setup).taught["features"]
     np.testing.assert_allclose(taught, taught_features(setup), rtol=0, atol=1e-6)
+
+
+@settings(deadline=None, max_examples=25)
+@given(st.integers(3, 9), st.integers(0, 2**31 - 1))
+def test_most_typical_is_the_sample_nearest_the_median(k, seed):
+    from s2g_jax.sim.closed_loop import most_typical
+
+    pts = np.random.default_rng(seed).normal(size=(k, 4, 2))
+    pts[0] += 10.0  # an outlying mode is never the typical one
+    pts = pts.astype(np.float32).astype(np.float64)
+    dist = np.sum((pts - np.median(pts, axis=0)) ** 2, axis=(1, 2))
+    got = int(most_typical(jnp.asarray(pts, jnp.float32)))
+    assert got != 0 and dist[got] <= dist.min() * (1 + 1e-5)  # float32 may break a near-tie

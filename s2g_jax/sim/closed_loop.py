@@ -273,14 +273,40 @@ def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams
     return start
 
 
-def dress_taught(start, mesh):
-    """The taught state (offset 0, symmetric grasp) dressed as one world by ``start``
-    (from `dressed_start`). The ground-truth trials and the estimator-in-the-loop
-    trials both take their goal from this one program: the drape is chaotic, and
-    dressing the same offset at another batch size (another XLA program) moved the
-    print points by centimetres, so the two kinds of rows would servo toward
-    different goals."""
-    return jax.jit(lambda: start(jnp.zeros(3), grasp_vertices(mesh, 0.0)))()
+def most_typical(points: jax.Array) -> jax.Array:
+    """() int32 index of the sample of ``points`` (K, ...) nearest (sum of squares) to
+    the elementwise median of all K samples.
+
+    Example:
+        >>> int(most_typical(jnp.array([[0.0], [1.0], [1.1], [5.0]])))
+        1
+    """
+    med = jnp.median(points, axis=0)
+    return jnp.argmin(jnp.sum((points - med) ** 2, axis=tuple(range(1, points.ndim))))
+
+
+def dress_taught(start, mesh, scene: Scene, num_dressings: int = 8):
+    """The taught state (offset 0, symmetric grasp): the most typical of
+    ``num_dressings`` (static) dressings by ``start`` (from `dressed_start`) at offsets
+    1 um apart in x, i.e. the one whose print points lie nearest (sum of squares, xy)
+    to the elementwise median of all of them.
+
+    The drape is chaotic, and its outcome is bimodal: of 9 dressings of the M shirt at
+    offset 0 (4 cm mesh, 2 CPU cores), 7 put the print points' centroid 25-39 mm past
+    the board's centre in x and 2 put it 11-16 mm short of it. A goal taught from one
+    dressing could land in either mode, and which one changed with the batch size and
+    the device (another XLA program); from the rare mode every trial started 8 cm off
+    instead of 4. The ground-truth and the estimator-in-the-loop trials both take their
+    goal from this one program."""
+    ids = grasp_vertices(mesh, 0.0)
+
+    def pick():
+        offsets = jnp.zeros((num_dressings, 3)).at[:, 0].set(1e-6 * jnp.arange(num_dressings))
+        states = jax.vmap(lambda o: start(o, ids))(offsets)
+        xy = jax.vmap(lambda s: observe(scene, s)["features"][:, :2])(states)  # (K, 4, 2)
+        return jax.tree.map(lambda a: a[most_typical(xy)], states)
+
+    return jax.jit(pick)()
 
 
 def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
@@ -373,7 +399,7 @@ def alignment_trials(setup: AlignmentSetup):
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         if not taught:
-            taught.update(jax.jit(observe)(scene, dress_taught(start, mesh)))
+            taught.update(jax.jit(observe)(scene, dress_taught(start, mesh, scene)))
         n = len(offsets)
         per_trial = (
             jax.tree.map(

@@ -211,12 +211,12 @@ def estimated_trials(
 
     def _run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         n = len(offsets)
-        # The taught state is dressed once as one world, by the same program as the
-        # ground-truth trials' goal (`dress_taught`), then estimated as N identical
+        # The taught state comes from the same program as the ground-truth trials'
+        # goal (`dress_taught`, the most typical of 8 dressings), estimated as N identical
         # copies so that the estimator runs at one batch size only; once per batch
         # size, not once per batch.
         if n not in goals:
-            one = dress_taught(cell.one_start, mesh)
+            one = dress_taught(cell.one_start, mesh, cell.scene)
             taught = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), one)
             goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
             x_goal, _, truth_goal = estimate(goal_keys, taught)
