@@ -152,6 +152,19 @@ def test_jit_and_vmap_match_plain_call(rng):
     np.testing.assert_allclose(jax.jit(step)(xs[0]), plain[0], atol=1e-6)
     np.testing.assert_allclose(jax.vmap(step)(xs), plain, atol=1e-6)
 
+    # Batched over worlds the distance pass runs vertex-major (its own vmap rule): the
+    # same result with per-world parameters, a shared state and nested vmaps.
+    def step_c(xi, c):
+        p = params.replace(stretch_compliance=c, bend_compliance=10 * c)
+        return cloth_step(model, p, ClothState(xi, jnp.zeros_like(xi)), pins).x
+
+    cs = jnp.array([1e-7, 1e-4, 1e-2])
+    want = np.stack([[step_c(xi, c) for xi in xs] for c in cs])  # (C, B, V, 3)
+    nested = jax.jit(jax.vmap(jax.vmap(step_c, (0, None)), (None, 0)))(xs, cs)
+    np.testing.assert_allclose(nested, want, atol=1e-6)
+    np.testing.assert_allclose(jax.vmap(step_c, (None, 0))(xs[1], cs), want[:, 1], atol=1e-6)
+    assert np.abs(want[0] - want[2]).max() > 1e-4  # the compliance does matter here
+
 
 def test_bad_input():
     xy, f = grid(3, 0.1)

@@ -252,26 +252,68 @@ def _greedy_colouring(pairs: np.ndarray, nv: int) -> np.ndarray:
     return colour
 
 
-def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
-    """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep).
+_TOPOLOGY = ("con_idx", "con_rest", "con_bend", "con_valid", "con_slot", "con_sign")
+
+
+def _distance_pass(topo, x, w, alpha, alpha_b):
+    """One Gauss-Seidel pass over the colours for ``x`` (V, *B, 3), ``w`` (V, *B) and
+    compliances ``alpha``, ``alpha_b`` (*B) over h^2; ``B`` is empty for one world and
+    the world axis for many (vertex-major: each gathered vertex is one contiguous row
+    of all worlds). ``topo``: the `_TOPOLOGY` arrays of a `ClothModel`.
 
     The colours are a Python loop, unrolled into the compiled program: on 2 CPU cores
     one world of the 5 cm shirt stepped 1.7x faster than with a ``lax.scan`` over the
     colours (whose dynamic slices and loop keep XLA from fusing one colour into the
     next), and 64 worlds of the 3 cm shirt (1786 vertices) ran at the same rate."""
-    alpha = jnp.asarray(params.stretch_compliance) / h**2
-    alpha_b = jnp.asarray(params.bend_compliance) / h**2
-    for k in range(model.con_idx.shape[0]):
-        i, j = model.con_idx[k, :, 0], model.con_idx[k, :, 1]
+    idx, rest, bend, valid, slot, sign = topo
+    tail = (slice(None),) + (None,) * (x.ndim - 2)  # (M,) -> (M, *1) against (M, *B)
+    for k in range(idx.shape[0]):
+        i, j = idx[k, :, 0], idx[k, :, 1]
         d = x[i] - x[j]
         dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-18)
-        n = d / dist[:, None]
-        a = jnp.where(model.con_bend[k], alpha_b, alpha)
-        dl = -(dist - model.con_rest[k]) / (w[i] + w[j] + a + 1e-12)
-        dl = jnp.where(model.con_valid[k], dl, 0.0)
-        corr = jnp.concatenate([dl[:, None] * n, jnp.zeros((1, 3), x.dtype)])
-        x = x + (w * model.con_sign[k])[:, None] * corr[model.con_slot[k]]
+        n = d / dist[..., None]
+        a = jnp.where(bend[k][tail], alpha_b, alpha)
+        dl = -(dist - rest[k][tail]) / (w[i] + w[j] + a + 1e-12)
+        dl = jnp.where(valid[k][tail], dl, 0.0)
+        corr = jnp.concatenate([dl[..., None] * n, jnp.zeros((1, *x.shape[1:]), x.dtype)])
+        x = x + (w * sign[k][tail])[..., None] * corr[slot[k]]
     return x
+
+
+@jax.custom_batching.custom_vmap
+def _distance_pass_one(topo, x, w, alpha, alpha_b):
+    """`_distance_pass` of one world, x (V, 3); under vmap over worlds it runs the
+    vertex-major form (`_distance_pass_worlds`)."""
+    return _distance_pass(topo, x, w, alpha, alpha_b)
+
+
+@_distance_pass_one.def_vmap
+def _distance_pass_worlds(axis_size, in_batched, topo, x, w, alpha, alpha_b):
+    # vmap gives (B, V, 3) with the world axis first, so a shared-index gather of a
+    # vertex reads one 12-byte row per world, B of them V rows apart. Vertex-major,
+    # it reads one contiguous (B, 3) block: 64-256 worlds of the 3 cm shirt stepped
+    # 1.06-1.40x (mostly 1.37x) faster on 2 CPU cores (same process, alternating).
+    if any(jax.tree.leaves(in_batched[0])):  # a batch of topologies: the plain form
+        axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
+        return jax.vmap(_distance_pass, in_axes=axes)(topo, x, w, alpha, alpha_b), True
+
+    def batched(a, b, shape):
+        return a if b else jnp.broadcast_to(a, (axis_size, *shape))
+
+    _, xb, wb, ab, bb = in_batched
+    x = batched(x, xb, x.shape)
+    w = batched(w, wb, w.shape)
+    alpha, alpha_b = batched(alpha, ab, ()), batched(alpha_b, bb, ())
+    out = _distance_pass(topo, jnp.swapaxes(x, 0, 1), w.T, alpha, alpha_b)
+    return jnp.swapaxes(out, 0, 1), True
+
+
+def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
+    """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep)."""
+    alpha = jnp.asarray(params.stretch_compliance, x.dtype) / h**2
+    alpha_b = jnp.asarray(params.bend_compliance, x.dtype) / h**2
+    topo = tuple(getattr(model, name) for name in _TOPOLOGY)
+    return _distance_pass_one(topo, x, w, alpha, alpha_b)
 
 
 def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
