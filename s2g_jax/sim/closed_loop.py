@@ -278,8 +278,8 @@ def most_typical(points: jax.Array) -> jax.Array:
     the elementwise median of all K samples.
 
     Example:
-        >>> int(most_typical(jnp.array([[0.0], [1.0], [1.1], [5.0]])))
-        1
+        >>> int(most_typical(jnp.array([[0.0], [1.0], [1.3], [5.0], [9.0]])))
+        2
     """
     med = jnp.median(points, axis=0)
     return jnp.argmin(jnp.sum((points - med) ** 2, axis=tuple(range(1, points.ndim))))

@@ -203,7 +203,7 @@ def estimated_trials(
             out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
         return out["x"], out["valid"], truth
 
-    goals: dict = {}  # batch size -> (estimated goal skeleton, truth of the taught state)
+    goals: dict = {}  # batch size -> (estimated goal, truth of the taught state); "one": its state
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         with on_sim():  # the cell's arrays live there, the estimator's on the default
@@ -216,7 +216,9 @@ def estimated_trials(
         # copies so that the estimator runs at one batch size only; once per batch
         # size, not once per batch.
         if n not in goals:
-            one = dress_taught(cell.one_start, mesh, cell.scene)
+            if "one" not in goals:  # dressed once, whatever the batch sizes
+                goals["one"] = dress_taught(cell.one_start, mesh, cell.scene)
+            one = goals["one"]
             taught = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), one)
             goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
             x_goal, _, truth_goal = estimate(goal_keys, taught)
