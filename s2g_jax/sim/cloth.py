@@ -261,23 +261,31 @@ def _distance_pass(topo, x, w, alpha, alpha_b):
     the world axis for many (vertex-major: each gathered vertex is one contiguous row
     of all worlds). ``topo``: the `_TOPOLOGY` arrays of a `ClothModel`.
 
-    The colours are a Python loop, unrolled into the compiled program: on 2 CPU cores
-    one world of the 5 cm shirt stepped 1.7x faster than with a ``lax.scan`` over the
-    colours (whose dynamic slices and loop keep XLA from fusing one colour into the
-    next), and 64 worlds of the 3 cm shirt (1786 vertices) ran at the same rate."""
-    idx, rest, bend, valid, slot, sign = topo
+    For one world the colours are a Python loop, unrolled into the compiled program:
+    on 2 CPU cores one world of the 5 cm shirt stepped 1.7x faster than with a
+    ``lax.scan`` over the colours (whose dynamic slices and loop keep XLA from fusing
+    one colour into the next). For many worlds (vertex-major) the scan was as fast or
+    faster (5.5-6.5e6 against 5.2-5.5e6 vertex-substeps/s at 64 worlds) and compiles
+    sooner, so it stays."""
     tail = (slice(None),) + (None,) * (x.ndim - 2)  # (M,) -> (M, *1) against (M, *B)
-    for k in range(idx.shape[0]):
-        i, j = idx[k, :, 0], idx[k, :, 1]
+
+    def colour(x, c):
+        idx, rest, bend, valid, slot, sign = c
+        i, j = idx[:, 0], idx[:, 1]
         d = x[i] - x[j]
         dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-18)
         n = d / dist[..., None]
-        a = jnp.where(bend[k][tail], alpha_b, alpha)
-        dl = -(dist - rest[k][tail]) / (w[i] + w[j] + a + 1e-12)
-        dl = jnp.where(valid[k][tail], dl, 0.0)
+        a = jnp.where(bend[tail], alpha_b, alpha)
+        dl = -(dist - rest[tail]) / (w[i] + w[j] + a + 1e-12)
+        dl = jnp.where(valid[tail], dl, 0.0)
         corr = jnp.concatenate([dl[..., None] * n, jnp.zeros((1, *x.shape[1:]), x.dtype)])
-        x = x + (w * sign[k][tail])[..., None] * corr[slot[k]]
-    return x
+        return x + (w * sign[tail])[..., None] * corr[slot], None
+
+    if x.ndim == 2:  # one world: unrolled
+        for k in range(topo[0].shape[0]):
+            x, _ = colour(x, tuple(a[k] for a in topo))
+        return x
+    return jax.lax.scan(colour, x, topo)[0]
 
 
 @jax.custom_batching.custom_vmap
