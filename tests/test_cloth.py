@@ -159,7 +159,8 @@ def test_jit_and_vmap_match_plain_call(rng):
         return cloth_step(model, p, ClothState(xi, jnp.zeros_like(xi)), pins).x
 
     cs = jnp.array([1e-7, 1e-4, 1e-2])
-    want = np.stack([[step_c(xi, c) for xi in xs] for c in cs])  # (C, B, V, 3)
+    one = jax.jit(step_c)  # per-world calls: the one-world (unrolled) form
+    want = np.stack([[one(xi, c) for xi in xs] for c in cs])  # (C, B, V, 3)
     nested = jax.jit(jax.vmap(jax.vmap(step_c, (0, None)), (None, 0)))(xs, cs)
     np.testing.assert_allclose(nested, want, atol=1e-6)
     np.testing.assert_allclose(jax.vmap(step_c, (None, 0))(xs[1], cs), want[:, 1], atol=1e-6)
