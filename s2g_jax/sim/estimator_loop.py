@@ -146,6 +146,7 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     return types.SimpleNamespace(
         mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
         one_start=one_start, start=start, sense=sense, tick=tick,
+        taught={},  # device -> `dress_taught`'s state, dressed once per process
     )  # fmt: skip
 
 
@@ -203,7 +204,8 @@ def estimated_trials(
             out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
         return out["x"], out["valid"], truth
 
-    goals: dict = {}  # batch size -> (estimated goal, truth of the taught state); "one": its state
+    goals: dict = {}  # batch size -> (estimated goal, truth of the taught state)
+    sim_dev = sim_device or jax.devices()[0]
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         with on_sim():  # the cell's arrays live there, the estimator's on the default
@@ -216,9 +218,9 @@ def estimated_trials(
         # copies so that the estimator runs at one batch size only; once per batch
         # size, not once per batch.
         if n not in goals:
-            if "one" not in goals:  # dressed once, whatever the batch sizes
-                goals["one"] = dress_taught(cell.one_start, mesh, cell.scene)
-            one = goals["one"]
+            if sim_dev not in cell.taught:  # dressed once, whatever the batch sizes
+                cell.taught[sim_dev] = dress_taught(cell.one_start, mesh, cell.scene)
+            one = cell.taught[sim_dev]
             taught = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), one)
             goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
             x_goal, _, truth_goal = estimate(goal_keys, taught)
