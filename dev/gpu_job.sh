@@ -21,7 +21,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   estd) run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
-  sim) run sim python3 experiments/bench_sim.py --envs 1 1024 --parts cloth coupled ;;
+  sim) run sim python3 experiments/bench_sim.py --envs ${SIM_ENVS:-1 1024} --parts ${SIM_PARTS:-cloth coupled} ;;
   geo|est|bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          if [ $step != est ]; then
            run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
