@@ -33,6 +33,10 @@ def parse_config(config_cls, doc: str | None):
         flag = "--" + f.name.replace("_", "-")
         if isinstance(f.default, bool):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
+        elif isinstance(f.default, tuple):  # one or more values of the first one's type
+            kind = type(f.default[0]) if f.default else str
+            p.add_argument(flag, type=kind, nargs="+", default=f.default)
         else:
             p.add_argument(flag, type=type(f.default), default=f.default)
-    return config_cls(**vars(p.parse_args()))
+    args = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(p.parse_args()).items()}
+    return config_cls(**args)
