@@ -46,7 +46,7 @@ def scatter_topology(model) -> tuple:
     the end, dropped) and its constraints' rest lengths, bend flags and validity."""
     idx, rest, bend, valid = (np.asarray(getattr(model, n)) for n in cloth_mod._TOPOLOGY[:4])
     nv = model.num_vertices
-    n_col, m = valid.shape
+    m = valid.shape[1]
     pad = nv + np.arange(m)  # out of range and unique: scatter drops them
     i = np.where(valid, idx[..., 0], pad[None])
     j = np.where(valid, idx[..., 1], pad[None])
@@ -79,6 +79,21 @@ def scatter_pass(topo, x, w, alpha, alpha_b):
     return jax.lax.scan(colour, x, topo)[0]
 
 
+def pass_loops(topo, stopo, w, a, ab, passes: int) -> dict:
+    """Jitted ``x -> x`` running ``passes`` distance passes, per form, for w (B, V)."""
+    a_b, ab_b = jnp.full(w.shape[:1], a), jnp.full(w.shape[:1], ab)
+    world_major = jax.vmap(cloth_mod._distance_pass, (None, 0, 0, None, None))
+    one_pass = {
+        "world-major": lambda y: world_major(topo, y, w, a, ab),
+        "vertex-major": lambda y: cloth_mod._distance_pass(topo, y, w.T, a_b, ab_b),
+        "vertex-major scatter": lambda y: scatter_pass(stopo, y, w.T, a_b, ab_b),
+    }
+    return {
+        k: jax.jit(lambda x, f=f: jax.lax.fori_loop(0, passes, lambda _, y: f(y), x))
+        for k, f in one_pass.items()
+    }
+
+
 def main(cfg: Config) -> list[dict]:
     mesh = tshirt_mesh(cfg.size)
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
@@ -98,24 +113,8 @@ def main(cfg: Config) -> list[dict]:
         key = jax.random.PRNGKey(b)
         x = jnp.asarray(flat, jnp.float32)[None] + 0.01 * jax.random.normal(key, (b, nv, 3))
         w = jnp.broadcast_to(w1, (b, nv))
-        ones = jnp.ones((b,), jnp.float32)
 
-        def loop(one_pass):
-            return jax.jit(lambda x: jax.lax.fori_loop(0, cfg.passes, lambda _, y: one_pass(y), x))
-
-        forms = {
-            "world-major": loop(
-                lambda y: jax.vmap(cloth_mod._distance_pass, (None, 0, 0, None, None))(
-                    topo, y, w, a, ab
-                )
-            ),
-            "vertex-major": loop(
-                lambda y: cloth_mod._distance_pass(topo, y, w.T, a * ones, ab * ones)
-            ),
-            "vertex-major scatter": loop(
-                lambda y: scatter_pass(stopo, y, w.T, a * ones, ab * ones)
-            ),
-        }
+        forms = pass_loops(topo, stopo, w, a, ab, cfg.passes)
         inputs = {"world-major": x, "vertex-major": jnp.swapaxes(x, 0, 1)}
         inputs["vertex-major scatter"] = inputs["vertex-major"]
         ref = np.asarray(forms["vertex-major"](inputs["vertex-major"]))
