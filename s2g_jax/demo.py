@@ -133,6 +133,11 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     if not args.no_plot:
         plot(sk, obs, x_raw, res.x, platen, args.out / "skeleton.png")
         print(f"picture: {args.out / 'skeleton.png'}")
+        if not args.no_sim:
+            from s2g_jax.plots import plot_pipeline
+
+            plot_pipeline(args.out, args.out / "pipeline.png")
+            print(f"the run in one picture: {args.out / 'pipeline.png'}")
     return report
 
 
@@ -175,11 +180,12 @@ def simulated_cell(args, sk) -> dict:
         obs, np.asarray(geo.seam_points(state.x)), np.asarray(geo.seam_category), seen
     )
     x_true = np.asarray(state.x)[mesh.skeleton_ids]
+    pm, sm = np.asarray(obs["point_mask"]), np.asarray(obs["segment_mask"])
+    estimated, x_est = estimate_skeleton(args, obs, x_true, np.asarray(sk.template))
     if not args.no_plot:
         plot_views_with_seams(views, rig.names, args.out / "views_with_seams.png")
-        plot_observation_3d(obs, x_true, np.asarray(sk.edges), args.out / "observation_3d.png")
-    pm, sm = np.asarray(obs["point_mask"]), np.asarray(obs["segment_mask"])
-    estimated = estimate_skeleton(args, obs, x_true, np.asarray(sk.template))
+        plot_observation_3d(obs, x_true, np.asarray(sk.edges), args.out / "observation_3d.png",
+                            estimate=x_est)  # fmt: skip
     return {
         "estimator": estimated,
         "mesh_vertices": mesh.num_vertices,
@@ -194,8 +200,9 @@ def simulated_cell(args, sk) -> dict:
     }
 
 
-def estimate_skeleton(args, obs, x_true, template) -> dict:
-    """Run the exported estimator on one observation; errors against the truth."""
+def estimate_skeleton(args, obs, x_true, template) -> tuple[dict, np.ndarray]:
+    """Run the exported estimator on one observation: its report (errors against the
+    truth) and the estimated skeleton (V, 3)."""
     from s2g_jax.assets import estimator_asset
     from s2g_jax.estimator import load_estimator
 
@@ -212,7 +219,7 @@ def estimate_skeleton(args, obs, x_true, template) -> dict:
         "vertex_error_p95_mm": round(float(np.percentile(err, 95)), 1),
         "template_error_median_mm": round(float(np.median(err_t)), 1),
         "seconds_incl_compile": round(time.perf_counter() - t0, 1),
-    }
+    }, out["x"][0]
 
 
 def closed_loop(args) -> dict:

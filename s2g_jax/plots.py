@@ -38,8 +38,11 @@ def plot_views_with_seams(views, names, path, max_segments: int = 64) -> None:
     plt.close(fig)
 
 
-def plot_observation_3d(obs: dict, skeleton: np.ndarray, edges: np.ndarray, path) -> None:
-    """The fused point cloud, the 3D seam segments and a skeleton, in one 3D view."""
+def plot_observation_3d(
+    obs: dict, skeleton: np.ndarray, edges: np.ndarray, path, estimate: np.ndarray | None = None
+) -> None:
+    """The fused point cloud, the 3D seam segments and a skeleton (V, 3) (the truth),
+    with an estimated skeleton (V, 3) over them when one is given, in one 3D view."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -56,9 +59,66 @@ def plot_observation_3d(obs: dict, skeleton: np.ndarray, edges: np.ndarray, path
         ax.plot(*s.T, c=SEAM_COLOURS[c], lw=2, label="seam segments S" if i == 0 else None)
     x = np.asarray(skeleton)
     for i, (a, b) in enumerate(np.asarray(edges)):
-        ax.plot(*x[[a, b]].T, c="k", lw=0.8, label="skeleton" if i == 0 else None)
+        ax.plot(*x[[a, b]].T, c="k", lw=0.8, label="skeleton (truth)" if i == 0 else None)
+    if estimate is not None:
+        x = np.asarray(estimate)
+        for i, (a, b) in enumerate(np.asarray(edges)):
+            ax.plot(*x[[a, b]].T, c="tab:purple", lw=1.2, label="estimate" if i == 0 else None)
     ax.set_box_aspect((1.3, 1, 0.6))
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+PIPELINE_PANELS = (
+    ("views_with_seams.png", "1. four RGB-D views; seam segments found by OpenCV"),
+    ("observation_3d.png", "2. fused points P and 3D seams S (Eq. 2-4);\n"
+     "Seam-to-Graph + Eq. 13 give the skeleton"),
+    ("regions_before_after.png", "3. control regions unfolded onto the platen:\n"
+     "SE(2) error of each against the taught goal"),
+    ("closed_loop.png", "4. the servo moves the two grippers;\nprint-point error per tick"),
+)  # fmt: skip
+
+
+def _trimmed(img: np.ndarray, pad: int = 4) -> np.ndarray:
+    """An image (H, W, C) without its blank (near-white) border."""
+    ink = np.any(img[..., :3] < 0.97, axis=-1)
+    rows, cols = np.nonzero(ink.any(1))[0], np.nonzero(ink.any(0))[0]
+    if rows.size == 0:
+        return img
+    r0, r1 = max(rows[0] - pad, 0), rows[-1] + pad + 1
+    c0, c1 = max(cols[0] - pad, 0), cols[-1] + pad + 1
+    return img[r0:r1, c0:c1]
+
+
+def plot_pipeline(folder, path) -> None:
+    """One picture of the whole pipeline, tiled from the demo's own pictures in
+    ``folder`` (`PIPELINE_PANELS`), written to ``path``.
+
+    Raises FileNotFoundError naming the pictures that are missing (run the demo with
+    plots and the simulated parts first).
+    """
+    import pathlib
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = pathlib.Path(folder)
+    missing = [n for n, _ in PIPELINE_PANELS if not (folder / n).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{folder} lacks {', '.join(missing)}: run the demo with plots")
+    fig = plt.figure(figsize=(16, 8.5))
+    grid = fig.add_gridspec(2, 3, height_ratios=(0.7, 1), width_ratios=(1, 1.6, 0.9))
+    slots = (grid[0, :], grid[1, 0], grid[1, 1], grid[1, 2])
+    for slot, (name, caption) in zip(slots, PIPELINE_PANELS, strict=True):
+        ax = fig.add_subplot(slot)
+        ax.imshow(_trimmed(plt.imread(folder / name)))
+        ax.set_title(caption, fontsize=11, loc="left")
+        ax.axis("off")
+    fig.suptitle("s2g_jax demo: observe -> estimate -> servo (one simulated run)", fontsize=13)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
     plt.close(fig)
