@@ -3,11 +3,11 @@
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
 
-from s2g_jax.plots import PIPELINE_PANELS, _trimmed, plot_pipeline  # noqa: E402
+from s2g_jax.plots import PIPELINE_PANELS, _trimmed, plot_pipeline
 
 
 def _write_panel(path, colour):
@@ -29,7 +29,7 @@ def test_pipeline_picture_holds_every_panel(tmp_path):
 
 def test_pipeline_picture_names_what_is_missing(tmp_path):
     _write_panel(tmp_path / PIPELINE_PANELS[0][0], (1, 0, 0))
-    with pytest.raises(FileNotFoundError, match="closed_loop.png"):
+    with pytest.raises(FileNotFoundError, match=r"closed_loop\.png"):
         plot_pipeline(tmp_path, tmp_path / "pipeline.png")
     assert not (tmp_path / "pipeline.png").exists()
 
