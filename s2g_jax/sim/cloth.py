@@ -20,6 +20,7 @@ import numpy as np
 from flax import struct
 
 from s2g_jax._checks import check_shape
+from s2g_jax._xyz import dot3, max3
 from s2g_jax.geometry.platen import Platen
 
 
@@ -255,15 +256,6 @@ def _greedy_colouring(pairs: np.ndarray, nv: int) -> np.ndarray:
 _TOPOLOGY = ("con_idx", "con_rest", "con_bend", "con_valid", "con_slot", "con_sign")
 
 
-def _dot3(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Dot product over a last axis of size 3, written out: (..., 3), (..., 3) -> (...).
-
-    On the CPU (jax 0.10) a ``jnp.sum`` over that axis becomes a reduction that XLA does
-    not fuse with its neighbours; written out, the distance pass ran 3.3x faster at 64
-    worlds (2 CPU cores, 2026-12-16, `experiments/bench_cloth_pass.py`)."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
-
-
 def _distance_pass(topo, x, w, alpha, alpha_b):
     """One Gauss-Seidel pass over the colours for ``x`` (V, *B, 3), ``w`` (V, *B) and
     compliances ``alpha``, ``alpha_b`` (*B) over h^2; ``B`` is empty for one world and
@@ -282,7 +274,7 @@ def _distance_pass(topo, x, w, alpha, alpha_b):
         idx, rest, bend, valid, slot, sign = c
         i, j = idx[:, 0], idx[:, 1]
         d = x[i] - x[j]
-        dist = jnp.sqrt(_dot3(d, d) + 1e-18)
+        dist = jnp.sqrt(dot3(d, d) + 1e-18)
         n = d / dist[..., None]
         a = jnp.where(bend[tail], alpha_b, alpha)
         dl = -(dist - rest[tail]) / (w[i] + w[j] + a + 1e-12)
@@ -341,9 +333,9 @@ def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
     mid = 0.5 * (x[o] + x[i])
     lo, hi = _box(params)
     away = mid - jnp.clip(mid, lo, hi)
-    dist = jnp.sqrt(_dot3(away, away))
+    dist = jnp.sqrt(dot3(away, away))
     n = away / jnp.maximum(dist, 1e-9)[:, None]
-    c = _dot3(x[o] - x[i], n) - jnp.asarray(params.layer_gap)
+    c = dot3(x[o] - x[i], n) - jnp.asarray(params.layer_gap)
     active = (dist > jnp.asarray(params.thickness)) & (c < 0)
     wsum = w[o] + w[i]
     # A gentle push, at most layer_push_speed * h per substep. The normal is only a
@@ -375,12 +367,12 @@ def board_distance(params: ClothParams, p: jax.Array) -> tuple[jax.Array, jax.Ar
     sgn = jnp.where(rel >= 0, 1.0, -1.0)
     d = jnp.abs(rel) - (half - rho)
     out = jnp.maximum(d, 0.0)
-    out_len = jnp.sqrt(_dot3(out, out))
+    out_len = jnp.sqrt(dot3(out, out))
     d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
-    deepest = jnp.maximum(jnp.maximum(d0, d1), d2)
+    deepest = max3(d)
     sdf = out_len + jnp.minimum(deepest, 0.0) - rho
     n_out = sgn * out / jnp.maximum(out_len, 1e-12)[:, None]
-    # one-hot of the first deepest axis (as argmax), written out like `_dot3`
+    # one-hot of the first deepest axis (as argmax), written out like `dot3`
     k0 = (d0 >= d1) & (d0 >= d2)
     k1 = ~k0 & (d1 >= d2)
     n_in = sgn * jnp.stack([k0, k1, ~(k0 | k1)], -1).astype(p.dtype)
@@ -397,15 +389,15 @@ def _collide(params: ClothParams, x, x_prev, w):
     r = jnp.asarray(params.thickness)
     sdf_p, n = board_distance(params, x_prev)
     cp = x_prev - sdf_p[:, None] * n  # nearest board point; from inside, the nearest face
-    d_box = jnp.maximum(r - _dot3(x - cp, n), 0.0)
+    d_box = jnp.maximum(r - dot3(x - cp, n), 0.0)
     d_tab = jnp.maximum(jnp.asarray(params.table_z) + r - x[:, 2], 0.0)
     n = jnp.where((d_tab > d_box)[:, None], jnp.array([0.0, 0.0, 1.0]), n)
     d = jnp.maximum(d_box, d_tab) * (w > 0)
     x = x + d[:, None] * n
     # Position-based Coulomb friction on this substep's tangential motion.
     dp = x - x_prev
-    tang = dp - _dot3(dp, n)[..., None] * n
-    tl = jnp.sqrt(_dot3(tang, tang))
+    tang = dp - dot3(dp, n)[..., None] * n
+    tl = jnp.sqrt(dot3(tang, tang))
     mu_d = jnp.asarray(params.friction) * d
     scale = jnp.where(tl <= mu_d, 1.0, mu_d / jnp.maximum(tl, 1e-12))
     return x - jnp.where((d > 0)[:, None], scale[:, None] * tang, 0.0)
@@ -453,7 +445,7 @@ def cloth_step(
     def substep(carry, s):
         x, v = carry
         v = jnp.where(pinned[:, None], 0.0, (v + h * g) * decay)
-        speed = jnp.sqrt(_dot3(v, v))[..., None]
+        speed = jnp.sqrt(dot3(v, v))[..., None]
         v = v * jnp.minimum(1.0, jnp.asarray(params.max_speed) / jnp.maximum(speed, 1e-12))
         x_prev = x
         x = x + h * v

@@ -21,6 +21,7 @@ import numpy as np
 from flax import struct
 
 from s2g_jax._checks import check_shape
+from s2g_jax._xyz import dot3, max3, min3
 from s2g_jax.geometry.camera import Camera, _k_inverse, project
 from s2g_jax.sim.arms import VS087_JOINTS, CellLayout, _axis_rotation
 from s2g_jax.sim.cameras import CameraRig
@@ -252,8 +253,8 @@ def _ray_boxes(o, d, solids: Solids):
         ld = d @ R
         ld = jnp.where(jnp.abs(ld) < 1e-12, 1e-12, ld)
         t1, t2 = (-h - lo) / ld, (h - lo) / ld
-        tmin = jnp.max(jnp.minimum(t1, t2), -1)
-        tmax = jnp.min(jnp.maximum(t1, t2), -1)
+        tmin = max3(jnp.minimum(t1, t2))
+        tmax = min3(jnp.maximum(t1, t2))
         hit = ok & (tmax >= tmin) & (tmin > 0)
         return jnp.where(hit, tmin, jnp.inf)
 
@@ -262,7 +263,7 @@ def _ray_boxes(o, d, solids: Solids):
 
 
 def _ray_capsules(o, d, solids: Solids):
-    dn = jnp.linalg.norm(d, axis=-1)
+    dn = jnp.sqrt(dot3(d, d))
     u = d / dn[:, None]
 
     def one(a, b, r, ok):
@@ -279,8 +280,8 @@ def _ray_capsules(o, d, solids: Solids):
         body = (qa > 1e-12) & (h >= 0) & (y > 0) & (y < baba) & (s > 0)
         # end caps (spheres at a or b)
         oc = jnp.where((y <= 0)[:, None] | (baba < 1e-12), oa, o - b)
-        cb = jnp.sum(u * oc, -1)
-        cc = jnp.sum(oc * oc, -1) - r**2
+        cb = dot3(u, oc)
+        cc = dot3(oc, oc) - r**2
         hc = cb**2 - cc
         sc = -cb - jnp.sqrt(jnp.maximum(hc, 0.0))
         cap = (hc >= 0) & (sc > 0)
