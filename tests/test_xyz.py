@@ -21,4 +21,5 @@ def test_match_numpy_reductions(lead, seed):
     np.testing.assert_array_equal(np.asarray(min3(a)), np.min(a, -1))
     # the same under jit and vmap
     if lead:
-        np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(dot3))(a, b)), got, rtol=1e-6)
+        jitted = jax.jit(jax.vmap(dot3))(a, b)  # may fuse multiply-adds: rounding only
+        np.testing.assert_allclose(np.asarray(jitted), got, rtol=1e-6, atol=1e-6)
