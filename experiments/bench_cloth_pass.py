@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from _timing import median_time, parse_config
 
+from s2g_jax._xyz import dot3
 from s2g_jax.sim import ClothParams, build_cloth, tshirt_mesh
 from s2g_jax.sim import cloth as cloth_mod
 
@@ -67,7 +68,7 @@ def scatter_pass(topo, x, w, alpha, alpha_b):
         wi = w.at[i].get(mode="fill", fill_value=0.0)
         wj = w.at[j].get(mode="fill", fill_value=0.0)
         d = xi - xj
-        dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-18)
+        dist = jnp.sqrt(dot3(d, d) + 1e-18)
         n = d / dist[..., None]
         a = jnp.where(bend[:, None], alpha_b, alpha)
         dl = -(dist - rest[:, None]) / (wi + wj + a + 1e-12)

@@ -4,7 +4,8 @@ On the CPU (jax 0.10) a ``jnp.sum``/``jnp.max`` over such an axis becomes a redu
 that XLA does not fuse with the elementwise work and gathers around it, so every
 intermediate is written out and read back. Written out, the cloth's distance pass
 ran 3.3x faster at 64 worlds (2 CPU cores, 2026-12-16,
-`experiments/bench_cloth_pass.py`). Same values, up to the order of the two additions.
+`experiments/bench_cloth_pass.py`). Same values up to rounding (the order of the
+additions, fused multiply-adds).
 """
 
 from __future__ import annotations
