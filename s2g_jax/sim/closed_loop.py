@@ -18,6 +18,7 @@ Methods compared by `experiments/alignment.py` (`METHODS`):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 
@@ -309,6 +310,19 @@ def dress_taught(start, mesh, scene: Scene, num_dressings: int = 8):
     return jax.jit(pick)()
 
 
+@functools.lru_cache(maxsize=8)
+def taught_state(setup: AlignmentSetup, device: jax.Device | None = None):
+    """`dress_taught`'s taught state for ``setup`` (its garment, mesh and dressing
+    settings), dressed once per process for each setup and device (None: the default
+    device) and shared by the ground-truth and the estimator-in-the-loop runners."""
+    size, _, sleeves = setup.garment.partition("-")
+    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
+    scene = make_scene(mesh, ik_iters=2)
+    start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
+    with contextlib.nullcontext() if device is None else jax.default_device(device):
+        return dress_taught(start, mesh, scene)
+
+
 def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
     """The skeleton whose control regions the servo of ``setup`` corrects (one merged
     region for the global and open-loop methods)."""
@@ -399,7 +413,7 @@ def alignment_trials(setup: AlignmentSetup):
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         if not taught:
-            taught.update(jax.jit(observe)(scene, dress_taught(start, mesh, scene)))
+            taught.update(jax.jit(observe)(scene, taught_state(setup)))
         n = len(offsets)
         per_trial = (
             jax.tree.map(

@@ -34,11 +34,11 @@ from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
-    dress_taught,
     dressed_start,
     feature_rmse_xy,
     rigid_floor_xy,
     servo_skeleton,
+    taught_state,
 )
 from s2g_jax.sim.cloth import ClothParams
 from s2g_jax.sim.dress import grasp_vertices
@@ -145,8 +145,7 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
 
     return types.SimpleNamespace(
         mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
-        one_start=one_start, start=start, sense=sense, tick=tick,
-        taught={},  # device -> `dress_taught`'s state, dressed once per process
+        start=start, sense=sense, tick=tick,
     )  # fmt: skip
 
 
@@ -205,7 +204,6 @@ def estimated_trials(
         return out["x"], out["valid"], truth
 
     goals: dict = {}  # batch size -> (estimated goal, truth of the taught state)
-    sim_dev = sim_device or jax.devices()[0]
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         with on_sim():  # the cell's arrays live there, the estimator's on the default
@@ -218,9 +216,7 @@ def estimated_trials(
         # copies so that the estimator runs at one batch size only; once per batch
         # size, not once per batch.
         if n not in goals:
-            if sim_dev not in cell.taught:  # dressed once, whatever the batch sizes
-                cell.taught[sim_dev] = dress_taught(cell.one_start, mesh, cell.scene)
-            one = cell.taught[sim_dev]
+            one = taught_state(setup, sim_device)  # dressed once per setup and device
             taught = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), one)
             goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
             x_goal, _, truth_goal = estimate(goal_keys, taught)
