@@ -26,8 +26,9 @@ def rng():
 
 @pytest.fixture
 def taught_features():
-    """``f(setup) -> (4, 3)``: the print points of `closed_loop.dress_taught`'s taught
-    state for an `AlignmentSetup`, computed here, apart from the trial runners."""
+    """``f(setup) -> ((4, 3), (3,))``: the print points of `closed_loop.dress_taught`'s
+    taught state for an `AlignmentSetup` and the offset it was dressed at, computed
+    here, apart from the trial runners."""
 
     def features(setup):
         from s2g_jax.sim import ClothParams, make_scene, observe, tshirt_mesh
@@ -37,6 +38,7 @@ def taught_features():
         mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
         scene = make_scene(mesh, ik_iters=2)
         start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
-        return np.asarray(jax.jit(observe)(scene, dress_taught(start, mesh, scene))["features"])
+        state, offset = dress_taught(start, mesh, scene)
+        return np.asarray(jax.jit(observe)(scene, state)["features"]), np.asarray(offset)
 
     return features

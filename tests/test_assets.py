@@ -83,7 +83,8 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     # default-device loop above gave; on a CPU-only machine that checks the placement
     # plumbing only, not a transfer between devices.
     run = estimated_trials(est, setup.quick(), keep_states=True, sim_device=jax.devices("cpu")[0])
-    offsets = np.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]], np.float32)  # 2nd: the taught start
+    goal, taught_offset = taught_features(setup.quick())
+    offsets = np.stack([[0.02, 0.0, 0.0], taught_offset]).astype(np.float32)  # 2nd: taught
     keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)
     res = run(offsets, keys, ServoParams(), TrialConfig())
     assert res["rmse_per_tick"].shape == (2, setup.num_ticks)
@@ -95,5 +96,4 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     assert res["initial_rmse"][1] < 1e-3 < rec.rmse[0] - 0.01
     # The goal is `dress_taught`'s taught state, as for the ground-truth trials, not
     # the taught offset dressed in the trials' batch (0.5 mm off here, cm elsewhere).
-    np.testing.assert_allclose(res["desired_features"], taught_features(setup.quick()),
-                               rtol=0, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(res["desired_features"], goal, rtol=0, atol=1e-6)

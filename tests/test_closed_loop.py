@@ -241,17 +241,30 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
     from s2g_jax.sim.closed_loop import alignment_trials
 
     taught = alignment_trials(setup).taught["features"]
-    np.testing.assert_allclose(taught, taught_features(setup), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(taught, taught_features(setup)[0], rtol=0, atol=1e-6)
 
 
 @settings(deadline=None, max_examples=25)
-@given(st.integers(3, 9), st.integers(0, 2**31 - 1))
-def test_most_typical_is_the_sample_nearest_the_median(k, seed):
-    from s2g_jax.sim.closed_loop import most_typical
+@given(st.integers(3, 9), st.integers(1, 4), st.integers(0, 2**31 - 1))
+def test_medoid_matches_brute_force(k, minority, seed):
+    from s2g_jax.sim.closed_loop import medoid
 
     pts = np.random.default_rng(seed).normal(size=(k, 4, 2))
-    pts[0] += 10.0  # an outlying mode is never the typical one
+    minority = min(minority, (k - 1) // 2)
+    pts[:minority] += 10.0  # the smaller of two modes never holds the medoid
     pts = pts.astype(np.float32).astype(np.float64)
-    dist = np.sum((pts - np.median(pts, axis=0)) ** 2, axis=(1, 2))
-    got = int(most_typical(jnp.asarray(pts, jnp.float32)))
-    assert got != 0 and dist[got] <= dist.min() * (1 + 1e-5)  # float32 may break a near-tie
+    rms = np.sqrt(np.mean((pts[:, None] - pts[None]) ** 2, axis=(2, 3)))  # (k, k)
+    cost = rms.sum(1)
+    got = int(medoid(jnp.asarray(pts, jnp.float32)))
+    assert got >= minority and cost[got] <= cost.min() * (1 + 1e-5)  # float32 near-ties
+
+
+def test_taught_offsets_fill_the_disc():
+    from s2g_jax.sim.closed_loop import taught_offsets
+
+    off = taught_offsets(16, 0.002)
+    r = np.hypot(off[:, 0], off[:, 1])
+    assert off.shape == (16, 3) and np.all(off[:, 2] == 0)
+    assert r.max() <= 0.002 and len(np.unique(np.round(off[:, :2], 9), axis=0)) == 16
+    # Even spread: every quadrant holds some.
+    assert len({(x > 0, y > 0) for x, y in off[:, :2]}) == 4

@@ -274,38 +274,55 @@ def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams
     return start
 
 
-def most_typical(points: jax.Array) -> jax.Array:
-    """() int32 index of the sample of ``points`` (K, ...) nearest (sum of squares) to
-    the elementwise median of all K samples.
+def medoid(points: jax.Array) -> jax.Array:
+    """() int32 index of the medoid of ``points`` (K, ...): the sample whose summed
+    RMS distance to all K samples is smallest. Of a sample drawn from two modes it
+    picks one in the larger mode (where an elementwise median of an even split may
+    fall between them).
 
     Example:
-        >>> int(most_typical(jnp.array([[0.0], [1.0], [1.3], [5.0], [9.0]])))
+        >>> int(medoid(jnp.array([[0.0], [1.0], [1.3], [5.0], [9.0]])))
         2
     """
-    med = jnp.median(points, axis=0)
-    return jnp.argmin(jnp.sum((points - med) ** 2, axis=tuple(range(1, points.ndim))))
+    flat = points.reshape(points.shape[0], -1)
+    d2 = jnp.mean((flat[:, None, :] - flat[None, :, :]) ** 2, axis=-1)
+    return jnp.argmin(jnp.sum(jnp.sqrt(jnp.maximum(d2, 0.0)), axis=1))
 
 
-def dress_taught(start, mesh, scene: Scene, num_dressings: int = 8):
-    """The taught state (offset 0, symmetric grasp): the most typical of
-    ``num_dressings`` (static) dressings by ``start`` (from `dressed_start`) at offsets
-    1 um apart in x, i.e. the one whose print points lie nearest (sum of squares, xy)
-    to the elementwise median of all of them.
+def taught_offsets(num_dressings: int, radius: float) -> np.ndarray:
+    """(K, 3) in-plane offsets (x, y in m, angle 0) spread evenly over a disc of
+    ``radius`` (a sunflower spiral): the dressings `dress_taught` chooses from."""
+    k = np.arange(num_dressings)
+    r = radius * np.sqrt((k + 0.5) / num_dressings)
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.zeros(num_dressings)], 1)
 
-    The drape is chaotic, and its outcome is bimodal: of 9 dressings of the M shirt at
-    offset 0 (4 cm mesh, 2 CPU cores), 7 put the print points' centroid 25-39 mm past
-    the board's centre in x and 2 put it 11-16 mm short of it. A goal taught from one
-    dressing could land in either mode, and which one changed with the batch size and
-    the device (another XLA program); from the rare mode every trial started 8 cm off
-    instead of 4. The ground-truth and the estimator-in-the-loop trials both take their
-    goal from this one program."""
+
+def dress_taught(start, mesh, scene: Scene, num_dressings: int = 16, radius: float = 0.002):
+    """(state, offset (3,)): the taught state (symmetric grasp) and the offset it was
+    dressed at (within ``radius`` m of 0). The state is the medoid,
+    by print-point positions (xy), of ``num_dressings`` (static) dressings by ``start``
+    (from `dressed_start`) at `taught_offsets`.
+
+    Why not one dressing at offset 0: the drape is multistable. The shirt slides along
+    the board while it drapes and comes to rest in one of a few poses some 3 cm apart;
+    which one depends on millimetres of offset and, at a given offset, on rounding
+    (another batch size or device is another XLA program). Of 16 dressings within 2 mm
+    of offset 0 (M shirt, 4 cm mesh, 2 CPU cores) 13 put the print points' centroid
+    28-46 mm past the board's centre in x and 3 put it -7 to 8 mm. A goal taught from
+    one dressing can land in the rare pose, and every trial then starts about twice as
+    far off. Sub-millimetre perturbations are not enough: on a GPU 8 dressings 1 um
+    apart chose the rare pose. The medoid of dressings spread over 2 mm takes the
+    common pose on any device. Ground-truth and estimator-in-the-loop trials both take
+    their goal from this one program."""
     ids = grasp_vertices(mesh, 0.0)
+    offsets = jnp.asarray(taught_offsets(num_dressings, radius), jnp.float32)
 
     def pick():
-        offsets = jnp.zeros((num_dressings, 3)).at[:, 0].set(1e-6 * jnp.arange(num_dressings))
         states = jax.vmap(lambda o: start(o, ids))(offsets)
         xy = jax.vmap(lambda s: observe(scene, s)["features"][:, :2])(states)  # (K, 4, 2)
-        return jax.tree.map(lambda a: a[most_typical(xy)], states)
+        i = medoid(xy)
+        return jax.tree.map(lambda a: a[i], states), offsets[i]
 
     return jax.jit(pick)()
 
@@ -320,7 +337,7 @@ def taught_state(setup: AlignmentSetup, device: jax.Device | None = None):
     scene = make_scene(mesh, ik_iters=2)
     start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
     with contextlib.nullcontext() if device is None else jax.default_device(device):
-        return dress_taught(start, mesh, scene)
+        return dress_taught(start, mesh, scene)[0]
 
 
 def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
@@ -343,7 +360,7 @@ def alignment_trials(setup: AlignmentSetup):
     a second search or table on the same setup in one process does not recompile).
 
     The returned ``run(offsets (N, 3), keys (N, 2), servo_params, trial_config)``
-    dresses N starting states (and, on its first call, the taught state at offset 0),
+    dresses N starting states (and, on its first call, the taught state, `taught_state`),
     servos each one toward the taught skeleton plus one fixed noise draw, and
     returns numpy arrays: ``rmse`` (N,) final feature RMSE in the xy-plane (m),
     ``initial_rmse`` (N,), ``rigid_floor`` and ``initial_rigid_floor`` (N,) what

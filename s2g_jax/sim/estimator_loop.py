@@ -168,7 +168,8 @@ def estimated_trials(
     ``keep_states`` also the records of the S = ``ticks_run`` + 1 observed states:
     ``x`` (N, S, Nv, 3), ``features``, ``estimates``, ``truth`` (N, S, V, 3),
     ``valid`` (N, S), and ``desired`` (V, 3), ``desired_features``, ``taught_truth``.
-    The goal is the estimate of the taught state (offset 0), as in the paper.
+    The goal is the estimate of the taught state (`closed_loop.taught_state`), as in
+    the paper.
 
     ``sim_device`` runs the cloth and arms (dressing, servo ticks) there instead of
     on the default device, while rendering and the estimator stay on the default
@@ -212,7 +213,7 @@ def estimated_trials(
     def _run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         n = len(offsets)
         # The taught state comes from the same program as the ground-truth trials'
-        # goal (`dress_taught`, the most typical of 8 dressings), estimated as N identical
+        # goal (`dress_taught`, the medoid of 16 dressings), estimated as N identical
         # copies so that the estimator runs at one batch size only; once per batch
         # size, not once per batch.
         if n not in goals:
@@ -293,8 +294,9 @@ def estimated_servo_loop(
     progress: bool = True,
     sim_device: jax.Device | None = None,
 ) -> LoopRecord:
-    """Servo one shirt dressed at ``offset`` (3,) toward the taught state (offset 0),
-    with ``estimator`` in the loop (`estimated_trials` with one trial).
+    """Servo one shirt dressed at ``offset`` (3,) toward the taught state
+    (`closed_loop.taught_state`), with ``estimator`` in the loop (`estimated_trials`
+    with one trial).
 
     Uses ``setup``'s garment, method (``hierarchical``, ``global`` or
     ``coarse_to_fine``), regions, mesh spacing and tick counts. The estimator's
