@@ -328,16 +328,25 @@ def dress_taught(start, mesh, scene: Scene, num_dressings: int = 16, radius: flo
 
 
 @functools.lru_cache(maxsize=8)
-def taught_state(setup: AlignmentSetup, device: jax.Device | None = None):
-    """`dress_taught`'s taught state for ``setup`` (its garment, mesh and dressing
-    settings), dressed once per process for each setup and device (None: the default
-    device) and shared by the ground-truth and the estimator-in-the-loop runners."""
+def _taught(setup: AlignmentSetup, device: jax.Device | None):
     size, _, sleeves = setup.garment.partition("-")
     mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
     start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
     with contextlib.nullcontext() if device is None else jax.default_device(device):
-        return dress_taught(start, mesh, scene)[0]
+        return dress_taught(start, mesh, scene)
+
+
+def taught_state(setup: AlignmentSetup, device: jax.Device | None = None) -> SceneState:
+    """`dress_taught`'s taught state for ``setup`` (its garment, mesh and dressing
+    settings), dressed once per process for each setup and device (None: the default
+    device) and shared by the ground-truth and the estimator-in-the-loop runners."""
+    return _taught(setup, device)[0]
+
+
+def taught_offset(setup: AlignmentSetup, device: jax.Device | None = None) -> np.ndarray:
+    """(3,) the offset (m, m, rad) that `taught_state`'s shirt was dressed at."""
+    return np.asarray(_taught(setup, device)[1], np.float64)
 
 
 def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
