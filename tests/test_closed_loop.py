@@ -238,10 +238,14 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
     np.testing.assert_array_equal(one["errors_per_tick"][:, 0], one["first_errors"])
     assert set(np.unique(one["region_per_tick"])) <= {-1, 0}
     # The goal is `dress_taught`'s taught state.
-    from s2g_jax.sim.closed_loop import alignment_trials
+    from s2g_jax.sim.closed_loop import alignment_trials, taught_offset, taught_offsets
 
     taught = alignment_trials(setup).taught["features"]
-    np.testing.assert_allclose(taught, taught_features(setup)[0], rtol=0, atol=1e-6)
+    goal, offset = taught_features(setup)
+    np.testing.assert_allclose(taught, goal, rtol=0, atol=1e-6)
+    # ... dressed at one of `taught_offsets`, the one `taught_offset` reports
+    np.testing.assert_allclose(taught_offset(setup), offset, rtol=0, atol=1e-9)
+    assert np.min(np.abs(taught_offsets(16, 0.002) - offset).sum(1)) < 1e-8
 
 
 @settings(deadline=None, max_examples=25)
