@@ -14,7 +14,9 @@ path under four settings of the domain randomization the models were trained wit
 
 Each model (exported artifacts: network + Eq. 13 refinement) is run on every setting,
 and the vertex error against the true skeleton is reported (median / p95, mm), with the
-mean number of seam segments and points the observations hold.
+mean number of seam segments and points the observations hold. A second table splits
+the error of each vertex by whether the observation has seam evidence near it (a
+segment within ``near_mm`` of the true vertex), in the ``training`` setting.
 
     python experiments/input_ablation.py --states 120 --out outputs/input_ablation
 """
@@ -31,6 +33,7 @@ import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.estimator import INPUT_NAMES, load_estimator
+from s2g_jax.geometry.distance import point_segment_sq_distance
 from s2g_jax.sim.batches import stack_split
 from s2g_jax.sim.cameras import make_rig
 from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
@@ -49,6 +52,7 @@ class Config:
     )
     labels: str = "Full,W/o S,W/o P"
     batch: int = 40
+    near_mm: float = 20.0
     out: str = "outputs/input_ablation"
 
 
@@ -91,6 +95,16 @@ def observe_all(ds: Dataset, rand: Randomization, seed: int, batch: int) -> dict
     return obs, arrays["skeleton"]
 
 
+def seam_near(obs: dict, truth: np.ndarray, radius: float) -> np.ndarray:
+    """(N, V) bool: some unmasked seam segment passes within ``radius`` m of the true
+    vertex."""
+    seg, sm = jnp.asarray(obs["segments"]), jnp.asarray(obs["segment_mask"])
+    d2 = jax.vmap(lambda x, s: point_segment_sq_distance(x[:, None], s[None, :, 0], s[None, :, 1]))(
+        jnp.asarray(truth), seg
+    )  # (N, V, S)
+    return np.asarray(jnp.any((d2 < radius**2) & sm[:, None, :], -1))
+
+
 def main(cfg: Config) -> dict:
     os.makedirs(cfg.out, exist_ok=True)
     gen = GenerateConfig(counts={"test": cfg.states}, shard_size=max(cfg.states // 2, 1),
@@ -100,6 +114,7 @@ def main(cfg: Config) -> dict:
     models = dict(zip(cfg.labels.split(","), cfg.estimators.split(","), strict=True))
     ests = {name: load_estimator(path) for name, path in models.items()}
     table: dict = {}
+    split: dict = {}
     for j, (setting, rand) in enumerate(settings().items()):
         obs, truth = observe_all(ds, rand, cfg.seed + 100 + j, cfg.batch)
         info = {"segments": float(obs["segment_mask"].sum(1).mean()),
@@ -112,6 +127,13 @@ def main(cfg: Config) -> dict:
             table[f"{setting}/{name}"] = {
                 "median_mm": float(np.median(e)), "p95_mm": float(np.percentile(e, 95)), **info,
             }  # fmt: skip
+            if setting == "training":
+                near = seam_near(obs, truth, cfg.near_mm / 1000)
+                split[name] = {
+                    "near_share": float(near.mean()),
+                    "near_median_mm": float(np.median(e[near])),
+                    "far_median_mm": float(np.median(e[~near])),
+                }
     n = len(truth)
     names = list(ests)
     print(f"{n} held-out states (seed {cfg.seed}); refined vertex error, median / p95 (mm)")
@@ -123,7 +145,12 @@ def main(cfg: Config) -> dict:
         r0 = rows[0]
         cells = "  ".join(f"{r['median_mm']:5.2f} / {r['p95_mm']:5.1f}" for r in rows)
         print(f"{setting:12s} {r0['segments']:8.1f} {r0['points']:7.0f}  {cells}")
-    out = {"config": dataclasses.asdict(cfg), "states": n, "table": table}
+    print(f"training setting: vertices with a seam segment within {cfg.near_mm:g} mm "
+          f"(share) against the rest, median error (mm)")  # fmt: skip
+    for name, r in split.items():
+        print(f"{name:8s} near {r['near_share']:5.1%}: {r['near_median_mm']:6.2f}   "
+              f"far: {r['far_median_mm']:6.2f}")  # fmt: skip
+    out = {"config": dataclasses.asdict(cfg), "states": n, "table": table, "by_seam": split}
     with open(os.path.join(cfg.out, "input_ablation.json"), "w") as f:
         json.dump(out, f, indent=1)
     return out
