@@ -1,9 +1,9 @@
 """Closed-loop alignment in simulation: the hierarchical servo against its baselines.
 
 For each garment, N trials start from random dressed states (the same starts for
-every method) and servo toward the taught state (the medoid of 16 dressings within 2 mm of offset
-0, `closed_loop.dress_taught`). Reported per garment
-and method: the feature points' final RMSE in the xy-plane (median, p95, max), the
+every method) and servo toward the taught state (the medoid of 16 dressings within
+2 mm of offset 0, `closed_loop.dress_taught`). Reported per garment and method: the
+feature points' final RMSE in the xy-plane (median, p95, max), the
 start RMSE, regional loops, the share of trials that stopped aligned, failures
 (non-finite result), and trials per minute. Writes ``alignment.json`` and a boxplot.
 
