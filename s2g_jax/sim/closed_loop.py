@@ -274,6 +274,17 @@ def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams
     return start
 
 
+def setup_cell(setup: AlignmentSetup):
+    """``(mesh, scene, cloth params, start)`` for ``setup``: its garment's mesh, the
+    cell (`make_scene`, 2 IK iterations), the cloth parameters (its friction) and
+    `dressed_start`'s ``start(offset, grasp_ids)``."""
+    size, _, sleeves = setup.garment.partition("-")
+    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
+    scene = make_scene(mesh, ik_iters=2)
+    params = ClothParams(friction=setup.friction)
+    return mesh, scene, params, dressed_start(setup, mesh, scene, params)
+
+
 def medoid(points: jax.Array) -> jax.Array:
     """() int32 index of the medoid of ``points`` (K, ...): the sample whose summed
     RMS distance to all K samples is smallest. Of a sample drawn from two modes it
@@ -312,9 +323,11 @@ def dress_taught(start, mesh, scene: Scene, num_dressings: int = 16, radius: flo
     28-46 mm past the board's centre in x and 3 put it -7 to 8 mm. A goal taught from
     one dressing can land in the rare pose, and every trial then starts about twice as
     far off. Sub-millimetre perturbations are not enough: on a GPU 8 dressings 1 um
-    apart chose the rare pose. The medoid of dressings spread over 2 mm takes the
-    common pose on any device. Ground-truth and estimator-in-the-loop trials both take
-    their goal from this one program."""
+    apart all chose the rare pose. The medoid takes the pose most of these 16
+    dressings share. How often each pose comes still depends on the program: for the M
+    long shirt, 16 redressings at the chosen offset in another batch mostly took the
+    other pose (`experiments/drape_repeatability.py`). Ground-truth and
+    estimator-in-the-loop trials both take their goal from this one program."""
     ids = grasp_vertices(mesh, 0.0)
     offsets = jnp.asarray(taught_offsets(num_dressings, radius), jnp.float32)
 
@@ -329,10 +342,7 @@ def dress_taught(start, mesh, scene: Scene, num_dressings: int = 16, radius: flo
 
 @functools.lru_cache(maxsize=8)
 def _taught(setup: AlignmentSetup, device: jax.Device | None):
-    size, _, sleeves = setup.garment.partition("-")
-    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
-    scene = make_scene(mesh, ik_iters=2)
-    start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
+    mesh, scene, _, start = setup_cell(setup)
     with contextlib.nullcontext() if device is None else jax.default_device(device):
         return dress_taught(start, mesh, scene)
 
@@ -382,15 +392,9 @@ def alignment_trials(setup: AlignmentSetup):
     stopped with every region within tolerance, ``reason`` (N,) the final stop reason.
     Servo gains and trial settings are traced: sweeping them does not recompile.
     """
-    size, _, sleeves = setup.garment.partition("-")
-    long_sleeve = sleeves == "long"
-    mesh = tshirt_mesh(size, long_sleeve, spacing=setup.spacing)
-    scene = make_scene(mesh, ik_iters=2)
-    params = ClothParams(friction=setup.friction)
+    mesh, scene, params, start = setup_cell(setup)
     skeleton = servo_skeleton(setup)
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
-
-    start = dressed_start(setup, mesh, scene, params)
 
     def one(offset, key, desired_skeleton, desired_features, servo_params, config):
         state = start(offset, grasp_ids)

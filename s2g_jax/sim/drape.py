@@ -75,21 +75,16 @@ def dressed_features(setup, offsets: np.ndarray, device: jax.Device | None = Non
     """(K, 4, 3) print points (m) of shirts dressed at ``offsets`` (K, 3) with the
     dressing of ``setup`` (an `closed_loop.AlignmentSetup`: garment, mesh, dressing
     steps, friction, symmetric grasp), in one batch on ``device`` (None: default)."""
-    from s2g_jax.sim.closed_loop import dressed_start
-    from s2g_jax.sim.cloth import ClothParams
+    from s2g_jax.sim.closed_loop import setup_cell
     from s2g_jax.sim.dress import grasp_vertices
-    from s2g_jax.sim.scene import make_scene, observe
-    from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+    from s2g_jax.sim.scene import observe
 
     off = np.asarray(offsets, np.float32)
     if off.ndim != 2 or off.shape[1] != 3 or off.shape[0] == 0:
         raise ValueError(f"offsets must have shape (K, 3) with K >= 1, got {off.shape}")
     if not np.all(np.isfinite(off)):
         raise ValueError("offsets must be finite")
-    size, _, sleeves = setup.garment.partition("-")
-    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
-    scene = make_scene(mesh, ik_iters=2)
-    start = dressed_start(setup, mesh, scene, ClothParams(friction=setup.friction))
+    mesh, scene, _, start = setup_cell(setup)
     ids = grasp_vertices(mesh, 0.0)
     run = jax.jit(jax.vmap(lambda o: observe(scene, start(o, ids))["features"]))
     with contextlib.nullcontext() if device is None else jax.default_device(device):

@@ -34,18 +34,16 @@ from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
-    dressed_start,
     feature_rmse_xy,
     rigid_floor_xy,
     servo_skeleton,
+    setup_cell,
     taught_state,
 )
-from s2g_jax.sim.cloth import ClothParams
 from s2g_jax.sim.dress import grasp_vertices
 from s2g_jax.sim.observation import Randomization, fast_observation
 from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
-from s2g_jax.sim.scene import command_move, make_scene, observe, scene_step
-from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+from s2g_jax.sim.scene import command_move, observe, scene_step
 
 
 @dataclasses.dataclass
@@ -101,13 +99,9 @@ _unfold = jax.jit(unfold_to_platen)
 def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     """The jitted pieces of the loop for ``setup`` and one observation size, cached
     so that several estimators run on one setup compile the cell only once."""
-    size, _, sleeves = setup.garment.partition("-")
     skeleton = servo_skeleton(setup)
-    mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
-    scene = make_scene(mesh, ik_iters=2)
-    params = ClothParams(friction=setup.friction)
+    mesh, scene, params, one_start = setup_cell(setup)
     platen = params.platen
-    one_start = dressed_start(setup, mesh, scene, params)
     start = jax.jit(lambda offsets, ids: _over_worlds(lambda o: one_start(o, ids), offsets))
     geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
     # Per-frame sensor and detector noise; no crops or occluders in this loop.
