@@ -33,11 +33,10 @@ from _timing import parse_config  # experiments/_timing.py
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from s2g_jax.sim.closed_loop import AlignmentSetup, taught_offset, taught_state
+from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_offset, taught_state
 from s2g_jax.sim.drape import achieved_poses, commanded_poses, dressed_features, gap_modes
 from s2g_jax.sim.dress import random_offset
-from s2g_jax.sim.scene import make_scene, observe
-from s2g_jax.sim.tshirt_mesh import tshirt_mesh
+from s2g_jax.sim.scene import observe
 
 
 @dataclasses.dataclass
@@ -68,8 +67,7 @@ def offset_sets(cfg: Config, taught: np.ndarray) -> dict[str, np.ndarray]:
 def main(cfg: Config) -> dict:
     os.makedirs(cfg.out, exist_ok=True)
     setup = AlignmentSetup(garment=cfg.garment, spacing=cfg.spacing, friction=cfg.friction)
-    size, _, sleeves = cfg.garment.partition("-")
-    scene = make_scene(tshirt_mesh(size, sleeves == "long", spacing=cfg.spacing), ik_iters=2)
+    scene = setup_cell(setup)[1]
     t0 = time.perf_counter()
     goal = taught_state(setup)
     ref = np.asarray(jax.jit(observe)(scene, goal)["features"])
