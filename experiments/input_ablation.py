@@ -69,13 +69,17 @@ def settings() -> dict[str, Randomization]:
     }
 
 
-def observe_all(ds: Dataset, rand: Randomization, seed: int, batch: int) -> dict:
-    """Fast-path observations (2048 points, 64 segments) of every test state."""
+def make_observer(ds: Dataset, batch: int):
+    """``observe(rand, seed) -> (obs, truth)``: fast-path observations (2048 points,
+    64 segments) of every test state, in order, and their true skeletons. The states
+    are loaded and the program compiled once; ``rand`` is traced, so the four settings
+    share it."""
     arrays, geometry, _ = stack_split(ds, "test", num_vertices=46)
+    data = {k: jnp.asarray(arrays[k]) for k in ("x", "tools", "garment")}
     rig, base = make_rig(scale=0.5), cell_solids()
 
     @jax.jit
-    def one_batch(keys, x, tools, garment):
+    def one_batch(rand, keys, x, tools, garment):
         geo = jax.tree_util.tree_map(lambda a: a[garment], geometry)
         return jax.vmap(
             lambda k, xi, ti, gi: fast_observation(
@@ -84,15 +88,17 @@ def observe_all(ds: Dataset, rand: Randomization, seed: int, batch: int) -> dict
         )(keys, x, tools, geo)
 
     n = len(arrays["x"])
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    parts = []
-    for i in range(0, n, batch):
-        s = slice(i, i + batch)
-        o = one_batch(keys[s], jnp.asarray(arrays["x"][s]), jnp.asarray(arrays["tools"][s]),
-                      jnp.asarray(arrays["garment"][s]))  # fmt: skip
-        parts.append({k: np.asarray(o[k]) for k in INPUT_NAMES})
-    obs = {k: np.concatenate([p[k] for p in parts]) for k in INPUT_NAMES}
-    return obs, arrays["skeleton"]
+
+    def observe(rand: Randomization, seed: int) -> tuple[dict, np.ndarray]:
+        keys = jax.random.split(jax.random.PRNGKey(seed), n)
+        parts = []
+        for i in range(0, n, batch):
+            s = slice(i, i + batch)
+            o = one_batch(rand, keys[s], data["x"][s], data["tools"][s], data["garment"][s])
+            parts.append({k: np.asarray(o[k]) for k in INPUT_NAMES})
+        return {k: np.concatenate([p[k] for p in parts]) for k in INPUT_NAMES}, arrays["skeleton"]
+
+    return observe
 
 
 def seam_near(obs: dict, truth: np.ndarray, radius: float) -> np.ndarray:
@@ -113,10 +119,11 @@ def main(cfg: Config) -> dict:
     ds = Dataset(cfg.data)
     models = dict(zip(cfg.labels.split(","), cfg.estimators.split(","), strict=True))
     ests = {name: load_estimator(path) for name, path in models.items()}
+    observe = make_observer(ds, cfg.batch)
     table: dict = {}
     split: dict = {}
     for j, (setting, rand) in enumerate(settings().items()):
-        obs, truth = observe_all(ds, rand, cfg.seed + 100 + j, cfg.batch)
+        obs, truth = observe(rand, cfg.seed + 100 + j)
         info = {"segments": float(obs["segment_mask"].sum(1).mean()),
                 "points": float(obs["point_mask"].sum(1).mean())}  # fmt: skip
         for name, est in ests.items():

@@ -13,6 +13,7 @@ print points actually took (`achieved_poses`) against the commanded one
 from __future__ import annotations
 
 import contextlib
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -71,21 +72,28 @@ def gap_modes(values: np.ndarray, gap: float) -> np.ndarray:
     return labels
 
 
-def dressed_features(setup, offsets: np.ndarray, device: jax.Device | None = None) -> np.ndarray:
-    """(K, 4, 3) print points (m) of shirts dressed at ``offsets`` (K, 3) with the
-    dressing of ``setup`` (an `closed_loop.AlignmentSetup`: garment, mesh, dressing
-    steps, friction, symmetric grasp), in one batch on ``device`` (None: default)."""
+@functools.lru_cache(maxsize=8)
+def _dressing_fn(setup):
+    """Jitted ``offsets (K, 3) -> print points (K, 4, 3)`` for ``setup`` (cached, so
+    calls on one setup trace it once per K, not once per call)."""
     from s2g_jax.sim.closed_loop import setup_cell
     from s2g_jax.sim.dress import grasp_vertices
     from s2g_jax.sim.scene import observe
 
+    mesh, scene, _, start = setup_cell(setup)
+    ids = grasp_vertices(mesh, 0.0)
+    return jax.jit(jax.vmap(lambda o: observe(scene, start(o, ids))["features"]))
+
+
+def dressed_features(setup, offsets: np.ndarray, device: jax.Device | None = None) -> np.ndarray:
+    """(K, 4, 3) print points (m) of shirts dressed at ``offsets`` (K, 3) with the
+    dressing of ``setup`` (an `closed_loop.AlignmentSetup`: garment, mesh, dressing
+    steps, friction, symmetric grasp), in one batch on ``device`` (None: default)."""
     off = np.asarray(offsets, np.float32)
     if off.ndim != 2 or off.shape[1] != 3 or off.shape[0] == 0:
         raise ValueError(f"offsets must have shape (K, 3) with K >= 1, got {off.shape}")
     if not np.all(np.isfinite(off)):
         raise ValueError("offsets must be finite")
-    mesh, scene, _, start = setup_cell(setup)
-    ids = grasp_vertices(mesh, 0.0)
-    run = jax.jit(jax.vmap(lambda o: observe(scene, start(o, ids))["features"]))
+    run = _dressing_fn(setup)
     with contextlib.nullcontext() if device is None else jax.default_device(device):
         return np.asarray(run(jnp.asarray(off)))
