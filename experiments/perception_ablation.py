@@ -10,6 +10,7 @@ of the training states, and all are evaluated on the same fixed test batches.
     python experiments/perception_ablation.py --quick      # a tiny CPU run of the whole path
     python experiments/perception_ablation.py --sleeves long --variants full   # M/L long shirts
     python experiments/perception_ablation.py --mirror-prob 0.5   # left-right mirrored samples
+    python experiments/perception_ablation.py --stored --stored-segments 128   # more seams
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class Config:
     spacing: float = 0.03
     width: int = 128
     stored: bool = False
+    stored_segments: int = 64  # seam-segment budget of the stored observations (--stored)
     export: bool = True  # <out>/<variant>.s2g (network + refinement) per variant
     refine_iters: int = 50  # Eq. 13 iterations for the refined vertex error
     sleeves: str = "short"  # short: S/M/L short (unseen XL); long: M long (unseen L long)
@@ -66,6 +68,7 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
     gen = GenerateConfig(
         counts={"train": n[0], "test": n[1], "unseen": n[2]}, shard_size=4, spacing=0.08,
         free_steps=4, held_steps=4, move_steps=2, num_substeps=2, sleeves=cfg.data_sleeves,
+        store_observations=cfg.stored, stored_segments=cfg.stored_segments,
     )  # fmt: skip
     net = {"width": 32, "heads": 2, "transformer_layers": 1, "gat_layers": 1}
     return cfg, gen, net
@@ -74,6 +77,8 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
 def main(cfg: Config) -> dict:
     if cfg.sleeves not in ("short", "long"):
         raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
+    if cfg.stored_segments != 64 and not cfg.stored:
+        raise SystemExit("--stored-segments sets the stored observations' budget: add --stored")
     if cfg.data_sleeves not in ("both", cfg.sleeves):
         raise SystemExit(f"--data-sleeves must be both or {cfg.sleeves}, got {cfg.data_sleeves!r}")
     if cfg.quick:
@@ -86,6 +91,7 @@ def main(cfg: Config) -> dict:
             spacing=cfg.spacing,
             store_observations=cfg.stored,
             sleeves=cfg.data_sleeves,
+            stored_segments=cfg.stored_segments,
         )
         net, obs_kw = {"width": cfg.width}, {}
     long_sleeve = cfg.sleeves == "long"
@@ -123,6 +129,8 @@ def main(cfg: Config) -> dict:
         }  # fmt: skip
     os.makedirs(cfg.out, exist_ok=True)
     n_pts, n_seg = obs_kw.get("num_points", 2048), obs_kw.get("num_segments", 64)
+    if cfg.stored:
+        n_seg = cfg.stored_segments
     for name in cfg.variants.split(","):
         use_points, use_seams = VARIANTS[name]
         tcfg = TrainConfig(

@@ -64,7 +64,9 @@ class GenerateConfig:
         max_shift, max_angle: random placement offset (m, rad).
         min_pull, max_pull: how far the grippers pull past the hem (m; < 0 is slack).
         store_observations: also store one observation per state (fast path, default
-            randomization, 2048 points, 64 segments), for `stored_batch_fn`.
+            randomization, 2048 points, ``stored_segments`` segments), for
+            `stored_batch_fn`.
+        stored_segments: the seam-segment budget of the stored observations.
         sleeves: "both" (every garment of a split's `SPLIT_GARMENTS`), or "short" or
             "long" to simulate only those garments (a long-sleeve model's data set
             then takes a quarter of the time).
@@ -85,6 +87,7 @@ class GenerateConfig:
     max_pull: float = 0.03
     store_observations: bool = False
     sleeves: str = "both"
+    stored_segments: int = 64
 
     def __post_init__(self) -> None:
         for split, n in self.counts.items():
@@ -96,6 +99,8 @@ class GenerateConfig:
             raise ValueError(f"shard_size must be >= 1, got {self.shard_size}")
         if not self.min_pull <= self.max_pull:
             raise ValueError("need min_pull <= max_pull")
+        if self.stored_segments < 1:
+            raise ValueError(f"stored_segments must be >= 1, got {self.stored_segments}")
         if self.sleeves not in ("both", "short", "long"):
             raise ValueError(f"sleeves must be both, short or long, got {self.sleeves!r}")
 
@@ -103,6 +108,8 @@ class GenerateConfig:
         d = dataclasses.asdict(self)
         if d["sleeves"] == "both":  # data sets written before the field stay resumable
             del d["sleeves"]
+        if d["stored_segments"] == 64:  # likewise for the segment budget
+            del d["stored_segments"]
         return d
 
     def garments(self, split: str) -> tuple[tuple[str, bool], ...]:
@@ -214,7 +221,7 @@ def _simulator(cfg: GenerateConfig, mesh: TShirtMesh):
         if cfg.store_observations:
             obs = fast_observation(
                 jax.random.fold_in(key, 1), rig, x, geo, gripper_solids(base, tool),
-                Randomization(), 2048, 64, 3,
+                Randomization(), 2048, cfg.stored_segments, 3,
             )  # fmt: skip
             out.update({k: obs[k] for k in OBSERVATION_KEYS})
         return out
