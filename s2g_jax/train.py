@@ -271,20 +271,36 @@ def _truncate_metrics(path: str, step: int) -> None:
     os.replace(tmp, path)
 
 
+def table1_losses(
+    x: jax.Array,
+    x_gt: jax.Array,
+    edges: jax.Array,
+    points: jax.Array,
+    point_mask: jax.Array,
+    segments: jax.Array,
+    segment_mask: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Table I's (L_vtx, L_edge, MV2E) of one prediction x (V, 3) against x_gt (V, 3),
+    in the observation's normalised units: coordinates divided by the scale that
+    `normalisation` gives the observation (points (Np, 3), segments (Ns, 2, 3) and
+    their masks). Each a () float."""
+    _, scale = normalisation(points, point_mask, segments, segment_mask)
+    _, parts = skeleton_loss(x / scale, x_gt / scale, edges)
+    mv2e = mean_vertex_to_edge_distance(x / scale, x_gt / scale, edges)
+    return parts["vtx"], parts["edge"], mv2e
+
+
 def evaluate(model: SeamToGraph, params: dict, batches) -> dict[str, float]:
-    """L_vtx, L_edge and MV2E over batches, in the observation's normalised units
-    (coordinates divided by each sample's normalisation scale, as in Table I), and
-    the vertex error in millimetres (median and 95th percentile over all vertices)."""
+    """L_vtx, L_edge and MV2E over batches (`table1_losses`), and the vertex error in
+    millimetres (median and 95th percentile over all vertices)."""
 
     @jax.jit
     def one(batch):
         def sample(*a):
             p, pm, s, sc, sm, g = a
             x = model.apply(params, p, pm, s, sc, sm)
-            _, scale = normalisation(p, pm, s, sm)
-            _, parts = skeleton_loss(x / scale, g / scale, model.edges)
-            mv2e = mean_vertex_to_edge_distance(x / scale, g / scale, model.edges)
-            return parts["vtx"], parts["edge"], mv2e, jnp.linalg.norm(x - g, axis=-1)
+            vtx, edge, mv2e = table1_losses(x, g, model.edges, p, pm, s, sm)
+            return vtx, edge, mv2e, jnp.linalg.norm(x - g, axis=-1)
 
         return jax.vmap(sample)(*[batch[k] for k in (*INPUTS, "x_gt")])
 

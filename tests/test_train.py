@@ -13,7 +13,14 @@ import numpy as np
 import pytest
 
 from s2g_jax.skeleton import tshirt_skeleton
-from s2g_jax.train import TrainConfig, evaluate, make_model, synthetic_batch_fn, train
+from s2g_jax.train import (
+    TrainConfig,
+    evaluate,
+    make_model,
+    synthetic_batch_fn,
+    table1_losses,
+    train,
+)
 
 SK = tshirt_skeleton("M")
 TINY = dict(width=16, heads=2, transformer_layers=1, gat_layers=1, batch_size=4, log_every=1)
@@ -74,6 +81,35 @@ def test_loss_decreases_and_evaluation_is_finite(tmp_path):
     src = batches()
     m = evaluate(model, state.params, [src(jax.random.PRNGKey(100 + i)) for i in range(2)])
     assert all(np.isfinite(v) and v >= 0 for v in m.values())
+
+
+def _table1_reference(x, g, edges, p, pm, s, sm):
+    """Float64 NumPy: joint RMS scale of the valid points and endpoints, then Eq. 12's
+    terms and the mean distance of each predicted vertex to the true skeleton's edges."""
+    pts = np.concatenate([p[pm], s[sm].reshape(-1, 3)]).astype(np.float64)
+    scale = np.sqrt(np.mean(np.sum((pts - pts.mean(0)) ** 2, -1)))
+    x, g = x / scale, g / scale
+    vtx = np.mean(np.sum((x - g) ** 2, -1))
+    length = lambda y: np.linalg.norm(y[edges[:, 0]] - y[edges[:, 1]], axis=-1)  # noqa: E731
+    edge = np.mean(np.abs(length(x) - length(g)))
+    a, b = g[edges[:, 0]], g[edges[:, 1]]
+    ab = b - a
+    t = np.clip(np.einsum("ved,ed->ve", x[:, None] - a, ab) / np.sum(ab * ab, -1), 0, 1)
+    d = np.linalg.norm(x[:, None] - (a + t[..., None] * ab), axis=-1)
+    return vtx, edge, d.min(1).mean()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_table1_losses_match_a_float64_reference(seed):
+    b = synthetic_batch_fn(SK, 1, num_points=64, num_segments=8)(jax.random.PRNGKey(seed))
+    b = {k: np.array(v[0]) for k, v in b.items()}
+    rng = np.random.default_rng(seed)
+    b["point_mask"][rng.random(64) < 0.3] = False  # masked points must not count
+    x = b["x_gt"] + rng.normal(0, 0.01, b["x_gt"].shape).astype(np.float32)
+    obs = [b[k] for k in ("points", "point_mask", "segments", "segment_mask")]
+    got = table1_losses(x, b["x_gt"], SK.edges, *obs)
+    want = _table1_reference(x, b["x_gt"], np.asarray(SK.edges), *obs)
+    np.testing.assert_allclose(np.array(got, np.float64), want, rtol=2e-4)
 
 
 SCRIPT = textwrap.dedent(
