@@ -9,6 +9,8 @@ simulated states (2048 points, 64 segments), because the refinement's cost depen
 on how many points lie near the predicted skeleton. One table from one run.
 
     python experiments/bench_estimator.py --batch 256 --repeats 5
+    python experiments/bench_estimator.py --batch 8 \
+        --artifacts models/tshirt_short_full_seg128.s2g   # and a 128-segment model
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ class Config:
     num_points: int = 2048
     num_segments: int = 64
     repeats: int = 5
+    artifacts: str = ""  # more artifacts to time as deployed rows (comma-separated paths)
 
 
 def main(cfg: Config) -> list[dict]:
@@ -57,12 +60,19 @@ def main(cfg: Config) -> list[dict]:
         args = [big[k][:n] for k in INPUTS]
         t = median_time(net, *args, repeats=cfg.repeats)
         rows.append({"what": "network", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
-    est = load_estimator(asset_path(ESTIMATOR))
-    obs = simulated_observations(cfg.batch)
-    for n in (1, cfg.batch):
-        args = [np.asarray(obs[k][:n]) for k in INPUTS]
-        t = median_time(est, *args, repeats=cfg.repeats)
-        rows.append({"what": "deployed estimator", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    paths = [asset_path(ESTIMATOR), *filter(None, cfg.artifacts.split(","))]
+    obs_by_budget = {}
+    for j, path in enumerate(paths):
+        est = load_estimator(path)
+        budget = int(est.header["num_segments"])  # each artifact at its own capacity
+        if budget not in obs_by_budget:
+            obs_by_budget[budget] = simulated_observations(cfg.batch, num_segments=budget)
+        obs = obs_by_budget[budget]
+        what = "deployed estimator" if j == 0 else f"deployed #{j} ({budget} seg)"
+        for n in (1, cfg.batch):
+            args = [np.asarray(obs[k][:n]) for k in INPUTS]
+            t = median_time(est, *args, repeats=cfg.repeats)
+            rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     step = make_train_step(tcfg, model)
     tb = synthetic_batch_fn(sk, cfg.train_batch, cfg.num_points, cfg.num_segments)(
         jax.random.PRNGKey(1)

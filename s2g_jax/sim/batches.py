@@ -154,9 +154,11 @@ def stored_batch_fn(
     return batch_fn
 
 
-def simulated_observations(n: int, seed: int = 0, progress: bool = False) -> dict:
+def simulated_observations(
+    n: int, seed: int = 0, progress: bool = False, num_segments: int = 64
+) -> dict:
     """``n`` freshly simulated states, each observed once by the fast path (2048
-    points, 64 segments), as one batch with the keys of `stored_batch_fn` (in state
+    points, ``num_segments`` segments), as one batch with the keys of `stored_batch_fn` (in state
     order). They are one shard of the train split, so one garment: its first, the S
     short-sleeve shirt. Written to a temporary directory and read back (the
     `s2g generate` path); for benchmarks that need realistic inputs.
@@ -169,7 +171,8 @@ def simulated_observations(n: int, seed: int = 0, progress: bool = False) -> dic
     import tempfile
 
     with tempfile.TemporaryDirectory() as d:
-        cfg = GenerateConfig(counts={"train": n}, shard_size=n, seed=seed, store_observations=True)
+        cfg = GenerateConfig(counts={"train": n}, shard_size=n, seed=seed,
+                             store_observations=True, stored_segments=num_segments)  # fmt: skip
         generate(cfg, d, progress=progress)
         groups = Dataset(d).load_split("train")
     out = {k: jnp.asarray(np.concatenate([g[k] for g in groups.values()]))
