@@ -1,5 +1,6 @@
 """Data sets: deterministic, resumable, checksummed shards and the batch source."""
 
+import dataclasses
 import json
 import os
 
@@ -77,6 +78,14 @@ def test_the_sleeves_field_leaves_older_manifests_resumable():
     assert "sleeves" not in GenerateConfig().to_json()
     with pytest.raises(ValueError, match="sleeves must be"):
         GenerateConfig(sleeves="sleeveless")
+
+
+def test_the_stored_segment_budget_is_checked_and_leaves_older_manifests_resumable():
+    # written before the field: no "stored_segments" in the manifest means 64
+    assert "stored_segments" not in GenerateConfig().to_json()
+    assert GenerateConfig(stored_segments=128).to_json()["stored_segments"] == 128
+    with pytest.raises(ValueError, match="stored_segments must be"):
+        GenerateConfig(stored_segments=0)
 
 
 def test_generated_shards_are_sound_and_resume_gives_the_same_bytes(tiny, tmp_path):
@@ -161,3 +170,12 @@ def test_stored_observations_are_served_and_their_absence_is_explained(tiny, tmp
     assert b["points"].shape == (4, 2048, 3) and b["segments"].shape == (4, 64, 2, 3)
     assert np.asarray(b["point_mask"]).any()
     assert np.all(np.isfinite(np.asarray(b["points"])))
+    # another budget: the stored observations hold that many segment slots, and a
+    # data set of one budget refuses to be resumed with another
+    with pytest.raises(ValueError, match="different config"):
+        generate(dataclasses.replace(cfg, stored_segments=24), root, progress=False)
+    root24 = str(tmp_path / "obs24")
+    generate(dataclasses.replace(cfg, stored_segments=24), root24, progress=False)
+    b24 = stored_batch_fn(Dataset(root24), "train", 2)(jax.random.PRNGKey(0))
+    assert b24["segments"].shape == (2, 24, 2, 3) and b24["segment_mask"].shape == (2, 24)
+    assert np.asarray(b24["segment_mask"]).sum(1).max() <= 24
