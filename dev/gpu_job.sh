@@ -21,7 +21,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         --steps 10000 --batch-size 256 --stored --variants ${VARIANTS:-wo_s,wo_p} ;;
   seg128) run seg128 python3 experiments/perception_ablation.py --data /tmp/ds128 --out $R/perc_seg128 \
         --train 30000 --test 1000 --unseen 500 --steps 10000 --batch-size 256 --stored \
-        --stored-segments 128 --variants ${VARIANTS128:-full,wo_p} ;;
+        --stored-segments 128 --variants ${VARIANTS128:-full,wo_s,wo_p} ;;
   tune_h) run tune_h timeout ${TUNE_LIMIT:-420} python3 -m s2g_jax.cli tune --out $R/tune_h --method hierarchical --regions paper \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \

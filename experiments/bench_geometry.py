@@ -63,8 +63,8 @@ def rendered_inputs(n: int, seed: int = 0):
     from s2g_jax.estimator import load_estimator
     from s2g_jax.sim.batches import simulated_observations
 
-    obs = simulated_observations(n, seed)
     est = load_estimator(asset_path(ESTIMATOR))
+    obs = simulated_observations(n, seed, num_segments=int(est.header["num_segments"]))
     out = est(*(obs[k] for k in ("points", "point_mask", "segments")),
               obs["segment_category"], obs["segment_mask"])  # fmt: skip
     return jnp.asarray(out["x_raw"]), obs
@@ -84,7 +84,8 @@ def main(cfg: Config) -> list[dict]:
     dev = jax.devices()[0]
     print(
         f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}, "
-        f"inputs={cfg.inputs}, V={sk.num_vertices} E={sk.num_edges} Np=2048 Ns=64 "
+        f"inputs={cfg.inputs}, V={sk.num_vertices} E={sk.num_edges} "
+        f"Np={obs['points'].shape[-2]} Ns={obs['segments'].shape[-3]} "
         f"iters={cfg.num_iters}"
     )
     variants = [("exact", {"method": "exact"})]

@@ -150,6 +150,8 @@ def _sim_device(choice: str) -> jax.Device | None:
 
 def simulated_cell(args, sk) -> dict:
     """Dress a shirt, render the cell's views, extract seams, build P and S."""
+    from s2g_jax.assets import estimator_asset
+    from s2g_jax.estimator import load_estimator
     from s2g_jax.plots import plot_observation_3d, plot_views_with_seams
     from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices, random_offset
     from s2g_jax.sim.cameras import make_rig
@@ -169,10 +171,11 @@ def simulated_cell(args, sk) -> dict:
         )(offset)
         t_dress = time.perf_counter() - t0
         geo, rig = garment_geometry(mesh), make_rig()
+        est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
         t0 = time.perf_counter()
-        obs, views = image_observation(
+        obs, views = image_observation(  # at the artifact's point and segment capacity
             jax.random.fold_in(key, 1), rig, state.x, geo, gripper_solids(cell_solids(), tool),
-            Randomization(), 2048, 64, 3,
+            Randomization(), int(est.header["num_points"]), int(est.header["num_segments"]), 3,
         )  # fmt: skip
         t_obs = time.perf_counter() - t0
     seen = np.asarray(views.seam_visible).any(0)
@@ -181,7 +184,7 @@ def simulated_cell(args, sk) -> dict:
     )
     x_true = np.asarray(state.x)[mesh.skeleton_ids]
     pm, sm = np.asarray(obs["point_mask"]), np.asarray(obs["segment_mask"])
-    estimated, x_est = estimate_skeleton(args, obs, x_true, np.asarray(sk.template))
+    estimated, x_est = estimate_skeleton(est, obs, x_true, np.asarray(sk.template))
     if not args.no_plot:
         plot_views_with_seams(views, rig.names, args.out / "views_with_seams.png")
         plot_observation_3d(obs, x_true, np.asarray(sk.edges), args.out / "observation_3d.png",
@@ -200,14 +203,10 @@ def simulated_cell(args, sk) -> dict:
     }
 
 
-def estimate_skeleton(args, obs, x_true, template) -> tuple[dict, np.ndarray]:
-    """Run the exported estimator on one observation: its report (errors against the
-    truth) and the estimated skeleton (V, 3)."""
-    from s2g_jax.assets import estimator_asset
-    from s2g_jax.estimator import load_estimator
-
+def estimate_skeleton(est, obs, x_true, template) -> tuple[dict, np.ndarray]:
+    """Run a loaded estimator artifact on one observation: its report (errors against
+    the truth) and the estimated skeleton (V, 3)."""
     t0 = time.perf_counter()
-    est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
     names = ("points", "point_mask", "segments", "segment_category", "segment_mask")
     out = est(*[np.asarray(obs[k])[None] for k in names])
     err = np.linalg.norm(out["x"][0] - x_true, axis=-1) * 1000
