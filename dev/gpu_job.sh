@@ -31,8 +31,8 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   sim) run sim python3 experiments/bench_sim.py --envs ${SIM_ENVS:-1 1024} --parts ${SIM_PARTS:-cloth coupled} ;;
   geo|est|bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          if [ $step != est ]; then
-           run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
-           run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1,5
+           run geo_def python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls ${UNROLLS:-1,5,50}
+           run geo_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls ${UNROLLS:-1,5,50}
          fi
          if [ $step != geo ]; then
            run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20
