@@ -134,6 +134,9 @@ def raw_losses(x_raw: np.ndarray, truth: np.ndarray, edges, obs: dict) -> dict:
 
 
 def main(cfg: Config) -> dict:
+    wanted = cfg.settings.split(",")
+    if unknown := sorted(set(wanted) - set(settings())):
+        raise SystemExit(f"unknown --settings {unknown}; choose from {list(settings())}")
     os.makedirs(cfg.out, exist_ok=True)
     gen = GenerateConfig(counts={"test": cfg.states}, shard_size=max(cfg.states // 2, 1),
                          seed=cfg.seed, sleeves="short")  # fmt: skip
@@ -142,7 +145,7 @@ def main(cfg: Config) -> dict:
     models = dict(zip(cfg.labels.split(","), cfg.estimators.split(","), strict=True))
     ests = {name: load_estimator(path) for name, path in models.items()}
     observe = make_observer(ds, cfg.batch)
-    chosen = {k: v for k, v in settings().items() if k in cfg.settings.split(",")}
+    chosen = {k: v for k, v in settings().items() if k in wanted}
     table: dict = {}
     split: dict = {}
     raw: dict = {}
