@@ -19,6 +19,7 @@ the error of each vertex by whether the observation has seam evidence near it (a
 segment within ``near_mm`` of the true vertex), in the ``training`` setting.
 
     python experiments/input_ablation.py --states 120 --out outputs/input_ablation
+    python experiments/input_ablation.py --sleeves long --settings training   # M long
 
 Each artifact is observed with the segment budget it was exported with, so models
 trained with another budget (`perception_ablation.py --stored-segments`) can be
@@ -44,6 +45,7 @@ from s2g_jax.sim.cameras import make_rig
 from s2g_jax.sim.dataset import Dataset, GenerateConfig, generate
 from s2g_jax.sim.observation import Randomization, fast_observation, no_randomization
 from s2g_jax.sim.render import cell_solids, gripper_solids
+from s2g_jax.skeleton import tshirt_skeleton
 from s2g_jax.train import table1_losses
 
 
@@ -52,12 +54,10 @@ class Config:
     data: str = "data/input_ablation"
     states: int = 120
     seed: int = 8
-    estimators: str = (
-        "../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g,"
-        "models/tshirt_short_wo_p.s2g"
-    )
+    estimators: str = ""  # comma-separated artifacts; "": the three of --sleeves
     labels: str = "Full,W/o S,W/o P"
     settings: str = "training,clean seams,clean depth,clean"  # comma-separated subset
+    sleeves: str = "short"  # short: the test split's S/M short shirts; long: M long
     batch: int = 40
     near_mm: float = 20.0
     out: str = "outputs/input_ablation"
@@ -76,12 +76,12 @@ def settings() -> dict[str, Randomization]:
     }
 
 
-def make_observer(ds: Dataset, batch: int):
+def make_observer(ds: Dataset, batch: int, num_vertices: int = 46):
     """``observe(rand, seed, num_segments) -> (obs, truth)``: fast-path observations
     (2048 points, ``num_segments`` seam segments) of every test state, in order, and
     their true skeletons. The states are loaded once and the program compiled once per
     segment budget; ``rand`` is traced, so the four settings share it."""
-    arrays, geometry, _ = stack_split(ds, "test", num_vertices=46)
+    arrays, geometry, _ = stack_split(ds, "test", num_vertices=num_vertices)
     data = {k: jnp.asarray(arrays[k]) for k in ("x", "tools", "garment")}
     rig, base = make_rig(scale=0.5), cell_solids()
 
@@ -138,13 +138,23 @@ def main(cfg: Config) -> dict:
     if unknown := sorted(set(wanted) - set(settings())):
         raise SystemExit(f"unknown --settings {unknown}; choose from {list(settings())}")
     os.makedirs(cfg.out, exist_ok=True)
+    if cfg.sleeves not in ("short", "long"):
+        raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
     gen = GenerateConfig(counts={"test": cfg.states}, shard_size=max(cfg.states // 2, 1),
-                         seed=cfg.seed, sleeves="short")  # fmt: skip
+                         seed=cfg.seed, sleeves=cfg.sleeves)  # fmt: skip
     generate(gen, cfg.data)  # resumes: finished shards are kept
     ds = Dataset(cfg.data)
-    models = dict(zip(cfg.labels.split(","), cfg.estimators.split(","), strict=True))
+    paths = cfg.estimators or ",".join(
+        f"{d}/tshirt_{cfg.sleeves}_{v}.s2g"
+        for d, v in (("../s2g_jax/assets", "full"), ("models", "wo_s"), ("models", "wo_p"))
+    )
+    models = dict(zip(cfg.labels.split(","), paths.split(","), strict=True))
     ests = {name: load_estimator(path) for name, path in models.items()}
-    observe = make_observer(ds, cfg.batch)
+    n_v = {int(e.header["num_vertices"]) for e in ests.values()}
+    if n_v != {tshirt_skeleton("M", long_sleeve=cfg.sleeves == "long").num_vertices}:
+        raise SystemExit(f"the estimators' skeletons ({sorted(n_v)} vertices) do not fit "
+                         f"--sleeves {cfg.sleeves}")  # fmt: skip
+    observe = make_observer(ds, cfg.batch, n_v.pop())
     chosen = {k: v for k, v in settings().items() if k in wanted}
     table: dict = {}
     split: dict = {}
