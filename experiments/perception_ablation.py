@@ -77,6 +77,8 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
 def main(cfg: Config) -> dict:
     if cfg.sleeves not in ("short", "long"):
         raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
+    if cfg.stored_segments < 1:
+        raise SystemExit(f"--stored-segments must be >= 1, got {cfg.stored_segments}")
     if cfg.stored_segments != 64 and not cfg.stored:
         raise SystemExit("--stored-segments sets the stored observations' budget: add --stored")
     if cfg.data_sleeves not in ("both", cfg.sleeves):
