@@ -160,22 +160,18 @@ def test_stored_observations_are_served_and_their_absence_is_explained(tiny, tmp
     with pytest.raises(ValueError, match="no stored observations"):
         stored_batch_fn(Dataset(tiny), "train", 2)
     root = str(tmp_path / "obs")
+    # stored with a segment budget other than the default 64: that many slots
     cfg = GenerateConfig(
         counts={"train": 2}, shard_size=2, spacing=0.08, free_steps=2, held_steps=2,
-        move_steps=0, num_substeps=1, store_observations=True,
+        move_steps=0, num_substeps=1, store_observations=True, stored_segments=24,
     )  # fmt: skip
     generate(cfg, root, progress=False)
     fn = stored_batch_fn(Dataset(root), "train", 4)
     b = fn(jax.random.PRNGKey(0))
-    assert b["points"].shape == (4, 2048, 3) and b["segments"].shape == (4, 64, 2, 3)
-    assert np.asarray(b["point_mask"]).any()
+    assert b["points"].shape == (4, 2048, 3) and b["segments"].shape == (4, 24, 2, 3)
+    assert b["segment_mask"].shape == (4, 24)
+    assert np.asarray(b["point_mask"]).any() and np.asarray(b["segment_mask"]).any()
     assert np.all(np.isfinite(np.asarray(b["points"])))
-    # another budget: the stored observations hold that many segment slots, and a
-    # data set of one budget refuses to be resumed with another
+    # a data set of one budget refuses to be resumed with another
     with pytest.raises(ValueError, match="different config"):
-        generate(dataclasses.replace(cfg, stored_segments=24), root, progress=False)
-    root24 = str(tmp_path / "obs24")
-    generate(dataclasses.replace(cfg, stored_segments=24), root24, progress=False)
-    b24 = stored_batch_fn(Dataset(root24), "train", 2)(jax.random.PRNGKey(0))
-    assert b24["segments"].shape == (2, 24, 2, 3) and b24["segment_mask"].shape == (2, 24)
-    assert np.asarray(b24["segment_mask"]).sum(1).max() <= 24
+        generate(dataclasses.replace(cfg, stored_segments=64), root, progress=False)
