@@ -41,7 +41,7 @@ class Config:
     batch: int = 256
     train_batch: int = 64
     num_points: int = 2048
-    num_segments: int = 64
+    num_segments: int = 128  # the shipped short-sleeve model's budget
     repeats: int = 5
     artifacts: str = ""  # more artifacts to time as deployed rows (comma-separated paths)
 

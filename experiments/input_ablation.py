@@ -22,7 +22,7 @@ segment within ``near_mm`` of the true vertex), in the ``training`` setting.
     python experiments/input_ablation.py --sleeves long --settings training   # M long
 
 Each artifact is observed with the segment budget it was exported with, so models
-trained with another budget (`perception_ablation.py --stored-segments`) can be
+trained with another budget (`perception_ablation.py --segments`) can be
 compared on the same states.
 """
 

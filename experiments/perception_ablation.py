@@ -10,7 +10,7 @@ of the training states, and all are evaluated on the same fixed test batches.
     python experiments/perception_ablation.py --quick      # a tiny CPU run of the whole path
     python experiments/perception_ablation.py --sleeves long --variants full   # M/L long shirts
     python experiments/perception_ablation.py --mirror-prob 0.5   # left-right mirrored samples
-    python experiments/perception_ablation.py --stored --stored-segments 128   # more seams
+    python experiments/perception_ablation.py --stored --segments 64   # the design's budget
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ class Config:
     spacing: float = 0.03
     width: int = 128
     stored: bool = False
-    stored_segments: int = 64  # seam-segment budget of the stored observations (--stored)
+    segments: int = 128  # seam-segment budget of the observations, stored or fresh
     export: bool = True  # <out>/<variant>.s2g (network + refinement) per variant
     refine_iters: int = 50  # Eq. 13 iterations for the refined vertex error
     sleeves: str = "short"  # short: S/M/L short (unseen XL); long: M long (unseen L long)
@@ -68,7 +68,7 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
     gen = GenerateConfig(
         counts={"train": n[0], "test": n[1], "unseen": n[2]}, shard_size=4, spacing=0.08,
         free_steps=4, held_steps=4, move_steps=2, num_substeps=2, sleeves=cfg.data_sleeves,
-        store_observations=cfg.stored, stored_segments=cfg.stored_segments,
+        store_observations=cfg.stored, stored_segments=cfg.segments,
     )  # fmt: skip
     net = {"width": 32, "heads": 2, "transformer_layers": 1, "gat_layers": 1}
     return cfg, gen, net
@@ -77,10 +77,8 @@ def _quick(cfg: Config) -> tuple[Config, GenerateConfig, dict]:
 def main(cfg: Config) -> dict:
     if cfg.sleeves not in ("short", "long"):
         raise SystemExit(f"--sleeves must be short or long, got {cfg.sleeves!r}")
-    if cfg.stored_segments < 1:
-        raise SystemExit(f"--stored-segments must be >= 1, got {cfg.stored_segments}")
-    if cfg.stored_segments != 64 and not cfg.stored:
-        raise SystemExit("--stored-segments sets the stored observations' budget: add --stored")
+    if cfg.segments < 1:
+        raise SystemExit(f"--segments must be >= 1, got {cfg.segments}")
     if cfg.data_sleeves not in ("both", cfg.sleeves):
         raise SystemExit(f"--data-sleeves must be both or {cfg.sleeves}, got {cfg.data_sleeves!r}")
     if cfg.quick:
@@ -93,9 +91,9 @@ def main(cfg: Config) -> dict:
             spacing=cfg.spacing,
             store_observations=cfg.stored,
             sleeves=cfg.data_sleeves,
-            stored_segments=cfg.stored_segments,
+            stored_segments=cfg.segments,
         )
-        net, obs_kw = {"width": cfg.width}, {}
+        net, obs_kw = {"width": cfg.width}, {"num_segments": cfg.segments}
     long_sleeve = cfg.sleeves == "long"
     _check_splits(gen, long_sleeve)  # before hours of generation, not after
     generate(gen, cfg.data)
@@ -130,9 +128,9 @@ def main(cfg: Config) -> dict:
             "vertex_p95_mm": float(np.percentile(err, 95) * 1000),
         }  # fmt: skip
     os.makedirs(cfg.out, exist_ok=True)
-    n_pts, n_seg = obs_kw.get("num_points", 2048), obs_kw.get("num_segments", 64)
-    if cfg.stored:
-        n_seg = cfg.stored_segments
+    n_pts, n_seg = obs_kw.get("num_points", 2048), obs_kw["num_segments"]
+    if cfg.stored:  # the stored observations' budget (also in --quick)
+        n_seg = cfg.segments
     for name in cfg.variants.split(","):
         use_points, use_seams = VARIANTS[name]
         tcfg = TrainConfig(

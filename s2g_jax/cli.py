@@ -55,7 +55,9 @@ def _train_parser(sub) -> None:
         "--long-sleeve", action="store_true", help="the long-sleeve skeleton (and garments)"
     )
     p.add_argument("--num-points", type=int, default=2048)
-    p.add_argument("--num-segments", type=int, default=64)
+    p.add_argument(
+        "--num-segments", type=int, default=128, help="seam-segment budget (default 128)"
+    )
 
 
 def _cmd_train(a) -> int:

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -73,19 +74,38 @@ def test_a_one_sleeve_data_set_plans_only_those_garments(sleeves):
     assert cfg.to_json()["sleeves"] == sleeves
 
 
-def test_the_sleeves_field_leaves_older_manifests_resumable():
-    # a data set written before the field has no "sleeves" in its manifest config
-    assert "sleeves" not in GenerateConfig().to_json()
+def test_configs_are_checked():
     with pytest.raises(ValueError, match="sleeves must be"):
         GenerateConfig(sleeves="sleeveless")
-
-
-def test_the_stored_segment_budget_is_checked_and_leaves_older_manifests_resumable():
-    # written before the field: no "stored_segments" in the manifest means 64
-    assert "stored_segments" not in GenerateConfig().to_json()
-    assert GenerateConfig(stored_segments=128).to_json()["stored_segments"] == 128
     with pytest.raises(ValueError, match="stored_segments must be"):
         GenerateConfig(stored_segments=0)
+    assert GenerateConfig(stored_segments=96).to_json()["stored_segments"] == 96
+
+
+def test_a_manifest_written_before_the_newer_fields_reads_and_resumes_as_before(
+    tiny, tmp_path
+):
+    # Data sets written before `sleeves` and `stored_segments` existed lack them; they
+    # had both sleeves and 64 stored segments.
+    old = tmp_path / "old"
+    old.mkdir()
+    for f in os.listdir(tiny):
+        (old / f).write_bytes((Path(tiny) / f).read_bytes())
+    manifest = json.loads((old / "manifest.json").read_text())
+    for k in ("sleeves", "stored_segments"):
+        del manifest["config"][k]
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    ds = Dataset(str(old))
+    assert ds.config["sleeves"] == "both" and ds.config["stored_segments"] == 64
+    before = {f: (old / f).stat().st_mtime_ns for f in os.listdir(old) if f.endswith(".npz")}
+    generate(dataclasses.replace(TINY, stored_segments=64), str(old), progress=False)
+    after = {f: (old / f).stat().st_mtime_ns for f in os.listdir(old) if f.endswith(".npz")}
+    assert after == before  # resumed: nothing to write
+    # The set stores no observations, so the budget does not change it ...
+    generate(TINY, str(old), progress=False)
+    # ... but another field does.
+    with pytest.raises(ValueError, match="different config"):
+        generate(dataclasses.replace(TINY, seed=1), str(old), progress=False)
 
 
 def test_generated_shards_are_sound_and_resume_gives_the_same_bytes(tiny, tmp_path):
@@ -160,7 +180,7 @@ def test_stored_observations_are_served_and_their_absence_is_explained(tiny, tmp
     with pytest.raises(ValueError, match="no stored observations"):
         stored_batch_fn(Dataset(tiny), "train", 2)
     root = str(tmp_path / "obs")
-    # stored with a segment budget other than the default 64: that many slots
+    # stored with a segment budget other than the default: that many slots
     cfg = GenerateConfig(
         counts={"train": 2}, shard_size=2, spacing=0.08, free_steps=2, held_steps=2,
         move_steps=0, num_substeps=1, store_observations=True, stored_segments=24,

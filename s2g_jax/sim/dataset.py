@@ -66,7 +66,9 @@ class GenerateConfig:
         store_observations: also store one observation per state (fast path, default
             randomization, 2048 points, ``stored_segments`` segments), for
             `stored_batch_fn`.
-        stored_segments: the seam-segment budget of the stored observations.
+        stored_segments: the seam-segment budget of the stored observations. 128 keeps
+            about 96 % of the segments the four views give (64, the design's value, kept
+            55 %); data sets written before the field have 64.
         sleeves: "both" (every garment of a split's `SPLIT_GARMENTS`), or "short" or
             "long" to simulate only those garments (a long-sleeve model's data set
             then takes a quarter of the time).
@@ -87,7 +89,7 @@ class GenerateConfig:
     max_pull: float = 0.03
     store_observations: bool = False
     sleeves: str = "both"
-    stored_segments: int = 64
+    stored_segments: int = 128
 
     def __post_init__(self) -> None:
         for split, n in self.counts.items():
@@ -105,12 +107,7 @@ class GenerateConfig:
             raise ValueError(f"sleeves must be both, short or long, got {self.sleeves!r}")
 
     def to_json(self) -> dict:
-        d = dataclasses.asdict(self)
-        if d["sleeves"] == "both":  # data sets written before the field stay resumable
-            del d["sleeves"]
-        if d["stored_segments"] == 64:  # likewise for the segment budget
-            del d["stored_segments"]
-        return d
+        return dataclasses.asdict(self)
 
     def garments(self, split: str) -> tuple[tuple[str, bool], ...]:
         """(size, long_sleeve) of the garments this config simulates for ``split``."""
@@ -268,7 +265,7 @@ def generate(
     manifest = {"version": FORMAT_VERSION, "config": cfg.to_json(), "shards": []}
     if os.path.exists(path):
         old = _read_manifest(out)
-        if old["config"] != cfg.to_json():
+        if _comparable(old["config"]) != _comparable(cfg.to_json()):
             raise ValueError(
                 f"{path} was written with a different config; use another directory. "
                 f"Existing: {old['config']}"
@@ -320,6 +317,18 @@ def generate(
     return manifest
 
 
+# Fields added after the first data sets were written, with the value those sets have.
+_FIELDS_OF_OLDER_MANIFESTS = {"sleeves": "both", "stored_segments": 64}
+
+
+def _comparable(config: dict) -> dict:
+    """A manifest config without the fields that do not change what was written: the
+    segment budget of a set that stores no observations."""
+    if config.get("store_observations"):
+        return config
+    return {k: v for k, v in config.items() if k != "stored_segments"}
+
+
 def _read_manifest(root: str) -> dict:
     path = os.path.join(root, "manifest.json")
     try:
@@ -333,6 +342,7 @@ def _read_manifest(root: str) -> dict:
         raise CorruptShardError(
             f"{path}: unknown manifest format (version {manifest.get('version')})"
         )
+    manifest["config"] = _FIELDS_OF_OLDER_MANIFESTS | manifest.get("config", {})
     return manifest
 
 
