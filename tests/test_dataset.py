@@ -82,9 +82,7 @@ def test_configs_are_checked():
     assert GenerateConfig(stored_segments=96).to_json()["stored_segments"] == 96
 
 
-def test_a_manifest_written_before_the_newer_fields_reads_and_resumes_as_before(
-    tiny, tmp_path
-):
+def test_an_older_manifest_reads_and_resumes_as_before(tiny, tmp_path):
     # Data sets written before `sleeves` and `stored_segments` existed lack them; they
     # had both sleeves and 64 stored segments.
     old = tmp_path / "old"
