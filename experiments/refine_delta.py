@@ -41,10 +41,12 @@ class Config:
     batch: int = 40
 
 
-def held_out_states(cfg: Config) -> tuple[dict, np.ndarray]:
-    """Observations (stacked) and true skeletons (N, V, 3) of the held-out states."""
+def held_out_states(cfg: Config, num_segments: int) -> tuple[dict, np.ndarray]:
+    """Observations (stacked, ``num_segments`` segment slots) and true skeletons
+    (N, V, 3) of the held-out states."""
     gen = GenerateConfig(counts={"test": cfg.states}, shard_size=max(cfg.states // 2, 1),
-                         seed=cfg.seed, store_observations=True, sleeves=cfg.sleeves)  # fmt: skip
+                         seed=cfg.seed, store_observations=True, sleeves=cfg.sleeves,
+                         stored_segments=num_segments)  # fmt: skip
     generate(gen, cfg.data)  # resumes: finished shards are kept
     groups = Dataset(cfg.data).load_split("test").values()
     obs = {k: np.concatenate([g[k] for g in groups]) for k in INPUT_NAMES}
@@ -52,7 +54,12 @@ def held_out_states(cfg: Config) -> tuple[dict, np.ndarray]:
 
 
 def main(cfg: Config) -> list[dict]:
-    obs, truth = held_out_states(cfg)
+    paths = cfg.estimators.split(",")
+    budgets = {int(load_estimator(p).header["num_segments"]) for p in paths}
+    if len(budgets) > 1:  # one stored observation per state, at one budget
+        raise SystemExit(f"the estimators have different seam-segment budgets {sorted(budgets)}; "
+                         "run them separately (with another --data)")  # fmt: skip
+    obs, truth = held_out_states(cfg, budgets.pop())
     sk = tshirt_skeleton("M", long_sleeve=cfg.sleeves == "long")
     refine = jax.jit(jax.vmap(
         lambda x, p, pm, s, sm, prm: refine_skeleton(x, sk.edges, p, pm, s, sm, prm,
@@ -60,7 +67,7 @@ def main(cfg: Config) -> list[dict]:
         (0, 0, 0, 0, 0, None),
     ))  # fmt: skip
     rows = []
-    for path in cfg.estimators.split(","):
+    for path in paths:
         est = load_estimator(path)
         outs = [est(*[obs[k][i : i + cfg.batch] for k in INPUT_NAMES])
                 for i in range(0, len(truth), cfg.batch)]  # fmt: skip

@@ -61,7 +61,7 @@ def test_shipped_estimator_beats_the_template_on_a_fresh_state(long_sleeve):
 def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_features):
     from s2g_jax.servo import ServoParams
     from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig
-    from s2g_jax.sim.estimator_loop import estimated_servo_loop
+    from s2g_jax.sim.estimator_loop import estimated_servo_loop, estimated_trials, loop_record
 
     est = load_estimator(asset_path(ESTIMATOR))
     with pytest.raises(ValueError, match="46-vertex"):
@@ -69,31 +69,33 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     with pytest.raises(ValueError, match="feedback"):
         estimated_servo_loop(est, AlignmentSetup(method="open_loop"), np.zeros(3), ServoParams())
     setup = AlignmentSetup(method="global", regions="board", num_ticks=2, steps_per_tick=10)
-    rec = estimated_servo_loop(
-        est, setup.quick(), np.array([0.02, 0.0, 0.0]), ServoParams(), progress=False
-    )
+    setup = setup.quick()
+    # The cell placed on an explicit device (the host CPU); on a CPU-only machine that
+    # checks the placement plumbing only, not a transfer between devices.
+    run = estimated_trials(est, setup, keep_states=True, sim_device=jax.devices("cpu")[0])
+    goal, taught_offset = taught_features(setup)
+    moved = np.array([0.02, 0.0, 0.0], np.float32)
+    keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)
+    res = run(np.stack([moved, taught_offset]).astype(np.float32), keys, ServoParams(),
+              TrialConfig())  # fmt: skip
+    assert res["rmse_per_tick"].shape == (2, setup.num_ticks)
+    assert res["errors_per_tick"].shape[:2] == (2, setup.num_ticks)
+    # The second trial starts where the goal was taught, the first 2 cm away.
+    assert res["initial_rmse"][1] < 1e-3 < res["initial_rmse"][0] - 0.01
+    # The goal is `dress_taught`'s taught state, as for the ground-truth trials, not
+    # the taught offset dressed in the trials' batch (0.5 mm off here, cm elsewhere).
+    np.testing.assert_allclose(res["desired_features"], goal, rtol=0, atol=1e-6)
+    # Trials do not interact: the same two in the other order swap their results
+    # (the same compiled program; batch-size independence of the cell is checked on
+    # the ground-truth trials in test_closed_loop, of the estimator in test_estimator).
+    swapped = run(np.stack([taught_offset, moved]).astype(np.float32), keys, ServoParams(),
+                  TrialConfig())  # fmt: skip
+    for k in ("initial_rmse", "rmse", "rmse_per_tick", "loops"):
+        np.testing.assert_allclose(swapped[k][::-1], res[k], rtol=0, atol=1e-6, err_msg=k)
+    # One trial as a LoopRecord (what `estimated_servo_loop` returns).
+    rec = loop_record(run, res, 0)
     n = len(rec.reasons) + 1
     assert rec.rmse.shape == (n,) and rec.estimates.shape == (n, 46, 3)
     assert np.all(np.isfinite(rec.rmse)) and np.all(np.isfinite(rec.estimates))
     assert rec.reasons[0] == "moving"  # a 2 cm offset is out of tolerance
-    # Batched: the same trial next to another gives the same result; all arrays per trial.
-    from s2g_jax.sim.estimator_loop import estimated_trials
-
-    # The cell placed on an explicit device (the host CPU) gives what the unbatched
-    # default-device loop above gave; on a CPU-only machine that checks the placement
-    # plumbing only, not a transfer between devices.
-    run = estimated_trials(est, setup.quick(), keep_states=True, sim_device=jax.devices("cpu")[0])
-    goal, taught_offset = taught_features(setup.quick())
-    offsets = np.stack([[0.02, 0.0, 0.0], taught_offset]).astype(np.float32)  # 2nd: taught
-    keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)
-    res = run(offsets, keys, ServoParams(), TrialConfig())
-    assert res["rmse_per_tick"].shape == (2, setup.num_ticks)
-    assert res["errors_per_tick"].shape[:2] == (2, setup.num_ticks)
-    # Up to the rounding that batch-size-dependent compilation leaves and the cloth
-    # amplifies (< 1 mm); the second trial starts where the goal was taught.
-    np.testing.assert_allclose(res["initial_rmse"][0], rec.rmse[0], atol=1e-3)
-    np.testing.assert_allclose(res["rmse"][0], rec.rmse[-1], atol=1e-3)
-    assert res["initial_rmse"][1] < 1e-3 < rec.rmse[0] - 0.01
-    # The goal is `dress_taught`'s taught state, as for the ground-truth trials, not
-    # the taught offset dressed in the trials' batch (0.5 mm off here, cm elsewhere).
-    np.testing.assert_allclose(res["desired_features"], goal, rtol=0, atol=1e-6)
+    assert rec.rmse[0] == res["initial_rmse"][0] and rec.unfolded.shape == (3, 46, 2)

@@ -302,24 +302,31 @@ def estimated_servo_loop(
     key = jax.random.PRNGKey(seed)[None]
     r = run(np.asarray(offset, np.float32)[None], key, servo_params,
             TrialConfig(move_duration=move_duration))  # fmt: skip
+    return loop_record(run, r, 0)
+
+
+def loop_record(run, results: dict, i: int) -> LoopRecord:
+    """Trial ``i`` of ``results = run(...)`` as a `LoopRecord`; ``run`` is an
+    `estimated_trials` runner made with ``keep_states=True``."""
+    r = results
     platen = run.platen
     unf = [np.asarray(_unfold(jnp.asarray(s), platen)) for s in
-           (r["truth"][0, 0], r["truth"][0, -1], r["taught_truth"])]  # fmt: skip
+           (r["truth"][i, 0], r["truth"][i, -1], r["taught_truth"])]  # fmt: skip
     sk = run.skeleton
     t = r["ticks_run"]
     return LoopRecord(
-        rmse=np.concatenate([r["initial_rmse"][:1], r["rmse_per_tick"][0, :t]]),
-        reasons=[REASONS[int(c)] for c in r["reason_per_tick"][0, :t]],
-        regions=np.asarray(r["region_per_tick"][0, :t]),
-        x=r["x"][0],
-        features=r["features"][0],
+        rmse=np.concatenate([r["initial_rmse"][i : i + 1], r["rmse_per_tick"][i, :t]]),
+        reasons=[REASONS[int(c)] for c in r["reason_per_tick"][i, :t]],
+        regions=np.asarray(r["region_per_tick"][i, :t]),
+        x=r["x"][i],
+        features=r["features"][i],
         desired_features=r["desired_features"],
-        estimates=r["estimates"][0],
+        estimates=r["estimates"][i],
         desired=r["desired"],
-        truth=r["truth"][0],
+        truth=r["truth"][i],
         unfolded=np.stack(unf),
-        loops=int(r["loops"][0]),
-        valid=r["valid"][0],
+        loops=int(r["loops"][i]),
+        valid=r["valid"][i],
         region_vertices=[sk.region(n) for n in sk.region_names],
         faces=np.asarray(run.mesh.faces),
     )
