@@ -217,6 +217,30 @@ def _unpack_inputs(buf: jax.Array, n_pts: int, n_seg: int) -> tuple[jax.Array, .
     )
 
 
+def _pad_slots(arrays: tuple, capacity: int, what: str) -> tuple:
+    """Pad arrays (batch, n, ...) that share a slot axis n < ``capacity`` with zeros
+    (the last one is the mask: False) up to ``capacity``; refuse n > capacity. Arrays
+    whose shapes do not fit that pattern are returned as they are (the shape check
+    that follows names the problem)."""
+    arrays = tuple(np.asarray(a) for a in arrays)
+    if any(a.ndim < 2 for a in arrays) or len({a.shape[:2] for a in arrays}) != 1:
+        return arrays
+    n = arrays[0].shape[1]
+    if n > capacity:
+        raise ArtifactError(
+            f"{what}: {n} slots, but this artifact takes at most {capacity}; keep the "
+            f"valid ones (mask True) first and pass {capacity}"
+        )
+    if n == capacity:
+        return arrays
+    pad = (
+        lambda a: np.concatenate(  # noqa: E731
+            [a, np.zeros((a.shape[0], capacity - n, *a.shape[2:]), a.dtype)], 1
+        )
+    )
+    return tuple(pad(a) for a in arrays)
+
+
 class LoadedEstimator:
     """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations.
 
@@ -247,8 +271,15 @@ class LoadedEstimator:
         self.pack_max_batch = 16
 
     def __call__(self, points, point_mask, segments, segment_category, segment_mask) -> dict:
-        """Inputs with a leading batch axis -> dict of outputs (numpy)."""
+        """Inputs with a leading batch axis -> dict of outputs (numpy).
+
+        Fewer points or segments than the artifact's capacity are padded with masked
+        slots (which do not change the result); more are refused."""
         h = self.header
+        points, point_mask = _pad_slots((points, point_mask), h["num_points"], "points")
+        segments, segment_category, segment_mask = _pad_slots(
+            (segments, segment_category, segment_mask), h["num_segments"], "segments"
+        )
         want = {
             "points": (h["num_points"], 3),
             "point_mask": (h["num_points"],),

@@ -166,3 +166,26 @@ def test_vertex_errors_match_evaluate_and_the_exported_estimator(exported):
     out = load_estimator(path)(*[np.asarray(batch[k]) for k in INPUT_NAMES])
     err = np.linalg.norm(np.asarray(out["x"], float) - np.asarray(batch["x_gt"], float), axis=-1)
     np.testing.assert_allclose(res["refined_median_mm"], np.median(err) * 1000, rtol=0.05)
+
+
+def test_fewer_slots_are_padded_and_more_are_refused(exported):
+    _, _, batch, path = exported
+    est = load_estimator(path)
+    a = {k: np.asarray(batch[k])[:2].copy() for k in INPUT_NAMES}
+    # Keep 5 of the 8 segment slots and 100 of the 128 point slots; the full-size
+    # reference holds garbage, masked out, in the slots the short input lacks.
+    keep_s, keep_p = 5, 100
+    a["segment_mask"][:, keep_s:] = False
+    a["segments"][:, keep_s:] = 7.0
+    a["point_mask"][:, keep_p:] = False
+    a["points"][:, keep_p:] = -3.0
+    ref = est(*[a[k] for k in INPUT_NAMES])
+    short = {k: a[k][:, :keep_p] if k.startswith("point") else a[k][:, :keep_s] for k in a}
+    out = est(*[short[k] for k in INPUT_NAMES])
+    for k in ("x_raw", "valid", "num_points", "num_segments", "seam_distance"):
+        np.testing.assert_allclose(np.asarray(out[k], float), np.asarray(ref[k], float), atol=1e-5)
+    _close_refined(out["x"], ref["x"])
+    assert np.all(out["num_segments"] <= keep_s) and np.all(out["num_points"] <= keep_p)
+    more = {k: np.concatenate([a[k], a[k][:, :1]], 1) if "segment" in k else a[k] for k in a}
+    with pytest.raises(ArtifactError, match="at most 8"):
+        est(*[more[k] for k in INPUT_NAMES])
