@@ -233,11 +233,10 @@ def _pad_slots(arrays: tuple, capacity: int, what: str) -> tuple:
         )
     if n == capacity:
         return arrays
-    pad = (
-        lambda a: np.concatenate(  # noqa: E731
-            [a, np.zeros((a.shape[0], capacity - n, *a.shape[2:]), a.dtype)], 1
-        )
-    )
+
+    def pad(a):
+        return np.concatenate([a, np.zeros((a.shape[0], capacity - n, *a.shape[2:]), a.dtype)], 1)
+
     return tuple(pad(a) for a in arrays)
 
 

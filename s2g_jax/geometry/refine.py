@@ -176,8 +176,10 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
                        num_candidates, max_omega=None):  # fmt: skip
     """Eq. 13 with candidate edges in structure-of-arrays form (module docstring).
 
-    Returns energy(xs) and grad(xs) on 3-tuples of (V,) coordinates, plus n_end,
-    n_omega and the number of Omega points used (at most ``max_omega``)."""
+    Returns energy(xs) and grad(xs) on 3-tuples of (V,) coordinates, n_end, n_omega,
+    the number of Omega points used (at most ``max_omega``), and the arrays the two
+    functions close over (points ``p`` (3 x (N,)), weights ``w`` (N,), candidate edge
+    ends ``ia``/``ib`` (k, N), rest lengths, ``lam_len``) for `refine_fused`."""
     n_v, n_e = x0.shape[0], edges.shape[0]
     endpoints, end_mask = _clean(segments.reshape(-1, 3), jnp.repeat(segment_mask, 2))
     pts, pmask = _clean(points, point_mask)
@@ -246,7 +248,8 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
         g = jax.ops.segment_sum(jnp.stack(vals, -1), idx, n_v)  # (V, 3)
         return [g[:, 0], g[:, 1], g[:, 2]]
 
-    return energy, grad, n_end, n_omega, n_used
+    arrays = {"p": p, "w": w, "ia": ia_k, "ib": ib_k, "rest": rest, "lam_len": lam_len}
+    return energy, grad, n_end, n_omega, n_used, arrays
 
 
 def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, params,
@@ -254,7 +257,7 @@ def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, par
     """The ``"candidates"`` method: optax Adam on `_candidate_problem`'s gradient.
 
     Returns (x_fit (V, 3), energy at x0, energy at x_fit, n_end, n_omega, n_used)."""
-    energy, grad, n_end, n_omega, n_used = _candidate_problem(
+    energy, grad, n_end, n_omega, n_used, _ = _candidate_problem(
         x0, edges, points, point_mask, segments, segment_mask, params, num_candidates,
         max_omega,
     )  # fmt: skip

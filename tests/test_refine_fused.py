@@ -1,0 +1,82 @@
+"""The one-kernel GPU refinement: in Pallas's interpreter it gives what the XLA form
+gives, batched; it lowers to a Triton kernel for CUDA (checked here without a GPU)."""
+
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from s2g_jax.geometry import RefineParams, refine_skeleton
+from s2g_jax.geometry.refine_fused import refine_skeletons_fused
+from s2g_jax.geometry.synthetic import refinement_problem
+from s2g_jax.skeleton import tshirt_skeleton
+
+SK = tshirt_skeleton("M")
+
+
+def _problems(n, seed, num_points=256, num_segments=16):
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    xr, obs = jax.vmap(
+        lambda k: refinement_problem(
+            k, SK.template, SK.edges, SK.edge_category, 0.005, 0.002, num_points, num_segments
+        )
+    )(keys)
+    return xr, obs["points"], obs["point_mask"], obs["segments"], obs["segment_mask"]
+
+
+def _reference(args, params, num_iters, max_omega):
+    return jax.vmap(
+        lambda x, p, pm, s, sm: refine_skeleton(
+            x, SK.edges, p, pm, s, sm, params, num_iters=num_iters, max_omega=max_omega
+        )
+    )(*args)
+
+
+@pytest.mark.parametrize("seed,max_omega", [(0, 512), (1, 64)])
+def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega):
+    xr, p, pm, s, sm = _problems(3, seed)
+    # masked-out points and segments in one observation, a cut Omega with max_omega 64
+    pm = pm.at[1, 100:].set(False)
+    sm = sm.at[2, 5:].set(False)
+    args = (xr, p, pm, s, sm)
+    params = RefineParams(lambda_len=0.3, learning_rate=2e-3)
+    ref = _reference(args, params, 12, max_omega)
+    out = refine_skeletons_fused(
+        xr, SK.edges, p, pm, s, sm, params, num_iters=12, max_omega=max_omega, interpret=True
+    )
+    moved = np.median(np.linalg.norm(np.asarray(ref.x - xr), axis=-1))
+    assert moved > 5e-4  # the refinement did move the vertices
+    np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(out.energy_final, ref.energy_final, rtol=1e-4)
+    np.testing.assert_allclose(out.energy_initial, ref.energy_initial, rtol=1e-6)
+    for k in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
+        np.testing.assert_array_equal(getattr(out, k), getattr(ref, k), err_msg=k)
+
+
+def test_bad_rows_are_flagged_and_shapes_checked():
+    xr, p, pm, s, sm = _problems(3, 2)
+    xr = xr.at[0, 3, 1].set(jnp.nan)  # a non-finite raw skeleton
+    pm, sm = pm.at[1].set(False), sm.at[1].set(False)  # nothing observed
+    out = refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, num_iters=3, interpret=True)
+    assert list(np.asarray(out.refined)) == [False, False, True]
+    np.testing.assert_array_equal(out.x[:2], xr[:2])  # given back unchanged
+    assert np.all(np.isfinite(np.asarray(out.x[1:]))) and np.all(np.isfinite(out.energy_final))
+    with pytest.raises(ValueError, match="point_mask"):
+        refine_skeletons_fused(xr, SK.edges, p, pm[:, :10], s, sm, interpret=True)
+    with pytest.raises(ValueError, match="x_raw"):
+        refine_skeletons_fused(xr[0], SK.edges, p, pm, s, sm, interpret=True)
+
+
+def test_the_kernel_lowers_to_triton_for_cuda():
+    # Without a GPU this still runs Pallas's Triton lowering: every op in the kernel
+    # must have a Triton form (gathers from refs, one-hot sums, barriers, loops).
+    args = _problems(2, 3, num_points=2048, num_segments=128)
+    lowered = (
+        jax.jit(lambda x, *a: refine_skeletons_fused(x, SK.edges, *a))
+        .trace(*args)
+        .lower(lowering_platforms=("cuda",))
+    )
+    calls = re.findall(r"custom_call @([^(\s]+)", lowered.as_text())
+    assert any("triton" in c for c in calls), calls  # the kernel, as XLA's Triton call
