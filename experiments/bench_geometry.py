@@ -16,7 +16,9 @@ The deviation columns compare each variant's refined vertices with the exact
 method's. The "floor" row is the exact method against itself with its input moved by
 0.1 um: the refinement is that sensitive (see `s2g_jax.geometry.refine`), so a
 variant is as good as exact when its deviation sits at the floor. All ratios come
-from one run; runs on the default JAX backend.
+from one run; runs on the default JAX backend. On a GPU a last row times the same
+candidate refinement as one Pallas kernel (`s2g_jax.geometry.refine_fused`);
+``--fused on`` runs it in Pallas's interpreter elsewhere (a check, not a timing).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from _timing import median_time, parse_config  # experiments/_timing.py
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import refine_skeleton
+from s2g_jax.geometry.refine_fused import refine_skeletons_fused
 from s2g_jax.geometry.synthetic import refinement_problem
 
 KEYS = ("points", "point_mask", "segments", "segment_mask")
@@ -42,6 +45,7 @@ class Config:
     num_iters: int = 50
     repeats: int = 5
     unrolls: str = "1"  # comma-separated lax.scan unroll factors for the default variant
+    fused: str = "auto"  # the one-kernel form: auto (on a GPU), on (interpreted off a GPU), off
     seed: int = 0
 
 
@@ -95,14 +99,28 @@ def main(cfg: Config) -> list[dict]:
         for u in cfg.unrolls.split(",")
     ]
     variants += [("candidates k=4, Omega<=512", {"num_candidates": 4})]
-    rows, exact = [], None
+    fns = []
     for name, kw in variants:
 
         def single(x, *o, kw=kw):
             return refine_skeleton(x, sk.edges, *o, num_iters=cfg.num_iters, **kw)
 
         f1 = jax.jit(lambda *a, single=single: single(*a).x)
-        fb = jax.jit(jax.vmap(single))
+        fns.append((name, f1, jax.jit(jax.vmap(single))))
+    fused = cfg.fused == "on" or (cfg.fused == "auto" and dev.platform == "gpu")
+    if fused:  # one Pallas kernel (s2g_jax.geometry.refine_fused); Triton needs a GPU
+
+        def batched(*a):
+            return refine_skeletons_fused(a[0], sk.edges, *a[1:], num_iters=cfg.num_iters,
+                                          interpret=dev.platform != "gpu")  # fmt: skip
+
+        fns.append((
+            "fused kernel (Pallas), k=8, Omega<=512",
+            jax.jit(lambda *a: batched(*[v[None] for v in a]).x[0]),
+            jax.jit(batched),
+        ))  # fmt: skip
+    rows, exact = [], None
+    for name, f1, fb in fns:
         t1 = median_time(f1, *args1, repeats=cfg.repeats)
         tb = median_time(lambda *a, fb=fb: fb(*a).x, *argsb, repeats=max(1, cfg.repeats // 2))
         res = fb(*argsb)
