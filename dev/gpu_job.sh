@@ -29,7 +29,8 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         --sleeves long --data-sleeves long --shard-size 250 --train 17500 --test 1000 --unseen 500 \
         --steps 10000 --batch-size 256 --stored --segments 128 --variants ${VARIANTS:-full,wo_s,wo_p} ;;
   align128) run align128 bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g,models/tshirt_short_full_seg64.s2g --labels truth,Full,WoS,Full64 --trials 100 --batch-size 100 --gains ../s2g_jax/assets/servo_gains.json --out $R/align128" ;;
-  fused) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1 ;;
+  fused) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1
+        run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   tune_h) run tune_h timeout ${TUNE_LIMIT:-420} python3 -m s2g_jax.cli tune --out $R/tune_h --method hierarchical --regions paper \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \

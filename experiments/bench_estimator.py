@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from _timing import median_time  # experiments/_timing.py
 
@@ -44,6 +45,9 @@ class Config:
     num_segments: int = 128  # the shipped short-sleeve model's budget
     repeats: int = 5
     artifacts: str = ""  # more artifacts to time as deployed rows (comma-separated paths)
+    # the shipped artifact's network + refinement compiled in process (vmap and, on a
+    # GPU, the one-kernel refinement): auto (on a GPU), on, off
+    in_process: str = "auto"
 
 
 def main(cfg: Config) -> list[dict]:
@@ -73,6 +77,9 @@ def main(cfg: Config) -> list[dict]:
             args = [np.asarray(obs[k][:n]) for k in INPUTS]
             t = median_time(est, *args, repeats=cfg.repeats)
             rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    dev = jax.devices()[0]
+    if cfg.in_process == "on" or (cfg.in_process == "auto" and dev.platform == "gpu"):
+        rows += in_process_rows(cfg, paths[0], obs_by_budget, dev.platform == "gpu")
     step = make_train_step(tcfg, model)
     tb = synthetic_batch_fn(sk, cfg.train_batch, cfg.num_points, cfg.num_segments)(
         jax.random.PRNGKey(1)
@@ -90,11 +97,36 @@ def main(cfg: Config) -> list[dict]:
             "frames_s": cfg.train_batch / t,
         }
     )
-    dev = jax.devices()[0]
     print(f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}")
     print(f"{'what':22s} {'batch':>6s} {'ms/call':>10s} {'frames/s':>12s}")
     for r in rows:
         print(f"{r['what']:22s} {r['batch']:6d} {r['ms']:10.2f} {r['frames_s']:12.1f}")
+    return rows
+
+
+def in_process_rows(cfg: Config, path: str, obs_by_budget: dict, fused: bool) -> list[dict]:
+    """The artifact's network and refinement compiled in process (its weights and
+    refinement settings), with ``vmap(refine_skeleton)`` and, when ``fused``, with the
+    one-kernel refinement (`s2g_jax.geometry.refine_fused`)."""
+    from s2g_jax.cli import _run_from_artifact
+    from s2g_jax.estimator import make_batched_estimate_fn
+    from s2g_jax.geometry import RefineParams
+
+    _, model, params, _, _ = _run_from_artifact(path)
+    header = load_estimator(path).header
+    rp = RefineParams(**header["refine"])
+    obs = obs_by_budget[int(header["num_segments"])]
+    rows = []
+    for name, use_fused in (("in process, vmap", False), ("in process, fused", True)):
+        if use_fused and not fused:
+            continue
+        f = make_batched_estimate_fn(model.apply, model.edges, rp, int(header["num_iters"]),
+                                     fused=use_fused)  # fmt: skip
+        fj = jax.jit(lambda *a, f=f: f(params, *a)[0])
+        for n in (1, cfg.batch):
+            args = [jnp.asarray(obs[k][:n]) for k in INPUTS]
+            t = median_time(fj, *args, repeats=cfg.repeats)
+            rows.append({"what": name, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     return rows
 
 

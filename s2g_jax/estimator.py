@@ -34,21 +34,74 @@ class ArtifactError(RuntimeError):
     or called with inputs it was not made for."""
 
 
-def _estimate_one(apply, params, edges, refine_params, num_iters, min_points, p, pm, s, sc, sm):
-    from s2g_jax.geometry import mean_seam_distance, refine_skeleton
-
+def _raw_one(apply, params, p, pm, s, sc, sm):
+    """Cleaned inputs (non-finite entries masked and zeroed) and the raw skeleton."""
     pm = pm & jnp.all(jnp.isfinite(p), -1)
     sm = sm & jnp.all(jnp.isfinite(s), (-1, -2))
     p = jnp.where(pm[:, None], p, 0.0)
     s = jnp.where(sm[:, None, None], s, 0.0)
-    x_raw = apply(params, p, pm, s, sc, sm)
-    res = refine_skeleton(x_raw, edges, p, pm, s, sm, refine_params, num_iters=num_iters)
+    return apply(params, p, pm, s, sc, sm), p, pm, s, sm
+
+
+def _finish_one(edges, min_points, x_raw, x_refined, p, pm, s, sm):
+    """The outputs (`OUTPUT_NAMES`) from the raw and refined skeletons."""
+    from s2g_jax.geometry import mean_seam_distance
+
     n_p, n_s = jnp.sum(pm), jnp.sum(sm)
-    finite = jnp.all(jnp.isfinite(res.x))
+    finite = jnp.all(jnp.isfinite(x_refined))
     valid = finite & (n_p >= min_points)
-    x = jnp.where(finite, res.x, 0.0)
+    x = jnp.where(finite, x_refined, 0.0)
     seam = mean_seam_distance(s, sm, x, edges)
     return (x, jnp.where(jnp.isfinite(x_raw), x_raw, 0.0), valid, seam, n_p, n_s)
+
+
+def _estimate_one(apply, params, edges, refine_params, num_iters, min_points, p, pm, s, sc, sm):
+    from s2g_jax.geometry import refine_skeleton
+
+    x_raw, p, pm, s, sm = _raw_one(apply, params, p, pm, s, sc, sm)
+    res = refine_skeleton(x_raw, edges, p, pm, s, sm, refine_params, num_iters=num_iters)
+    return _finish_one(edges, min_points, x_raw, res.x, p, pm, s, sm)
+
+
+def make_batched_estimate_fn(
+    apply: Callable,
+    edges: jax.Array,
+    refine_params=None,
+    num_iters: int = 50,
+    min_points: int = 32,
+    fused: bool = False,
+    interpret: bool = False,
+) -> Callable:
+    """The batched form of `make_estimate_fn`: ``f(params, points (B, Np, 3), ...)``
+    -> the same outputs with a leading batch axis. ``fused``: refine with the one-kernel
+    form (`geometry.refine_fused`; GPUs only, or anywhere with ``interpret``) instead
+    of ``vmap(refine_skeleton)``.
+
+    Example:
+        >>> f = jax.jit(make_batched_estimate_fn(model.apply, model.edges, fused=True))
+        >>> x = f(params, *[batch[k] for k in INPUT_NAMES])[0]   # (B, V, 3)
+    """
+    from s2g_jax.geometry import RefineParams, refine_skeleton
+    from s2g_jax.geometry.refine_fused import refine_skeletons_fused
+
+    rp = RefineParams() if refine_params is None else refine_params
+    e = jnp.asarray(edges)
+
+    def f(params, p, pm, s, sc, sm):
+        x_raw, p, pm, s, sm = jax.vmap(lambda *a: _raw_one(apply, params, *a))(p, pm, s, sc, sm)
+        if fused:
+            res = refine_skeletons_fused(x_raw, e, p, pm, s, sm, rp, num_iters=num_iters,
+                                         interpret=interpret)  # fmt: skip
+            x = res.x
+        else:
+
+            def refine(x, p, pm, s, sm):
+                return refine_skeleton(x, e, p, pm, s, sm, rp, num_iters=num_iters).x
+
+            x = jax.vmap(refine)(x_raw, p, pm, s, sm)
+        return jax.vmap(lambda *a: _finish_one(e, min_points, *a))(x_raw, x, p, pm, s, sm)
+
+    return f
 
 
 def make_estimate_fn(

@@ -189,3 +189,23 @@ def test_fewer_slots_are_padded_and_more_are_refused(exported):
     more = {k: np.concatenate([a[k], a[k][:, :1]], 1) if "segment" in k else a[k] for k in a}
     with pytest.raises(ArtifactError, match="at most 8"):
         est(*[more[k] for k in INPUT_NAMES])
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_batched_estimate_fn_matches_the_per_observation_one(exported, fused):
+    from s2g_jax.estimator import make_batched_estimate_fn
+
+    model, params, batch, _ = exported
+    args = [np.asarray(batch[k]) for k in INPUT_NAMES]
+    one = make_estimate_fn(model.apply, model.edges, num_iters=5)
+    ref = jax.jit(jax.vmap(lambda *a: one(params, *a)))(*args)
+    f = make_batched_estimate_fn(model.apply, model.edges, num_iters=5, fused=fused,
+                                 interpret=True)  # fmt: skip
+    out = jax.jit(f)(params, *args)
+    for name, a, b in zip(OUTPUT_NAMES, out, ref, strict=True):
+        assert a.shape == b.shape, name
+        if name == "x":  # another compiled program: rounding, amplified by Eq. 13
+            _close_refined(a, b)
+        else:
+            np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), atol=1e-5,
+                                       err_msg=name)  # fmt: skip
