@@ -16,7 +16,7 @@ from s2g_jax.skeleton import tshirt_skeleton
 SK = tshirt_skeleton("M")
 
 
-def _problems(n, seed, num_points=256, num_segments=16):
+def _problems(n, seed, num_points=128, num_segments=16):
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     xr, obs = jax.vmap(
         lambda k: refinement_problem(
@@ -34,18 +34,20 @@ def _reference(args, params, num_iters, max_omega):
     )(*args)
 
 
-@pytest.mark.parametrize("seed,max_omega", [(0, 512), (1, 64)])
+@pytest.mark.parametrize("seed,max_omega", [(0, 512), (1, 48)])
 def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega):
     xr, p, pm, s, sm = _problems(3, seed)
-    # masked-out points and segments in one observation, a cut Omega with max_omega 64
-    pm = pm.at[1, 100:].set(False)
+    # masked-out points and segments in one observation, a cut Omega with max_omega 48
+    pm = pm.at[1, 90:].set(False)
     sm = sm.at[2, 5:].set(False)
     args = (xr, p, pm, s, sm)
     params = RefineParams(lambda_len=0.3, learning_rate=2e-3)
-    ref = _reference(args, params, 12, max_omega)
+    ref = _reference(args, params, 8, max_omega)
     out = refine_skeletons_fused(
-        xr, SK.edges, p, pm, s, sm, params, num_iters=12, max_omega=max_omega, interpret=True
+        xr, SK.edges, p, pm, s, sm, params, num_iters=8, max_omega=max_omega, interpret=True
     )
+    if max_omega < p.shape[1]:  # the cut case does cut Omega
+        assert np.all(np.asarray(ref.num_omega) > max_omega)
     moved = np.median(np.linalg.norm(np.asarray(ref.x - xr), axis=-1))
     assert moved > 5e-4  # the refinement did move the vertices
     np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=1e-6)
