@@ -119,6 +119,31 @@ def _check_inputs(x_raw, edges, points, point_mask, segments, segment_mask, meth
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
 
+def _check_static(num_iters: int, num_candidates: int, max_omega: int | None) -> None:
+    if num_iters < 1:
+        raise ValueError(f"num_iters must be >= 1, got {num_iters}")
+    if num_candidates < 1:
+        raise ValueError(f"num_candidates must be >= 1, got {num_candidates}")
+    if max_omega is not None and max_omega < 1:
+        raise ValueError(f"max_omega must be >= 1 or None, got {max_omega}")
+
+
+def _result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used) -> RefineResult:
+    """The `RefineResult` (one skeleton, or a batch: scalars then have shape (B,)):
+    x_raw back unchanged where it was not finite or there was nothing to fit."""
+    do_fit = raw_ok & ((n_end > 0) | (n_omega > 0))
+    e0 = jnp.where(raw_ok, e0, 0.0)
+    return RefineResult(
+        x=jnp.where(do_fit[..., None, None], x_fit, x_raw),
+        refined=do_fit,
+        energy_initial=e0,
+        energy_final=jnp.where(do_fit, e_fit, e0),
+        num_endpoints=n_end.astype(jnp.int32),
+        num_omega=n_omega.astype(jnp.int32),
+        num_omega_used=n_used.astype(jnp.int32),
+    )
+
+
 def _clean(points, mask):
     m = mask.astype(bool) & jnp.all(jnp.isfinite(points), -1)
     return jnp.where(m[:, None], points, 0.0), m
@@ -358,12 +383,7 @@ def refine_skeleton(
         (46, 3)
     """
     _check_inputs(x_raw, edges, points, point_mask, segments, segment_mask, method)
-    if num_iters < 1:
-        raise ValueError(f"num_iters must be >= 1, got {num_iters}")
-    if num_candidates < 1:
-        raise ValueError(f"num_candidates must be >= 1, got {num_candidates}")
-    if max_omega is not None and max_omega < 1:
-        raise ValueError(f"max_omega must be >= 1 or None, got {max_omega}")
+    _check_static(num_iters, num_candidates, max_omega)
     raw_ok = jnp.all(jnp.isfinite(x_raw))
     x0 = jnp.where(raw_ok, x_raw, 0.0)
     if method == "candidates":
@@ -387,14 +407,4 @@ def refine_skeleton(
         init = (x0, opt.init(x0))
         (x_fit, _), trace = jax.lax.scan(step, init, None, length=num_iters, unroll=unroll)
         e0, e_fit, n_used = trace[0], energy(x_fit), n_omega
-    do_fit = raw_ok & ((n_end > 0) | (n_omega > 0))
-    e0 = jnp.where(raw_ok, e0, 0.0)
-    return RefineResult(
-        x=jnp.where(do_fit, x_fit, x_raw),
-        refined=do_fit,
-        energy_initial=e0,
-        energy_final=jnp.where(do_fit, e_fit, e0),
-        num_endpoints=n_end.astype(jnp.int32),
-        num_omega=n_omega.astype(jnp.int32),
-        num_omega_used=n_used.astype(jnp.int32),
-    )
+    return _result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)

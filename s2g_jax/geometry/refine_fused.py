@@ -222,29 +222,14 @@ def refine_skeletons_fused(
     check_shape("segment_mask", segment_mask, (n_b, n_s))
     _refine._check_inputs(x_raw[0], edges, points[0], point_mask[0], segments[0],
                           segment_mask[0], "candidates")  # fmt: skip
-    if num_iters < 1:
-        raise ValueError(f"num_iters must be >= 1, got {num_iters}")
-    if num_candidates < 1:
-        raise ValueError(f"num_candidates must be >= 1, got {num_candidates}")
-    if max_omega is not None and max_omega < 1:
-        raise ValueError(f"max_omega must be >= 1 or None, got {max_omega}")
+    _refine._check_static(num_iters, num_candidates, max_omega)
     raw_ok = jnp.all(jnp.isfinite(x_raw), (1, 2))
     x0 = jnp.where(raw_ok[:, None, None], x_raw, 0.0)
     x_fit, e0, e_fit, n_end, n_omega, n_used = _fused_core(
         x0, edges, points, point_mask, segments, segment_mask, params, num_iters,
         num_candidates, max_omega, interpret,
     )  # fmt: skip
-    do_fit = raw_ok & ((n_end > 0) | (n_omega > 0))
-    e0 = jnp.where(raw_ok, e0, 0.0)
-    return RefineResult(
-        x=jnp.where(do_fit[:, None, None], x_fit, x_raw),
-        refined=do_fit,
-        energy_initial=e0,
-        energy_final=jnp.where(do_fit, e_fit, e0),
-        num_endpoints=n_end.astype(jnp.int32),
-        num_omega=n_omega.astype(jnp.int32),
-        num_omega_used=n_used.astype(jnp.int32),
-    )
+    return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
 
 
 def _triton_params() -> dict:
