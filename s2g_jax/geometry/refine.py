@@ -252,10 +252,10 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
         de = [c[e0] - c[e1] for c in xs]
         return de, jnp.sqrt(_sq(de) + 1e-12)
 
+    arrays = {"p": p, "w": w, "ia": ia_k, "ib": ib_k, "rest": rest, "lam_len": lam_len}
+
     def energy(xs):
-        d2 = nearest(xs)[4]
-        _, length = lengths(xs)
-        return jnp.sum(w * d2) + lam_len * jnp.sum(jnp.abs(length - rest))
+        return candidate_energy(arrays, edges, xs)
 
     def grad(xs):
         ia, ib, t, dv, _ = nearest(xs)
@@ -273,8 +273,20 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
         g = jax.ops.segment_sum(jnp.stack(vals, -1), idx, n_v)  # (V, 3)
         return [g[:, 0], g[:, 1], g[:, 2]]
 
-    arrays = {"p": p, "w": w, "ia": ia_k, "ib": ib_k, "rest": rest, "lam_len": lam_len}
     return energy, grad, n_end, n_omega, n_used, arrays
+
+
+def candidate_energy(arrays: dict, edges: jax.Array, xs) -> jax.Array:
+    """Eq. 13 at coordinates ``xs`` (3 x (V,)) from `_candidate_problem`'s arrays: each
+    point against the nearest of its candidate edges, plus the edge-length term."""
+    ia, ib = arrays["ia"], arrays["ib"]
+    _, dv = _soa_segments([c[None] for c in arrays["p"]], [c[ia] for c in xs],
+                          [c[ib] for c in xs])  # fmt: skip
+    de = [c[edges[:, 0]] - c[edges[:, 1]] for c in xs]
+    length = jnp.sqrt(_sq(de) + 1e-12)
+    return jnp.sum(arrays["w"] * jnp.min(_sq(dv), 0)) + arrays["lam_len"] * jnp.sum(
+        jnp.abs(length - arrays["rest"])
+    )
 
 
 def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, params,

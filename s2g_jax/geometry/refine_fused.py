@@ -172,14 +172,12 @@ def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
     )(pts, w, ia, ib, xs0, e, rest, ew, sched)
     x_fit = jnp.swapaxes(x_flat.reshape(n_b, 3, vn)[:, :, :n_v], 1, 2)
 
-    def energies(x, xf, p, pm, s, sm):
-        energy, *_ = _refine._candidate_problem(
-            x, edges, p, pm, s, sm, params, num_candidates, max_omega
-        )
+    def energies(a, x, xf):  # from the setup's arrays, without a second dense pass
         split = lambda y: [y[:, i] for i in range(3)]  # noqa: E731
-        return energy(split(x)), energy(split(xf))
+        return (_refine.candidate_energy(a, edges, split(x)),
+                _refine.candidate_energy(a, edges, split(xf)))  # fmt: skip
 
-    e_init, e_fit = jax.vmap(energies)(x0, x_fit, points, point_mask, segments, segment_mask)
+    e_init, e_fit = jax.vmap(energies)(arrays, x0, x_fit)
     return x_fit, e_init, e_fit, n_end, n_omega, n_used
 
 
