@@ -86,8 +86,8 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     # the taught offset dressed in the trials' batch (0.5 mm off here, cm elsewhere).
     np.testing.assert_allclose(res["desired_features"], goal, rtol=0, atol=1e-6)
     # Trials do not interact: the same two in the other order swap their results
-    # (the same compiled program; batch-size independence of the cell is checked on
-    # the ground-truth trials in test_closed_loop, of the estimator in test_estimator).
+    # (the same compiled program; the cloth's batch-size independence is checked in
+    # test_cloth, the estimator's in test_estimator).
     swapped = run(np.stack([taught_offset, moved]).astype(np.float32), keys, ServoParams(),
                   TrialConfig())  # fmt: skip
     for k in ("initial_rmse", "rmse", "rmse_per_tick", "loops"):

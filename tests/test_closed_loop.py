@@ -172,23 +172,27 @@ def test_gains_file_round_trip_and_bad_files(tmp_path):
 
 
 def test_tune_resumes_to_the_same_result_and_validates_its_finalists(tmp_path):
+    # The setup of `test_a_trial_does_not_depend_on_how_trials_are_batched` (batch 2,
+    # global): one compiled trial runner serves both tests.
     cfg = TuneConfig(
+        method="global",
         candidates=3,
         trials_per_candidate=1,
-        batch_size=1,
+        batch_size=2,
         spacing=0.08,
         num_ticks=2,
         steps_per_tick=8,
         num_substeps=2,
         dress_steps=8,
-        finalists=1,
+        finalists=2,
         validation_trials=1,
     )
-    # 3 search trials, then the finalist and the default gains on 1 validation start
+    # 3 search trials in batches of 2, then the 2 finalists and the default gains on 1
+    # validation start
     part = tune(cfg, str(tmp_path / "a"), progress=False, stop_after=1)
-    assert part == {"done": 1, "total": 5}
-    part = tune(cfg, str(tmp_path / "a"), progress=False, stop_after=3)  # into validation
-    assert part == {"done": 4, "total": 5}
+    assert part == {"done": 2, "total": 6}
+    part = tune(cfg, str(tmp_path / "a"), progress=False, stop_after=2)  # into validation
+    assert part == {"done": 5, "total": 6}
     resumed = tune(cfg, str(tmp_path / "a"), progress=False)
     whole = tune(cfg, str(tmp_path / "b"), progress=False)
     for key in ("all_median_rmse_mm", "validation"):
@@ -198,7 +202,8 @@ def test_tune_resumes_to_the_same_result_and_validates_its_finalists(tmp_path):
     assert np.all(np.isfinite(whole["all_median_rmse_mm"]))
     # the finalist is the lowest search median; the last row is the default gains
     rows = whole["validation"]
-    assert [r["candidate"] for r in rows] == [int(np.argmin(whole["all_median_rmse_mm"])), -1]
+    order = np.argsort(whole["all_median_rmse_mm"], kind="stable")
+    assert [r["candidate"] for r in rows] == [int(order[0]), int(order[1]), -1]
     assert rows[-1]["search_median_rmse_mm"] is None
     assert rows[-1]["k_min"] == pytest.approx(float(ServoParams().k_min))
     best = min(rows, key=lambda r: (r["median_rmse_mm"], r["mean_loops"]))
@@ -221,24 +226,35 @@ def test_validation_trials_start_elsewhere_than_the_search():
 
 
 def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
-    from s2g_jax.sim.closed_loop import run_alignment
+    from s2g_jax.sim.closed_loop import (
+        TrialConfig,
+        alignment_trials,
+        run_alignment,
+        taught_offset,
+        taught_offsets,
+    )
 
+    # `test_tune_resumes_...` runs this setup at this batch size too (one compile).
     setup = AlignmentSetup(method="global", spacing=0.08, num_ticks=2, steps_per_tick=8,
                            num_substeps=2, free_steps=8, held_steps=8)  # fmt: skip
-    one = run_alignment(setup, 2, 1, seed=5, progress=False)
-    two = run_alignment(setup, 2, 2, seed=5, progress=False)
+    # 3 trials in batches of 2: (0, 1), then (2, 2), the last padded by repeating trial 2.
+    one = run_alignment(setup, 3, 2, seed=5, progress=False)
+    # The same starts in the other order, in one batch of the same compiled runner.
+    offsets, keys = trial_starts(5, 3)
+    order = np.array([2, 0])
+    two = alignment_trials(setup)(offsets[order], keys[order], ServoParams(), TrialConfig())
     # The goal is the same for every trial however they are batched: the first
     # regional errors (measured against it) agree; a goal redrawn per batch would
     # move them by about the 1 mm estimate noise.
-    np.testing.assert_allclose(one["first_errors"], two["first_errors"], rtol=0, atol=2e-5)
+    np.testing.assert_allclose(one["first_errors"][order], two["first_errors"], rtol=0, atol=2e-5)
     # The outcome agrees too, up to rounding that the cloth amplifies a little.
-    np.testing.assert_allclose(one["rmse"], two["rmse"], rtol=0, atol=1e-4)
-    assert one["rmse"].shape == (2,) and np.all(np.isfinite(one["rmse"]))
-    assert one["errors_per_tick"].shape == (2, 2, 1, 3)
+    np.testing.assert_allclose(one["rmse"][order], two["rmse"], rtol=0, atol=1e-4)
+    assert one["rmse"].shape == (3,) and np.all(np.isfinite(one["rmse"]))
+    assert one["errors_per_tick"].shape == (3, 2, 1, 3)
     np.testing.assert_array_equal(one["errors_per_tick"][:, 0], one["first_errors"])
     assert set(np.unique(one["region_per_tick"])) <= {-1, 0}
+    assert len(one["seconds"]) == 2
     # The goal is `dress_taught`'s taught state.
-    from s2g_jax.sim.closed_loop import alignment_trials, taught_offset, taught_offsets
 
     taught = alignment_trials(setup).taught["features"]
     goal, offset = taught_features(setup)
