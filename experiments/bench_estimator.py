@@ -48,6 +48,10 @@ class Config:
     # the shipped artifact's network + refinement compiled in process (vmap and, on a
     # GPU, the one-kernel refinement): auto (on a GPU), on, off
     in_process: str = "auto"
+    # the shipped artifact loaded with refinement="fused" (its exported network, then
+    # the one-kernel refinement): auto (on a GPU), on (interpreted off a GPU: a check,
+    # not a timing), off
+    fused: str = "auto"
 
 
 def main(cfg: Config) -> list[dict]:
@@ -78,6 +82,14 @@ def main(cfg: Config) -> list[dict]:
             t = median_time(est, *args, repeats=cfg.repeats)
             rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     dev = jax.devices()[0]
+    if cfg.fused == "on" or (cfg.fused == "auto" and dev.platform == "gpu"):
+        est = load_estimator(paths[0], refinement="fused", interpret=dev.platform != "gpu")
+        obs = obs_by_budget[int(est.header["num_segments"])]
+        for n in (1, cfg.batch):
+            args = [np.asarray(obs[k][:n]) for k in INPUTS]
+            t = median_time(est, *args, repeats=cfg.repeats)
+            rows.append({"what": "deployed, fused", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+        rows.append(_agreement(paths[0], est, obs))
     if cfg.in_process == "on" or (cfg.in_process == "auto" and dev.platform == "gpu"):
         rows += in_process_rows(cfg, paths[0], obs_by_budget, dev.platform == "gpu")
     step = make_train_step(tcfg, model)
@@ -100,8 +112,21 @@ def main(cfg: Config) -> list[dict]:
     print(f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}")
     print(f"{'what':22s} {'batch':>6s} {'ms/call':>10s} {'frames/s':>12s}")
     for r in rows:
+        if "note" in r:
+            print(f"{r['what']:22s} {r['note']}")
+            continue
         print(f"{r['what']:22s} {r['batch']:6d} {r['ms']:10.2f} {r['frames_s']:12.1f}")
     return rows
+
+
+def _agreement(path: str, fused, obs: dict) -> dict:
+    """How far the fused artifact's refined skeletons are from the exported program's
+    on the benchmark's observations (mm; median and max over vertices)."""
+    args = [np.asarray(obs[k]) for k in INPUTS]
+    a, b = fused(*args)["x"], load_estimator(path)(*args)["x"]
+    d = 1e3 * np.linalg.norm(np.asarray(a, float) - np.asarray(b, float), axis=-1)
+    note = f"fused vs exported: median {np.median(d):.4f} mm, max {d.max():.4f} mm"
+    return {"what": "deployed, fused", "note": note}
 
 
 def in_process_rows(cfg: Config, path: str, obs_by_budget: dict, fused: bool) -> list[dict]:

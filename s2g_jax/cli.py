@@ -201,6 +201,8 @@ def _cmd_export(a) -> int:
     from s2g_jax.geometry import RefineParams
 
     extra = {}
+    # refinement settings: the flags, else the re-exported artifact's own, else defaults
+    refine, num_iters, min_points = {}, 50, 32
     if a.artifact:  # re-export the weights of an artifact with this jax
         try:
             run = _run_from_artifact(a.artifact)
@@ -208,7 +210,10 @@ def _cmd_export(a) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         if not isinstance(run, str):
-            extra = {"reexported_from": run[-1]}
+            old = run[-1]
+            # the first artifact of the chain (usually the one the training run made)
+            extra = {"reexported_from": old.get("reexported_from", old["sha256"])}
+            refine, num_iters, min_points = old["refine"], old["num_iters"], old["min_points"]
             run = run[:-1]
     else:
         run = _load_run(a.run_dir)
@@ -216,18 +221,21 @@ def _cmd_export(a) -> int:
         print(f"error: {run}", file=sys.stderr)
         return 2
     saved, model, params, step = run
+    if a.delta is not None:
+        refine = {**refine, "delta": a.delta}
     header = export_estimator(
         a.out, model, params, saved["num_points"], saved["num_segments"],
-        num_iters=a.num_iters, metadata={"run": saved, "step": step, **extra},
-        refine_params=RefineParams(delta=a.delta),
+        num_iters=num_iters if a.num_iters is None else a.num_iters, min_points=min_points,
+        metadata={"run": saved, "step": step, **extra}, refine_params=RefineParams(**refine),
     )  # fmt: skip
     print(json.dumps({"out": a.out, "sha256": header["sha256"], "step": step}))
     return 0
 
 
 def _run_from_artifact(path: str):
-    """(saved config, model, params, step, sha256) from an artifact's header and
-    weights, or an error message when it does not record its training config."""
+    """(saved config, model, params, step, the artifact's header with its sha256)
+    from an artifact's header and weights, or an error message when it does not
+    record its training config."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -244,7 +252,7 @@ def _run_from_artifact(path: str):
     if [np.shape(w) for w in leaves] != [w.shape for w in weights]:
         return f"{path}: its weights do not fit the network its header describes"
     params = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(w) for w in weights])
-    return saved, model, params, est.header.get("step"), est.sha256
+    return saved, model, params, est.header.get("step"), {**est.header, "sha256": est.sha256}
 
 
 def _observations_from_file(path: str, header: dict):
@@ -392,11 +400,14 @@ def main(argv: list[str] | None = None) -> int:
         "(an artifact exported by a newer jax may not load on an older one)",
     )  # fmt: skip
     x.add_argument("--out", default="outputs/estimator.s2g", help="artifact to write")
-    x.add_argument("--num-iters", type=int, default=50, help="refinement iterations")
     x.add_argument(
-        "--delta", type=float, default=_default_delta(),
+        "--num-iters", type=int, default=None,
+        help="refinement iterations (default: the --artifact's, else 50)",
+    )  # fmt: skip
+    x.add_argument(
+        "--delta", type=float, default=None,
         help="refinement: radius (m) round the raw skeleton's edges whose points enter "
-        "the surface term (default %(default)s)",
+        f"the surface term (default: the --artifact's, else {_default_delta()})",
     )  # fmt: skip
     m = sub.add_parser(
         "estimate",

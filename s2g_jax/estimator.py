@@ -7,6 +7,12 @@ batch size symbolic) plus the weights and a JSON header, with a SHA-256 over all
 it. `load_estimator` needs only jax and numpy (no Flax model, no training code); a
 corrupt, truncated or mismatched artifact is refused with `ArtifactError`.
 
+An artifact also carries the network alone as a second exported program (inputs ->
+raw skeleton and cleaned inputs). On a GPU, ``load_estimator(path,
+refinement="fused")`` runs that program followed by the one-kernel refinement
+(`geometry.refine_fused`, traced from this package, not from the file: a Triton
+kernel has no stable serialized form), then the same diagnostics.
+
 Observations are padded: points (Np, 3) + point_mask (Np,), segments (Ns, 2, 3) +
 segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
 """
@@ -14,6 +20,7 @@ segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -27,6 +34,8 @@ import numpy as np
 ARTIFACT_VERSION = 1
 INPUT_NAMES = ("points", "point_mask", "segments", "segment_category", "segment_mask")
 OUTPUT_NAMES = ("x", "x_raw", "valid", "seam_distance", "num_points", "num_segments")
+#: how a loaded artifact refines: its own exported program, or (GPU) the fused kernel
+REFINEMENTS = ("exported", "fused")
 
 
 class ArtifactError(RuntimeError):
@@ -165,9 +174,10 @@ def vertex_errors(model, params, batches, num_iters: int = 50) -> dict[str, floa
     return res
 
 
-def _digest(header: bytes, blob: bytes, weights: list[np.ndarray]) -> str:
+def _digest(header: bytes, blob: bytes, weights: list[np.ndarray], network: bytes = b"") -> str:
     h = hashlib.sha256(header)
     h.update(blob)
+    h.update(network)  # empty in artifacts made before the network program was added
     for w in weights:
         h.update(str((w.dtype.str, w.shape)).encode())
         h.update(np.ascontiguousarray(w).tobytes())
@@ -204,6 +214,10 @@ def export_estimator(
         prm = jax.tree_util.tree_unflatten(treedef, flat)
         return jax.vmap(lambda *a: one(prm, *a))(p, pm, s, sc, sm)
 
+    def network(flat, p, pm, s, sc, sm):  # -> x_raw and the cleaned p, pm, s, sm
+        prm = jax.tree_util.tree_unflatten(treedef, flat)
+        return jax.vmap(lambda *a: _raw_one(model.apply, prm, *a))(p, pm, s, sc, sm)
+
     (b,) = jax.export.symbolic_shape("b")
     specs = [
         jax.ShapeDtypeStruct((b, num_points, 3), jnp.float32),
@@ -213,8 +227,13 @@ def export_estimator(
         jax.ShapeDtypeStruct((b, num_segments), jnp.bool_),
     ]
     wspecs = [jax.ShapeDtypeStruct(np.shape(w), np.asarray(w).dtype) for w in leaves]
-    exp = jax.export.export(jax.jit(batched), platforms=("cpu", "cuda"))(wspecs, *specs)
-    blob = bytes(exp.serialize())
+
+    def serialized(f) -> bytes:
+        return bytes(
+            jax.export.export(jax.jit(f), platforms=("cpu", "cuda"))(wspecs, *specs).serialize()
+        )
+
+    blob, net_blob = serialized(batched), serialized(network)
     weights = [np.asarray(w) for w in leaves]
     header = {
         "format": "s2g_jax estimator",
@@ -229,15 +248,17 @@ def export_estimator(
         "jax_version": jax.__version__,
         "inputs": list(INPUT_NAMES),
         "outputs": list(OUTPUT_NAMES),
+        "network_program": True,
         **(metadata or {}),
     }
     hbytes = json.dumps(header, sort_keys=True).encode()
-    digest = _digest(hbytes, blob, weights)
+    digest = _digest(hbytes, blob, weights, net_blob)
     buf = io.BytesIO()
     np.savez(
         buf,
         header=np.frombuffer(hbytes, np.uint8),
         exported=np.frombuffer(blob, np.uint8),
+        exported_network=np.frombuffer(net_blob, np.uint8),
         sha256=np.frombuffer(digest.encode(), np.uint8),
         **{f"w{i:04d}": w for i, w in enumerate(weights)},
     )
@@ -293,17 +314,53 @@ def _pad_slots(arrays: tuple, capacity: int, what: str) -> tuple:
     return tuple(pad(a) for a in arrays)
 
 
+def _fused_program(header: dict, network, interpret: bool) -> Callable:
+    """``f(weights, *inputs) -> outputs`` (`OUTPUT_NAMES`, batch first): the artifact's
+    exported network, the one-kernel refinement with the artifact's settings, and the
+    same diagnostics as its exported program."""
+    from s2g_jax.geometry import RefineParams
+    from s2g_jax.geometry.refine_fused import refine_skeletons_fused
+
+    edges = jnp.asarray(header["edges"], jnp.int32)
+    rp = RefineParams(**header["refine"])
+    num_iters, min_points = int(header["num_iters"]), int(header["min_points"])
+
+    def f(w, *inputs):
+        x_raw, p, pm, s, sm = network.call(w, *inputs)
+        res = refine_skeletons_fused(x_raw, edges, p, pm, s, sm, rp, num_iters=num_iters,
+                                     interpret=interpret)  # fmt: skip
+        finish = functools.partial(_finish_one, edges, min_points)
+        return jax.vmap(finish)(x_raw, res.x, p, pm, s, sm)
+
+    return f
+
+
 class LoadedEstimator:
     """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations.
 
     Batches of at most ``pack_max_batch`` (default 16) cross to and from the device as
-    one packed float32 buffer each way; larger ones as one transfer per array."""
+    one packed float32 buffer each way; larger ones as one transfer per array.
+    ``refinement`` says which program refines (`load_estimator`)."""
 
-    def __init__(self, header: dict, exported, weights: list[np.ndarray], digest: str) -> None:
+    def __init__(
+        self,
+        header: dict,
+        exported,
+        weights: list[np.ndarray],
+        digest: str,
+        network=None,
+        refinement: str = "exported",
+        interpret: bool = False,
+    ) -> None:
         self.header = header
         self.sha256 = digest
+        self.refinement = refinement
         self._exported = exported
         self._weights = [jnp.asarray(w) for w in weights]
+        if refinement == "fused":
+            program = _fused_program(header, network, interpret)
+        else:
+            program = exported.call
         # per-sample output shapes and dtypes (the exported batch axis comes first)
         self._out_specs = [(tuple(a.shape[1:]), a.dtype) for a in exported.out_avals]
         sizes = [int(np.prod(shape)) for shape, _ in self._out_specs]
@@ -312,11 +369,11 @@ class LoadedEstimator:
         n_pts, n_seg = header["num_points"], header["num_segments"]
 
         def packed(w, buf):  # one buffer in, one out (`_pack_inputs`)
-            outs = exported.call(w, *_unpack_inputs(buf, n_pts, n_seg))
+            outs = program(w, *_unpack_inputs(buf, n_pts, n_seg))
             return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
 
         self._packed_call = jax.jit(packed)  # compiled once per batch size
-        self._call = jax.jit(exported.call)
+        self._call = jax.jit(program)
         #: batches up to this size travel as one packed buffer each way. On an H100 that
         #: took batch 1 from 2.29 to 1.90 ms, but batch 256 from 12.9 to 14.8 ms (the
         #: host-side copy into one buffer costs more than it saves there).
@@ -382,14 +439,36 @@ class LoadedEstimator:
         return [np.asarray(w) for w in self._weights]
 
 
-def load_estimator(path: str) -> LoadedEstimator:
+def load_estimator(
+    path: str, refinement: str = "exported", interpret: bool = False
+) -> LoadedEstimator:
     """Load an artifact written by `export_estimator`, checking its integrity.
+
+    ``refinement``: ``"exported"`` runs the artifact's own program (any platform);
+    ``"fused"`` runs its exported network, then `geometry.refine_fused`'s one-kernel
+    refinement with the artifact's settings: GPUs only, or anywhere with
+    ``interpret=True`` (Pallas's interpreter; slow, for tests). The two agree up to
+    the order of floating-point sums.
+
+    Example:
+        >>> est = load_estimator("s2g_jax/assets/tshirt_short_full.s2g")
+        >>> est(points, point_mask, segments, segment_category, segment_mask)["x"]
 
     Raises:
         FileNotFoundError: no file at ``path``.
         ArtifactError: not an estimator artifact, unknown version, or a checksum
-            mismatch (corrupt or truncated file).
+            mismatch (corrupt or truncated file); ``"fused"`` on an artifact made
+            before it carried its network as a program of its own.
+        ValueError: an unknown ``refinement``, or ``"fused"`` off a GPU without
+            ``interpret``.
     """
+    if refinement not in REFINEMENTS:
+        raise ValueError(f"refinement must be one of {REFINEMENTS}, got {refinement!r}")
+    if refinement == "fused" and not interpret and jax.default_backend() != "gpu":
+        raise ValueError(
+            "refinement='fused' runs a Triton kernel and needs a GPU; this jax's default "
+            f"backend is {jax.default_backend()!r} (interpret=True runs it here, slowly)"
+        )
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no estimator artifact (make one with `s2g export`)")
     try:
@@ -399,13 +478,14 @@ def load_estimator(path: str) -> LoadedEstimator:
                 raise ArtifactError(f"{path}: not an s2g_jax estimator artifact")
             hbytes = z["header"].tobytes()
             blob = z["exported"].tobytes()
+            net_blob = z["exported_network"].tobytes() if "exported_network" in files else b""
             digest = z["sha256"].tobytes().decode()
             weights = [z[k] for k in sorted(f for f in files if f.startswith("w"))]
     except ArtifactError:
         raise
     except Exception as e:
         raise ArtifactError(f"{path}: cannot be read, corrupt or truncated ({e})") from e
-    if _digest(hbytes, blob, weights) != digest:
+    if _digest(hbytes, blob, weights, net_blob) != digest:
         raise ArtifactError(f"{path}: checksum mismatch, the artifact is corrupt; export it again")
     header = json.loads(hbytes)
     if header.get("format") != "s2g_jax estimator" or header.get("version") != ARTIFACT_VERSION:
@@ -413,8 +493,16 @@ def load_estimator(path: str) -> LoadedEstimator:
             f"{path}: artifact version {header.get('version')} is not supported "
             f"(this s2g_jax reads version {ARTIFACT_VERSION})"
         )
+    if bool(header.get("network_program")) != bool(net_blob):
+        raise ArtifactError(f"{path}: its header and its programs disagree; export it again")
+    if refinement == "fused" and not net_blob:
+        raise ArtifactError(
+            f"{path} has no network program of its own (made before they were added); "
+            "re-export it for refinement='fused': `s2g export --artifact OLD.s2g --out NEW.s2g`"
+        )
     try:
         exported = jax.export.deserialize(bytearray(blob))
+        network = jax.export.deserialize(bytearray(net_blob)) if refinement == "fused" else None
     except Exception as e:
         raise ArtifactError(f"{path}: the compiled function cannot be loaded ({e})") from e
-    return LoadedEstimator(header, exported, weights, digest)
+    return LoadedEstimator(header, exported, weights, digest, network, refinement, interpret)

@@ -209,3 +209,50 @@ def test_batched_estimate_fn_matches_the_per_observation_one(exported, fused):
         else:
             np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), atol=1e-5,
                                        err_msg=name)  # fmt: skip
+
+
+def test_loaded_fused_refinement_matches_the_exported_program(exported, tmp_path):
+    import json
+
+    from s2g_jax.estimator import _digest
+
+    _, _, batch, path = exported
+    args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
+    ref = load_estimator(path)(*args)
+    fused = load_estimator(path, refinement="fused", interpret=True)
+    assert fused.refinement == "fused"
+    out = fused(*args)
+    for k in OUTPUT_NAMES:
+        assert out[k].shape == ref[k].shape and out[k].dtype == ref[k].dtype, k
+    for k in ("x_raw", "valid", "num_points", "num_segments"):
+        np.testing.assert_allclose(np.asarray(out[k], float), np.asarray(ref[k], float),
+                                   atol=1e-5, err_msg=k)  # fmt: skip
+    _close_refined(out["x"], ref["x"])
+    with pytest.raises(ValueError, match="needs a GPU"):
+        load_estimator(path, refinement="fused")  # this test runs on the CPU
+    with pytest.raises(ValueError, match="refinement must be"):
+        load_estimator(path, refinement="magic")
+
+    # An artifact made before it carried the network program: loads as before, and
+    # refuses the fused refinement with what to do.
+    with np.load(path) as z:
+        d = {k: z[k] for k in z.files}
+    header = json.loads(d["header"].tobytes())
+    del header["network_program"], d["exported_network"]
+    hb = json.dumps(header, sort_keys=True).encode()
+    weights = [d[k] for k in sorted(k for k in d if k.startswith("w"))]
+    d["header"] = np.frombuffer(hb, np.uint8)
+    d["sha256"] = np.frombuffer(_digest(hb, d["exported"].tobytes(), weights).encode(), np.uint8)
+    old = str(tmp_path / "old.npz")
+    np.savez(old, **d)
+    np.testing.assert_array_equal(load_estimator(old)(*args)["x"], ref["x"])
+    with pytest.raises(ArtifactError, match="no network program"):
+        load_estimator(old, refinement="fused", interpret=True)
+    # ... and one whose header claims a network program it does not hold is refused
+    header["network_program"] = True
+    hb = json.dumps(header, sort_keys=True).encode()
+    d["header"] = np.frombuffer(hb, np.uint8)
+    d["sha256"] = np.frombuffer(_digest(hb, d["exported"].tobytes(), weights).encode(), np.uint8)
+    np.savez(old, **d)
+    with pytest.raises(ArtifactError, match="disagree"):
+        load_estimator(old)
