@@ -52,6 +52,7 @@ class Config:
     # the one-kernel refinement): auto (on a GPU), on (interpreted off a GPU: a check,
     # not a timing), off
     fused: str = "auto"
+    train: str = "on"  # the training-step row (off: skip its compile)
 
 
 def main(cfg: Config) -> list[dict]:
@@ -92,6 +93,20 @@ def main(cfg: Config) -> list[dict]:
         rows.append(_agreement(paths[0], est, obs))
     if cfg.in_process == "on" or (cfg.in_process == "auto" and dev.platform == "gpu"):
         rows += in_process_rows(cfg, paths[0], obs_by_budget, dev.platform == "gpu")
+    if cfg.train == "on":
+        rows.append(train_row(cfg, tcfg, model, state, sk))
+    print(f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}")
+    print(f"{'what':22s} {'batch':>6s} {'ms/call':>10s} {'frames/s':>12s}")
+    for r in rows:
+        if "note" in r:
+            print(f"{r['what']:22s} {r['note']}")
+            continue
+        print(f"{r['what']:22s} {r['batch']:6d} {r['ms']:10.2f} {r['frames_s']:12.1f}")
+    return rows
+
+
+def train_row(cfg: Config, tcfg: TrainConfig, model, state, sk) -> dict:
+    """Samples/s of one training step at ``cfg.train_batch``."""
     step = make_train_step(tcfg, model)
     tb = synthetic_batch_fn(sk, cfg.train_batch, cfg.num_points, cfg.num_segments)(
         jax.random.PRNGKey(1)
@@ -101,22 +116,8 @@ def main(cfg: Config) -> list[dict]:
         return step(s, b)[1]["loss"]
 
     t = median_time(one_step, state, tb, repeats=cfg.repeats)
-    rows.append(
-        {
-            "what": "train step",
-            "batch": cfg.train_batch,
-            "ms": 1e3 * t,
-            "frames_s": cfg.train_batch / t,
-        }
-    )
-    print(f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}")
-    print(f"{'what':22s} {'batch':>6s} {'ms/call':>10s} {'frames/s':>12s}")
-    for r in rows:
-        if "note" in r:
-            print(f"{r['what']:22s} {r['note']}")
-            continue
-        print(f"{r['what']:22s} {r['batch']:6d} {r['ms']:10.2f} {r['frames_s']:12.1f}")
-    return rows
+    return {"what": "train step", "batch": cfg.train_batch, "ms": 1e3 * t,
+            "frames_s": cfg.train_batch / t}  # fmt: skip
 
 
 def _agreement(path: str, fused, obs: dict) -> dict:
