@@ -295,8 +295,8 @@ def _cmd_estimate(a) -> int:
     from s2g_jax.estimator import ArtifactError, load_estimator
 
     try:
-        est = load_estimator(a.artifact)
-    except (FileNotFoundError, ArtifactError) as e:
+        est = load_estimator(a.artifact, refinement=a.refinement)
+    except (FileNotFoundError, ArtifactError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     results = []
@@ -418,6 +418,11 @@ def main(argv: list[str] | None = None) -> int:
         "segment_mask, K (K,3,3), R, t.",
     )
     m.add_argument("--artifact", default="outputs/estimator.s2g")
+    m.add_argument(
+        "--refinement", choices=("exported", "fused"), default="exported",
+        help="exported: the artifact's own program (any machine); fused: its network, "
+        "then the one-kernel refinement (GPU only, not yet timed on one)",
+    )  # fmt: skip
     m.add_argument("--out", default="", help="write the JSON result here (default: stdout)")
     m.add_argument("inputs", nargs="+", help="observation or frame files")
     # `s2g demo ...` is handed to the demo's own parser before this one runs.

@@ -98,6 +98,8 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
     assert out[1]["num_points"] == [64] and out[1]["num_segments"][0] > 0
     assert main(["estimate", "--artifact", str(tmp_path / "none.s2g"), obs]) == 2
     assert "s2g export" in capsys.readouterr().err
+    assert main(["estimate", "--artifact", art, "--refinement", "fused", obs]) == 2
+    assert "needs a GPU" in capsys.readouterr().err  # the tests run on the CPU
     np.savez(tmp_path / "bad.npz", points=np.zeros((3, 3)))
     assert main(["estimate", "--artifact", art, str(tmp_path / "bad.npz")]) == 2
     assert "lacks" in capsys.readouterr().err
