@@ -41,6 +41,9 @@ class Config:
     size: str = "M"
     parts: tuple[str, ...] = ("cloth", "arms", "coupled")
     out: str = ""
+    # the cloth's distance pass, each timed in this run: xla, fused (one Pallas kernel;
+    # GPUs), fused-interpret (that kernel interpreted: a check, not a timing)
+    distance_passes: tuple[str, ...] = ("xla",)
 
 
 def _time(fn, *args, repeats: int) -> float:
@@ -68,18 +71,23 @@ def main(cfg: Config) -> list[dict]:
     def scan(step, x):
         return jax.lax.scan(lambda s, _: (step(s), None), x, None, length=cfg.steps)[0]
 
-    def cloth_one(c):
-        return scan(lambda s: cloth_step(scene.cloth, params, s, pins, 1 / 240, cfg.substeps), c)
+    def runs(dp: str):
+        sc = scene.replace(cloth=scene.cloth.replace(distance_pass=dp))
+
+        def cloth_one(c):
+            return scan(lambda s: cloth_step(sc.cloth, params, s, pins, 1 / 240, cfg.substeps), c)
+
+        def coupled_one(st):
+            return scan(lambda s: scene_step(sc, params, s, cfg.substeps), st)
+
+        return (jax.jit(lambda c: jax.vmap(cloth_one)(c).x),
+                jax.jit(lambda st: jax.vmap(coupled_one)(st).cloth.x))  # fmt: skip
 
     def arms_one(d):
         return scan(lambda s: mjx.step(scene.mjx_model, s), d)
 
-    def coupled_one(st):
-        return scan(lambda s: scene_step(scene, params, s, cfg.substeps), st)
-
-    cloth_run = jax.jit(lambda c: jax.vmap(cloth_one)(c).x)
     arms_run = jax.jit(lambda d: jax.vmap(arms_one)(d).qpos)
-    coupled_run = jax.jit(lambda st: jax.vmap(coupled_one)(st).cloth.x)
+    passes = {dp: runs(dp) for dp in cfg.distance_passes}
     # Worlds are split over all local devices (GPUs, or CPU "devices" with
     # XLA_FLAGS=--xla_force_host_platform_device_count=<cores>).
     devices = jax.devices()
@@ -90,43 +98,45 @@ def main(cfg: Config) -> list[dict]:
         if n % len(devices) == 0 and len(devices) > 1:
             shard = jax.sharding.NamedSharding(mesh_env, jax.sharding.PartitionSpec("env"))
             batch = jax.device_put(batch, shard)
-        if "cloth" in cfg.parts:
-            rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
-            rows.append(
-                {
-                    "part": "cloth",
-                    "envs": n,
-                    "env_steps_s": rate,
-                    "vertex_substeps_s": rate * nv * cfg.substeps,
-                }
-            )
+        for dp, (cloth_run, _) in passes.items():
+            if "cloth" in cfg.parts:
+                rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
+                rows.append({"part": "cloth", "pass": dp, "envs": n, "env_steps_s": rate,
+                             "vertex_substeps_s": rate * nv * cfg.substeps})  # fmt: skip
         if "arms" in cfg.parts:
             data = batch.data.replace(ctrl=batch.data.ctrl + 0.05)
             rate = n * cfg.steps / _time(arms_run, data, repeats=cfg.repeats)
-            rows.append({"part": "arms", "envs": n, "env_steps_s": rate})
-        if "coupled" in cfg.parts:
-            rate = n * cfg.steps / _time(coupled_run, batch, repeats=cfg.repeats)
-            rows.append(
-                {
-                    "part": "coupled",
-                    "envs": n,
-                    "env_steps_s": rate,
-                    "vertex_substeps_s": rate * nv * cfg.substeps,
-                    # 1000 worlds x 30 s at 240 steps/s, at this batch's rate
-                    "s_for_1000x30s": 1000 * 30 * 240 / rate,
-                }
-            )
+            rows.append({"part": "arms", "pass": "-", "envs": n, "env_steps_s": rate})
+        for dp, (_, coupled_run) in passes.items():
+            if "coupled" in cfg.parts:
+                rate = n * cfg.steps / _time(coupled_run, batch, repeats=cfg.repeats)
+                rows.append(
+                    {
+                        "part": "coupled",
+                        "pass": dp,
+                        "envs": n,
+                        "env_steps_s": rate,
+                        "vertex_substeps_s": rate * nv * cfg.substeps,
+                        # 1000 worlds x 30 s at 240 steps/s, at this batch's rate
+                        "s_for_1000x30s": 1000 * 30 * 240 / rate,
+                    }
+                )
+        if len(passes) > 1 and "cloth" in cfg.parts:  # do the passes agree?
+            runs_x = [np.asarray(r[0](batch.cloth)) for r in passes.values()]
+            d = max(float(np.abs(x - runs_x[0]).max()) for x in runs_x[1:])
+            rows.append({"part": "agree", "pass": "max |dx| (m)", "envs": n, "env_steps_s": d})
     dev = jax.devices()[0]
     print(
         f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}, "
         f"{nv} cloth vertices, {cfg.substeps} substeps per 1/240 s step"
     )
-    head = ("part", "envs", "env-steps/s", "vertex-substeps/s", "1000x30s (s)")
-    print(f"{head[0]:8s} {head[1]:>6s} {head[2]:>14s} {head[3]:>18s} {head[4]:>13s}")
+    head = ("part", "pass", "envs", "env-steps/s", "vertex-substeps/s", "1000x30s (s)")
+    print(f"{head[0]:8s} {head[1]:16s} {head[2]:>6s} {head[3]:>14s} {head[4]:>18s} {head[5]:>13s}")
     for r in rows:
         vs = f"{r['vertex_substeps_s']:.3e}" if "vertex_substeps_s" in r else "-"
         t30 = f"{r['s_for_1000x30s']:.1f}" if "s_for_1000x30s" in r else "-"
-        print(f"{r['part']:8s} {r['envs']:6d} {r['env_steps_s']:14.4g} {vs:>18s} {t30:>13s}")
+        print(f"{r['part']:8s} {r['pass']:16s} {r['envs']:6d} {r['env_steps_s']:14.4g} "
+              f"{vs:>18s} {t30:>13s}")  # fmt: skip
     if cfg.out:
         os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
         with open(cfg.out, "w") as f:
@@ -145,8 +155,11 @@ def parse(argv=None) -> Config:
     p.add_argument("--size", default=Config.size, choices=["S", "M", "L", "XL"])
     p.add_argument("--parts", nargs="+", default=list(Config.parts), choices=list(Config.parts))
     p.add_argument("--out", default="", help="write the rows as JSON here")
+    p.add_argument("--distance-passes", nargs="+", default=list(Config.distance_passes),
+                   choices=["xla", "fused", "fused-interpret"])  # fmt: skip
     a = p.parse_args(argv)
-    return Config(tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.out)
+    return Config(tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.out,
+                  tuple(a.distance_passes))  # fmt: skip
 
 
 if __name__ == "__main__":

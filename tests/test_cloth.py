@@ -177,3 +177,47 @@ def test_bad_input():
     pins = Pins(jnp.array([0]), jnp.zeros((1, 3)), jnp.array([True]))
     with pytest.raises(ValueError, match=r"state\.x"):
         cloth_step(model, ClothParams(), ClothState(jnp.zeros((4, 3)), jnp.zeros((4, 3))), pins)
+
+
+def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
+    import re
+
+    from s2g_jax.sim import tshirt_mesh
+
+    mesh = tshirt_mesh("M", spacing=0.08)  # 342 vertices, 25 colours, two layers
+    model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
+    fused = model.replace(distance_pass="fused-interpret")
+    x0 = np.concatenate([mesh.flat[:, :2], np.full((mesh.num_vertices, 1), 0.05)], 1)
+    xs = jnp.asarray(x0[None] + rng.normal(0, 0.003, (3, *x0.shape)), jnp.float32)
+    pins = Pins(
+        jnp.array([0, 5]), jnp.asarray(x0[[0, 5]] + 0.01, jnp.float32), jnp.array([True, False])
+    )
+
+    def step(m):
+        def f(xi, c):
+            p = ClothParams(stretch_compliance=c, bend_compliance=10 * c)
+            return cloth_step(m, p, ClothState(xi, jnp.zeros_like(xi)), pins, num_substeps=2).x
+
+        return f
+
+    c0 = jnp.float32(1e-7)
+    want = jax.jit(step(model))(xs[0], c0)
+    assert float(jnp.abs(want - xs[0]).max()) > 1e-3  # the pass does move the cloth
+    np.testing.assert_allclose(jax.jit(step(fused))(xs[0], c0), want, atol=1e-6)  # one world
+    np.testing.assert_allclose(  # many, with per-world compliances (vertex-major in XLA)
+        jax.jit(jax.vmap(step(fused)))(xs, jnp.array([1e-7, 1e-4, 1e-2])),
+        jax.jit(jax.vmap(step(model)))(xs, jnp.array([1e-7, 1e-4, 1e-2])),
+        atol=1e-6,
+    )
+    nested = jax.vmap(jax.vmap(step(fused), (0, None)), (None, 0))
+    np.testing.assert_allclose(
+        jax.jit(nested)(xs, jnp.array([1e-7, 1e-4])),
+        jax.jit(jax.vmap(jax.vmap(step(model), (0, None)), (None, 0)))(xs, jnp.array([1e-7, 1e-4])),
+        atol=1e-6,
+    )
+    # Without a GPU this still runs Pallas's Triton lowering of the kernel.
+    gpu = jax.vmap(step(model.replace(distance_pass="fused")), (0, None))
+    text = jax.jit(gpu).trace(xs, c0).lower(lowering_platforms=("cuda",)).as_text()
+    assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))
+    with pytest.raises(ValueError, match="distance_pass"):
+        step(model.replace(distance_pass="magic"))(xs[0], c0)

@@ -14,6 +14,8 @@ One world: ``cloth_step(model, params, state, pins, dt) -> state``; vmap over wo
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,6 +43,11 @@ class ClothModel:
         layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
             outside the board the outer one is kept ``layer_gap`` farther from it.
         faces: (F, 3) int32, triangles (for rendering and area).
+        distance_pass: static, how the distance constraints are solved: ``"xla"``
+            (any backend), ``"fused"`` (one Pallas kernel per pass, `cloth_fused`;
+            GPUs only) or ``"fused-interpret"`` (that kernel in Pallas's
+            interpreter, any backend; slow, for tests). Set with
+            ``model.replace(distance_pass="fused")``.
     """
 
     inv_mass: jax.Array
@@ -52,6 +59,7 @@ class ClothModel:
     con_sign: jax.Array
     layer_pairs: jax.Array
     faces: jax.Array
+    distance_pass: str = struct.field(pytree_node=False, default="xla")
 
     @property
     def num_vertices(self) -> int:
@@ -317,12 +325,48 @@ def _distance_pass_worlds(axis_size, in_batched, topo, x, w, alpha, alpha_b):
     return jnp.swapaxes(out, 0, 1), True
 
 
+@functools.lru_cache(maxsize=2)
+def _fused_pass_one(interpret: bool):
+    """`_distance_pass_one` with the kernel of `cloth_fused`: one world calls it
+    with B = 1, a vmap over worlds with B = the worlds."""
+    from s2g_jax.sim.cloth_fused import fused_distance_pass
+
+    run = functools.partial(fused_distance_pass, interpret=interpret)
+
+    @jax.custom_batching.custom_vmap
+    def one(topo, x, w, alpha, alpha_b):
+        return run(topo, x[None], w[None], jnp.asarray(alpha)[None], jnp.asarray(alpha_b)[None])[0]
+
+    @one.def_vmap
+    def worlds(axis_size, in_batched, topo, x, w, alpha, alpha_b):
+        if any(jax.tree.leaves(in_batched[0])):  # a batch of topologies: the XLA form
+            axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
+            return jax.vmap(_distance_pass, in_axes=axes)(topo, x, w, alpha, alpha_b), True
+        _, xb, wb, ab, bb = in_batched
+        x, w, alpha, alpha_b = (
+            a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a)))
+            for a, b in ((x, xb), (w, wb), (alpha, ab), (alpha_b, bb))
+        )
+        return run(topo, x, w, alpha, alpha_b), True
+
+    return one
+
+
+DISTANCE_PASSES = ("xla", "fused", "fused-interpret")
+
+
 def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
     """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep)."""
     alpha = jnp.asarray(params.stretch_compliance, x.dtype) / h**2
     alpha_b = jnp.asarray(params.bend_compliance, x.dtype) / h**2
     topo = tuple(getattr(model, name) for name in _TOPOLOGY)
-    return _distance_pass_one(topo, x, w, alpha, alpha_b)
+    if model.distance_pass == "xla":
+        return _distance_pass_one(topo, x, w, alpha, alpha_b)
+    if model.distance_pass not in DISTANCE_PASSES:
+        raise ValueError(
+            f"distance_pass must be one of {DISTANCE_PASSES}, got {model.distance_pass!r}"
+        )
+    return _fused_pass_one(model.distance_pass == "fused-interpret")(topo, x, w, alpha, alpha_b)
 
 
 def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):

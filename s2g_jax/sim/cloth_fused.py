@@ -1,0 +1,143 @@
+"""The cloth's Gauss-Seidel distance pass as one GPU kernel (Pallas, Triton backend).
+
+In XLA each of the pass's colours (25 for the T-shirt) is a gather, a little
+arithmetic and a full rewrite of every world's positions, so one substep reads and
+writes all positions about 80 times: at 1024 worlds that is the memory traffic that
+caps the H100 at about 2e9 vertex-substeps/s (docs/benchmarks.md, "Simulator"). Here
+one program per world runs every colour: it copies the world's positions once, then
+for each colour gathers the two ends of its constraints, and writes the two moved
+ends back by index (within a colour no vertex belongs to two constraints, so the
+writes never collide), with a barrier between colours. Positions stay in the L1/L2
+caches instead of making round trips to HBM.
+
+Same arithmetic as `cloth._distance_pass` (XPBD with the multiplier reset every
+substep); the results differ only in rounding. `fused_distance_pass` is the batched
+function; `cloth.ClothModel.distance_pass` selects it inside `cloth_step`.
+``interpret=True`` runs the kernel through Pallas's interpreter (any backend; slow,
+for tests).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+
+def _next_pow2(n: int) -> int:
+    return 1 << max(int(n) - 1, 1).bit_length()
+
+
+def _kernel(num_colours: int, mp: int, vp: int, interpret: bool):
+    """One world per program. Positions are laid out per world as x, y, z blocks of
+    ``vp`` (a power of 2 above V: the last slot is a dump that padded constraints
+    write to); constraints per colour as blocks of ``mp``."""
+    from jax.experimental.pallas import triton as plt
+
+    # the interpreter runs one program at a time, in order: nothing to wait for
+    barrier = (lambda: None) if interpret else plt.debug_barrier
+
+    def kernel(x_in, w_ref, a_ref, ab_ref, i_ref, j_ref, rest_ref, bend_ref, x_ref):
+        b = pl.program_id(0)
+        xo, wo = b * 3 * vp, b * vp
+        for c in range(3):
+            x_ref[pl.ds(xo + c * vp, vp)] = x_in[pl.ds(xo + c * vp, vp)]
+        alpha, alpha_b = a_ref[b], ab_ref[b]
+
+        def colour(k, carry):
+            barrier()  # the previous colour's writes visible to every thread
+            co = k * mp
+            i, j = i_ref[pl.ds(co, mp)], j_ref[pl.ds(co, mp)]
+            rest, bend = rest_ref[pl.ds(co, mp)], bend_ref[pl.ds(co, mp)]
+            xi = [x_ref[xo + c * vp + i] for c in range(3)]
+            xj = [x_ref[xo + c * vp + j] for c in range(3)]
+            wi, wj = w_ref[wo + i], w_ref[wo + j]
+            d = [p - q for p, q in zip(xi, xj, strict=True)]
+            dist = jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + 1e-18)
+            a = jnp.where(bend > 0.5, alpha_b, alpha)
+            dl = -(dist - rest) / (wi + wj + a + 1e-12)  # padding: rest = dist = 0
+            for c in range(3):
+                step = dl * (d[c] / dist)
+                x_ref[xo + c * vp + i] = xi[c] + wi * step
+                x_ref[xo + c * vp + j] = xj[c] - wj * step
+            return carry
+
+        jax.lax.fori_loop(0, num_colours, colour, 0)
+
+    return kernel
+
+
+def _layout_topology(topo, vp: int):
+    """Flat per-colour constraint arrays, padded to a power of 2; padded and
+    invalid constraints point both ends at the dump slot ``vp - 1``."""
+    idx, rest, bend, valid = topo[0], topo[1], topo[2], topo[3]
+    n_c, m = idx.shape[0], idx.shape[1]
+    mp = _next_pow2(m)
+    dump = vp - 1
+
+    def pad(a, fill):
+        return jnp.pad(a, ((0, 0), (0, mp - m)), constant_values=fill)
+
+    ok = pad(valid, False)
+    i = jnp.where(ok, pad(idx[..., 0], 0), dump).astype(jnp.int32).reshape(-1)
+    j = jnp.where(ok, pad(idx[..., 1], 0), dump).astype(jnp.int32).reshape(-1)
+    r = jnp.where(ok, pad(rest, 0.0), 0.0).astype(jnp.float32).reshape(-1)
+    bd = pad(bend, False).astype(jnp.float32).reshape(-1)
+    return n_c, mp, (i, j, r, bd)
+
+
+@functools.partial(jax.jit, static_argnames=("interpret", "num_warps"))
+def fused_distance_pass(
+    topo: tuple,
+    x: jax.Array,
+    w: jax.Array,
+    alpha: jax.Array,
+    alpha_b: jax.Array,
+    interpret: bool = False,
+    num_warps: int = 4,
+) -> jax.Array:
+    """One Gauss-Seidel pass over the colours for B worlds, as one kernel.
+
+    Args:
+        topo: the `cloth._TOPOLOGY` arrays of a `ClothModel` (shared by the worlds).
+        x: (B, V, 3) float32 positions (m); w: (B, V) inverse masses (0: pinned).
+        alpha, alpha_b: (B,) stretch and bending compliance over h^2.
+        interpret: run in Pallas's interpreter (any backend) instead of Triton.
+        num_warps: static, warps per world's program.
+
+    Returns:
+        (B, V, 3) positions after the pass.
+
+    Example:
+        >>> x = fused_distance_pass(topo, x, w, alpha, alpha_b)  # doctest: +SKIP
+    """
+    n_b, n_v = x.shape[0], x.shape[1]
+    vp = _next_pow2(n_v + 1)  # at least one spare slot: the dump
+    n_c, mp, (i, j, rest, bend) = _layout_topology(topo, vp)
+    f32 = jnp.float32
+    xs = jnp.pad(jnp.swapaxes(x, 1, 2).astype(f32), ((0, 0), (0, 0), (0, vp - n_v)))
+    ws = jnp.pad(w.astype(f32), ((0, 0), (0, vp - n_v)))  # the dump weighs nothing
+    if interpret:
+        kw = {"interpret": True}
+    else:
+        from jax.experimental.pallas import triton as plt
+
+        kw = {"compiler_params": plt.CompilerParams(num_warps=num_warps, num_stages=1)}
+    out = pl.pallas_call(
+        _kernel(n_c, mp, vp, interpret),
+        out_shape=jax.ShapeDtypeStruct((n_b * 3 * vp,), f32),
+        grid=(n_b,),
+        **kw,
+    )(
+        xs.reshape(-1),
+        ws.reshape(-1),
+        jnp.broadcast_to(alpha, (n_b,)).astype(f32),
+        jnp.broadcast_to(alpha_b, (n_b,)).astype(f32),
+        i,
+        j,
+        rest,
+        bend,
+    )
+    return jnp.swapaxes(out.reshape(n_b, 3, vp)[:, :, :n_v], 1, 2).astype(x.dtype)
