@@ -52,6 +52,7 @@ class Config:
     substeps: int = 8  # XPBD substeps per cell step, in dressing and servo
     estimate_noise: float = 0.001
     friction: float = 0.4  # cloth on board and table (ClothParams.friction)
+    distance_pass: str = "xla"  # or "fused": the cloth's one-kernel pass (GPUs)
     gains: str = ""
     # Comma list of estimators in the loop: "truth" (ground truth + estimate_noise)
     # and/or exported artifacts (.s2g), named by --labels (default: file stems).
@@ -138,6 +139,7 @@ def main(cfg: Config) -> dict:
                 steps_per_tick=cfg.steps_per_tick,
                 num_substeps=cfg.substeps,
                 friction=cfg.friction,
+                distance_pass=cfg.distance_pass,
             )
             setup = setup.quick() if cfg.quick else setup
             for label, est in estimators:

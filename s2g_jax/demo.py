@@ -1,4 +1,4 @@
-"""Demo, in two parts.
+"""Demo, in three parts.
 
 1. Geometry: the T-shirt skeleton on the platen, a synthetic observation of it, a
    perturbed raw estimate refined with Eq. 13, and the per-region SE(2) errors of
@@ -65,6 +65,13 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         help="where the one simulated shirt runs: auto (default) puts it on the host CPU "
         "when the default device is an accelerator (one world of cloth is faster there); "
         "the estimator runs on the default device either way",
+    )
+    ap.add_argument(
+        "--distance-pass",
+        default="xla",
+        choices=["xla", "fused"],
+        help="the servoed cloth's distance pass: xla (default) or fused (one Pallas "
+        "kernel; GPUs only, with --sim-device default; not yet timed on a GPU)",
     )
     ap.add_argument(
         "--no-compile-cache",
@@ -235,7 +242,7 @@ def closed_loop(args) -> dict:
     sleeves = "long" if args.long_sleeve else "short"
     setup = AlignmentSetup(
         garment=f"{args.size}-{sleeves}", method=args.method, regions="board", spacing=0.05,
-        num_ticks=args.ticks, steps_per_tick=150,
+        num_ticks=args.ticks, steps_per_tick=150, distance_pass=args.distance_pass,
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
     est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))

@@ -58,6 +58,12 @@ def test_setup_rejects_bad_input():
         AlignmentSetup(method="magic")
     with pytest.raises(ValueError, match="garment"):
         AlignmentSetup(garment="XXL-short")
+    with pytest.raises(ValueError, match="distance_pass"):
+        AlignmentSetup(distance_pass="magic")
+    from s2g_jax.sim.closed_loop import setup_cell
+
+    fused = AlignmentSetup(spacing=0.08, distance_pass="fused")
+    assert setup_cell(fused)[1].cloth.distance_pass == "fused"
     with pytest.raises(ValueError, match="regions"):
         AlignmentSetup(regions="sleeves")
     with pytest.raises(ValueError, match="positive"):

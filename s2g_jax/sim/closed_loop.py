@@ -41,7 +41,7 @@ from s2g_jax.servo.controller import (
     regional_errors,
     servo_update,
 )
-from s2g_jax.sim.cloth import ClothParams
+from s2g_jax.sim.cloth import DISTANCE_PASSES, ClothParams
 from s2g_jax.sim.dress import dress, grasp_vertices
 from s2g_jax.sim.scene import (
     Scene,
@@ -223,6 +223,8 @@ class AlignmentSetup:
         pull: how far past the laid-flat hem the grippers hold it (m).
         friction: Coulomb coefficient of the cloth on the board and table
             (`ClothParams.friction`).
+        distance_pass: the cloth's distance pass (`ClothModel.distance_pass`):
+            ``"xla"``, or ``"fused"`` (one Pallas kernel; GPUs, not yet timed on one).
     """
 
     garment: str = "M-short"
@@ -237,8 +239,13 @@ class AlignmentSetup:
     held_steps: int = 120
     pull: float = 0.02
     friction: float = 0.4
+    distance_pass: str = "xla"
 
     def __post_init__(self) -> None:
+        if self.distance_pass not in DISTANCE_PASSES:
+            raise ValueError(
+                f"distance_pass must be one of {DISTANCE_PASSES}, got {self.distance_pass!r}"
+            )
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.regions not in REGION_SETS:
@@ -281,6 +288,7 @@ def setup_cell(setup: AlignmentSetup):
     size, _, sleeves = setup.garment.partition("-")
     mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
+    scene = scene.replace(cloth=scene.cloth.replace(distance_pass=setup.distance_pass))
     params = ClothParams(friction=setup.friction)
     return mesh, scene, params, dressed_start(setup, mesh, scene, params)
 
