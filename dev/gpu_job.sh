@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels, see README).
-# Steps: pass sim_fused fused fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: pass sim_fused demo_fused fused fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -53,6 +53,9 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
          fi ;;
   demo) run demo_default python3 -m s2g_jax.cli demo --out $R/demo_default --no-plot --sim-device default --no-compile-cache
         run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
+        run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
+  demo_fused) run demo_fused_cold python3 -m s2g_jax.cli demo --out $R/demo_fused_c1 --no-plot --sim-device default --distance-pass fused
+        run demo_fused_warm python3 -m s2g_jax.cli demo --out $R/demo_fused_c2 --no-plot --sim-device default --distance-pass fused
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
   demo_auto) run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;

@@ -18,6 +18,14 @@ def test_eval_without_a_run_says_what_to_do(tmp_path, capsys):
     assert "train first" in capsys.readouterr().err
 
 
+def test_demo_refuses_the_fused_cloth_off_a_gpu(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["demo", "--out", str(tmp_path), "--distance-pass", "fused"])
+    assert e.value.code == 2
+    assert "--sim-device default" in capsys.readouterr().err  # the tests run on the CPU
+    assert not any(tmp_path.iterdir())  # refused before anything ran
+
+
 def test_unknown_command_is_refused():
     with pytest.raises(SystemExit) as e:
         main(["fly"])
