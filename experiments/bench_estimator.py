@@ -84,13 +84,10 @@ def main(cfg: Config) -> list[dict]:
             rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     dev = jax.devices()[0]
     if cfg.fused == "on" or (cfg.fused == "auto" and dev.platform == "gpu"):
-        est = load_estimator(paths[0], refinement="fused", interpret=dev.platform != "gpu")
-        obs = obs_by_budget[int(est.header["num_segments"])]
-        for n in (1, cfg.batch):
-            args = [np.asarray(obs[k][:n]) for k in INPUTS]
-            t = median_time(est, *args, repeats=cfg.repeats)
-            rows.append({"what": "deployed, fused", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
-        rows.append(_agreement(paths[0], est, obs))
+        try:  # a kernel that fails to compile must not cost the rows above
+            rows += fused_rows(cfg, paths[0], obs_by_budget, interpret=dev.platform != "gpu")
+        except Exception as e:
+            rows.append({"what": "deployed, fused", "note": f"failed: {str(e)[:300]}"})
     if cfg.in_process == "on" or (cfg.in_process == "auto" and dev.platform == "gpu"):
         rows += in_process_rows(cfg, paths[0], obs_by_budget, dev.platform == "gpu")
     if cfg.train == "on":
@@ -118,6 +115,19 @@ def train_row(cfg: Config, tcfg: TrainConfig, model, state, sk) -> dict:
     t = median_time(one_step, state, tb, repeats=cfg.repeats)
     return {"what": "train step", "batch": cfg.train_batch, "ms": 1e3 * t,
             "frames_s": cfg.train_batch / t}  # fmt: skip
+
+
+def fused_rows(cfg: Config, path: str, obs_by_budget: dict, interpret: bool) -> list[dict]:
+    """The artifact loaded with ``refinement="fused"``: timings at batch 1 and
+    ``cfg.batch``, and its agreement with the exported program."""
+    est = load_estimator(path, refinement="fused", interpret=interpret)
+    obs = obs_by_budget[int(est.header["num_segments"])]
+    rows = []
+    for n in (1, cfg.batch):
+        args = [np.asarray(obs[k][:n]) for k in INPUTS]
+        t = median_time(est, *args, repeats=cfg.repeats)
+        rows.append({"what": "deployed, fused", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    return [*rows, _agreement(path, est, obs)]
 
 
 def _agreement(path: str, fused, obs: dict) -> dict:

@@ -121,7 +121,13 @@ def main(cfg: Config) -> list[dict]:
         ))  # fmt: skip
     rows, exact = [], None
     for name, f1, fb in fns:
-        t1 = median_time(f1, *args1, repeats=cfg.repeats)
+        try:  # a kernel that fails to compile must not cost the other rows
+            t1 = median_time(f1, *args1, repeats=cfg.repeats)
+        except Exception as e:
+            if exact is None:
+                raise
+            print(f"{name}: failed: {str(e)[:300]}")
+            continue
         tb = median_time(lambda *a, fb=fb: fb(*a).x, *argsb, repeats=max(1, cfg.repeats // 2))
         res = fb(*argsb)
         row = {"variant": name, "batch1_ms": t1 * 1e3, "batch_ms": tb * 1e3 / cfg.batch}

@@ -98,9 +98,14 @@ def main(cfg: Config) -> list[dict]:
         if n % len(devices) == 0 and len(devices) > 1:
             shard = jax.sharding.NamedSharding(mesh_env, jax.sharding.PartitionSpec("env"))
             batch = jax.device_put(batch, shard)
+        failed = {}  # pass -> error: a kernel that fails to compile must not cost the rest
         for dp, (cloth_run, _) in passes.items():
             if "cloth" in cfg.parts:
-                rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
+                try:
+                    rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
+                except Exception as e:
+                    failed[dp] = str(e)[:300]
+                    continue
                 rows.append({"part": "cloth", "pass": dp, "envs": n, "env_steps_s": rate,
                              "vertex_substeps_s": rate * nv * cfg.substeps})  # fmt: skip
         if "arms" in cfg.parts:
@@ -108,7 +113,7 @@ def main(cfg: Config) -> list[dict]:
             rate = n * cfg.steps / _time(arms_run, data, repeats=cfg.repeats)
             rows.append({"part": "arms", "pass": "-", "envs": n, "env_steps_s": rate})
         for dp, (_, coupled_run) in passes.items():
-            if "coupled" in cfg.parts:
+            if "coupled" in cfg.parts and dp not in failed:
                 rate = n * cfg.steps / _time(coupled_run, batch, repeats=cfg.repeats)
                 rows.append(
                     {
@@ -121,10 +126,13 @@ def main(cfg: Config) -> list[dict]:
                         "s_for_1000x30s": 1000 * 30 * 240 / rate,
                     }
                 )
-        if len(passes) > 1 and "cloth" in cfg.parts:  # do the passes agree?
-            runs_x = [np.asarray(r[0](batch.cloth)) for r in passes.values()]
+        ok = [r for dp, r in passes.items() if dp not in failed]
+        if len(ok) > 1 and "cloth" in cfg.parts:  # do the passes agree?
+            runs_x = [np.asarray(r[0](batch.cloth)) for r in ok]
             d = max(float(np.abs(x - runs_x[0]).max()) for x in runs_x[1:])
             rows.append({"part": "agree", "pass": "max |dx| (m)", "envs": n, "env_steps_s": d})
+        for dp, err in failed.items():
+            print(f"{dp} pass failed at {n} worlds: {err}")
     dev = jax.devices()[0]
     print(
         f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}, "
