@@ -1,5 +1,6 @@
 """Closed-loop trial plumbing, control-region sets, gains files and the gain search."""
 
+import dataclasses
 import json
 
 import jax
@@ -221,6 +222,13 @@ def test_tune_resumes_to_the_same_result_and_validates_its_finalists(tmp_path):
     assert doc["median_rmse_mm"] == pytest.approx(best["median_rmse_mm"])
     with pytest.raises(ValueError, match="another configuration"):
         tune(TuneConfig(candidates=3, spacing=0.08), str(tmp_path / "a"), progress=False)
+    # The cloth's distance pass changes rounding only: a finished search reads back
+    # under the other one (nothing is rerun), and a bad one is refused up front.
+    again = tune(dataclasses.replace(cfg, distance_pass="fused"), str(tmp_path / "a"),
+                 progress=False)  # fmt: skip
+    assert again["chosen"] == whole["chosen"] and again["distance_pass"] == "fused"
+    with pytest.raises(ValueError, match="distance_pass"):
+        TuneConfig(distance_pass="magic")
 
 
 def test_validation_trials_start_elsewhere_than_the_search():

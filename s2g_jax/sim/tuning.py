@@ -58,8 +58,18 @@ class TuneConfig:
     stall_ratio: tuple[float, float] = (0.8, 1.0)
     finalists: int = 8
     validation_trials: int = 8
+    # the cloth's distance pass (`AlignmentSetup.distance_pass`): it changes rounding
+    # only, so it is not part of the search's identity (a search may resume with the
+    # other one, e.g. on a GPU with "fused")
+    distance_pass: str = "xla"
 
     def __post_init__(self) -> None:
+        from s2g_jax.sim.cloth import DISTANCE_PASSES
+
+        if self.distance_pass not in DISTANCE_PASSES:
+            raise ValueError(
+                f"distance_pass must be one of {DISTANCE_PASSES}, got {self.distance_pass!r}"
+            )
         if self.candidates < 1 or self.trials_per_candidate < 1 or self.batch_size < 1:
             raise ValueError("candidates, trials_per_candidate and batch_size must be positive")
         if self.finalists < 1 or self.validation_trials < 1:
@@ -214,7 +224,8 @@ def tune(
     from tqdm.auto import tqdm
 
     os.makedirs(out, exist_ok=True)
-    cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True)
+    identity = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "distance_pass"}
+    cfg_json = json.dumps(identity, sort_keys=True)
     state_path = os.path.join(out, "search.npz")
     n_c, n_t, n_v = cfg.candidates, cfg.trials_per_candidate, cfg.validation_trials
     n_f = min(cfg.finalists, n_c)
@@ -251,6 +262,7 @@ def tune(
         num_substeps=cfg.num_substeps,
         free_steps=cfg.dress_steps,
         held_steps=cfg.dress_steps,
+        distance_pass=cfg.distance_pass,
     )
     config = TrialConfig() if config is None else config
     total = n_c * n_t + (n_f + 1) * n_v
@@ -279,6 +291,7 @@ def tune(
     order = np.nonzero(front)[0]
     summary = {
         "config": json.loads(cfg_json),
+        "distance_pass": cfg.distance_pass,
         "trials": n_c * n_t,
         "validation_trials_total": (n_f + 1) * n_v,
         "front": [
