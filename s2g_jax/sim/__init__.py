@@ -6,6 +6,7 @@ from s2g_jax.sim.arms import CellLayout, cell_mjcf, min_jerk, solve_ik, tool_pos
 from s2g_jax.sim.batches import observation_batch_fn
 from s2g_jax.sim.cameras import CELL_CAMERAS, CameraRig, CameraSpec, SensorModel, make_rig
 from s2g_jax.sim.cloth import (
+    DISTANCE_PASSES,
     ClothModel,
     ClothParams,
     ClothState,
@@ -17,6 +18,7 @@ from s2g_jax.sim.cloth import (
     kinetic_energy,
     stretch_ratio,
 )
+from s2g_jax.sim.cloth_fused import fused_distance_pass
 from s2g_jax.sim.dataset import (
     CorruptShardError,
     Dataset,
@@ -56,6 +58,7 @@ from s2g_jax.sim.tshirt_mesh import PANELS, Seam, TShirtMesh, mesh_edges, tshirt
 
 __all__ = [
     "CELL_CAMERAS",
+    "DISTANCE_PASSES",
     "PANELS",
     "CameraRig",
     "CameraSpec",
@@ -89,6 +92,7 @@ __all__ = [
     "dressed_positions",
     "edge_stretch",
     "fast_observation",
+    "fused_distance_pass",
     "garment_geometry",
     "garments_by_split",
     "generate",
