@@ -221,3 +221,12 @@ def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
     assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))
     with pytest.raises(ValueError, match="distance_pass"):
         step(model.replace(distance_pass="magic"))(xs[0], c0)
+    from s2g_jax.sim import fused_distance_pass
+    from s2g_jax.sim.cloth import _TOPOLOGY
+
+    topo = tuple(getattr(model, n) for n in _TOPOLOGY)
+    w = jnp.ones(xs.shape[:2])
+    with pytest.raises(ValueError, match="w: expected"):
+        fused_distance_pass(topo, xs, w[:, 1:], jnp.ones(3), jnp.ones(3), interpret=True)
+    with pytest.raises(ValueError, match="alpha"):
+        fused_distance_pass(topo, xs, w, jnp.ones(2), jnp.ones(3), interpret=True)

@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
+from s2g_jax._checks import check_shape
+
 
 def _next_pow2(n: int) -> int:
     return 1 << max(int(n) - 1, 1).bit_length()
@@ -113,7 +115,13 @@ def fused_distance_pass(
     Example:
         >>> x = fused_distance_pass(topo, x, w, alpha, alpha_b)  # doctest: +SKIP
     """
-    n_b, n_v = x.shape[0], x.shape[1]
+    sizes = check_shape("x", x, ("B", "V", 3))
+    n_b, n_v = sizes["B"], sizes["V"]
+    check_shape("w", w, (n_b, n_v))
+    check_shape("alpha", alpha, (n_b,))
+    check_shape("alpha_b", alpha_b, (n_b,))
+    if topo[0].ndim != 3 or topo[0].shape[-1] != 2:
+        raise ValueError(f"topo: constraint pairs (C, M, 2) expected, got {topo[0].shape}")
     vp = _next_pow2(n_v + 1)  # at least one spare slot: the dump
     n_c, mp, (i, j, rest, bend) = _layout_topology(topo, vp)
     f32 = jnp.float32
@@ -133,8 +141,8 @@ def fused_distance_pass(
     )(
         xs.reshape(-1),
         ws.reshape(-1),
-        jnp.broadcast_to(alpha, (n_b,)).astype(f32),
-        jnp.broadcast_to(alpha_b, (n_b,)).astype(f32),
+        alpha.astype(f32),
+        alpha_b.astype(f32),
         i,
         j,
         rest,
