@@ -91,7 +91,6 @@ def make_batched_estimate_fn(
         >>> x = f(params, *[batch[k] for k in INPUT_NAMES])[0]   # (B, V, 3)
     """
     from s2g_jax.geometry import RefineParams, refine_skeleton
-    from s2g_jax.geometry.refine_fused import refine_skeletons_fused
 
     rp = RefineParams() if refine_params is None else refine_params
     e = jnp.asarray(edges)
@@ -99,15 +98,12 @@ def make_batched_estimate_fn(
     def f(params, p, pm, s, sc, sm):
         x_raw, p, pm, s, sm = jax.vmap(lambda *a: _raw_one(apply, params, *a))(p, pm, s, sc, sm)
         if fused:
-            res = refine_skeletons_fused(x_raw, e, p, pm, s, sm, rp, num_iters=num_iters,
-                                         interpret=interpret)  # fmt: skip
-            x = res.x
-        else:
+            return _fused_finish(e, rp, num_iters, min_points, interpret, x_raw, p, pm, s, sm)
 
-            def refine(x, p, pm, s, sm):
-                return refine_skeleton(x, e, p, pm, s, sm, rp, num_iters=num_iters).x
+        def refine(x, p, pm, s, sm):
+            return refine_skeleton(x, e, p, pm, s, sm, rp, num_iters=num_iters).x
 
-            x = jax.vmap(refine)(x_raw, p, pm, s, sm)
+        x = jax.vmap(refine)(x_raw, p, pm, s, sm)
         return jax.vmap(lambda *a: _finish_one(e, min_points, *a))(x_raw, x, p, pm, s, sm)
 
     return f
@@ -314,23 +310,28 @@ def _pad_slots(arrays: tuple, capacity: int, what: str) -> tuple:
     return tuple(pad(a) for a in arrays)
 
 
+def _fused_finish(edges, rp, num_iters, min_points, interpret, x_raw, p, pm, s, sm):
+    """The outputs (`OUTPUT_NAMES`, batch first) from a batch of raw skeletons and
+    cleaned inputs, refined by the one-kernel form (`geometry.refine_fused`)."""
+    from s2g_jax.geometry.refine_fused import refine_skeletons_fused
+
+    res = refine_skeletons_fused(x_raw, edges, p, pm, s, sm, rp, num_iters=num_iters,
+                                 interpret=interpret)  # fmt: skip
+    finish = functools.partial(_finish_one, edges, min_points)
+    return jax.vmap(finish)(x_raw, res.x, p, pm, s, sm)
+
+
 def _fused_program(header: dict, network, interpret: bool) -> Callable:
     """``f(weights, *inputs) -> outputs`` (`OUTPUT_NAMES`, batch first): the artifact's
-    exported network, the one-kernel refinement with the artifact's settings, and the
-    same diagnostics as its exported program."""
+    exported network, then `_fused_finish` with the artifact's settings."""
     from s2g_jax.geometry import RefineParams
-    from s2g_jax.geometry.refine_fused import refine_skeletons_fused
 
     edges = jnp.asarray(header["edges"], jnp.int32)
     rp = RefineParams(**header["refine"])
     num_iters, min_points = int(header["num_iters"]), int(header["min_points"])
 
     def f(w, *inputs):
-        x_raw, p, pm, s, sm = network.call(w, *inputs)
-        res = refine_skeletons_fused(x_raw, edges, p, pm, s, sm, rp, num_iters=num_iters,
-                                     interpret=interpret)  # fmt: skip
-        finish = functools.partial(_finish_one, edges, min_points)
-        return jax.vmap(finish)(x_raw, res.x, p, pm, s, sm)
+        return _fused_finish(edges, rp, num_iters, min_points, interpret, *network.call(w, *inputs))
 
     return f
 
