@@ -21,6 +21,7 @@ import numpy as np
 from mujoco import mjx
 
 from s2g_jax.sim import (
+    DISTANCE_PASSES,
     ClothParams,
     cloth_step,
     dress,
@@ -164,7 +165,7 @@ def parse(argv=None) -> Config:
     p.add_argument("--parts", nargs="+", default=list(Config.parts), choices=list(Config.parts))
     p.add_argument("--out", default="", help="write the rows as JSON here")
     p.add_argument("--distance-passes", nargs="+", default=list(Config.distance_passes),
-                   choices=["xla", "fused", "fused-interpret"])  # fmt: skip
+                   choices=list(DISTANCE_PASSES))  # fmt: skip
     a = p.parse_args(argv)
     return Config(tuple(a.envs), a.steps, a.repeats, a.substeps, a.size, tuple(a.parts), a.out,
                   tuple(a.distance_passes))  # fmt: skip

@@ -24,16 +24,13 @@ import jax.numpy as jnp
 import optax
 from jax.experimental import pallas as pl
 
+from s2g_jax import _pallas
 from s2g_jax._checks import check_shape
 from s2g_jax.geometry import refine as _refine
 from s2g_jax.geometry.refine import RefineParams, RefineResult
 
 _B1, _B2, _EPS = 0.9, 0.999, 1e-8  # optax.adam's defaults, as `refine` uses them
 CHUNK = 128  # points per one-hot reduction (a (V, CHUNK) tile per coordinate)
-
-
-def _next_pow2(n: int) -> int:
-    return 1 << max(int(n) - 1, 1).bit_length()
 
 
 def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
@@ -43,10 +40,7 @@ def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
     edges (gathered from the coordinates in ``x_ref``) and its gradient contributions,
     summed into the vertices by a one-hot reduction (deterministic, unlike atomics);
     then the edge-length term the same way, and Adam's update."""
-    from jax.experimental.pallas import triton as plt
-
-    # the interpreter runs one program at a time, in order: nothing to wait for
-    barrier = (lambda: None) if interpret else plt.debug_barrier
+    barrier = _pallas.barrier(interpret)
 
     def kernel(pts, w_ref, ia_ref, ib_ref, x0_ref, e_ref, rest_ref, ew_ref, sched_ref, x_ref):
         b = pl.program_id(0)
@@ -145,7 +139,7 @@ def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
 
     arrays, n_end, n_omega, n_used = jax.vmap(setup)(x0, points, point_mask, segments, segment_mask)
     n_pts, k = arrays["w"].shape[1], arrays["ia"].shape[1]
-    pn, vn, en = _next_pow2(n_pts), _next_pow2(n_v), _next_pow2(n_e)
+    pn, vn, en = _pallas.next_pow2(n_pts), _pallas.next_pow2(n_v), _pallas.next_pow2(n_e)
 
     def pad(a, n, axis=-1):
         widths = [(0, 0)] * a.ndim
@@ -163,7 +157,7 @@ def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
     lam = jnp.broadcast_to(arrays["lam_len"], (n_b,)).astype(f32)
     ew = pad(jnp.broadcast_to(lam[:, None], (n_b, n_e)), en).reshape(-1)  # 0 on padding
     sched = _schedule(params.learning_rate, num_iters)
-    call_kw = {"interpret": True} if interpret else _triton_params()
+    call_kw = _pallas.call_kwargs(interpret)
     x_flat = pl.pallas_call(
         _kernel(num_iters, k, pn, vn, en, min(CHUNK, pn), interpret),
         out_shape=jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),
@@ -228,9 +222,3 @@ def refine_skeletons_fused(
         num_candidates, max_omega, interpret,
     )  # fmt: skip
     return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
-
-
-def _triton_params() -> dict:
-    from jax.experimental.pallas import triton as plt
-
-    return {"compiler_params": plt.CompilerParams(num_warps=4, num_stages=1)}

@@ -41,7 +41,7 @@ from s2g_jax.servo.controller import (
     regional_errors,
     servo_update,
 )
-from s2g_jax.sim.cloth import DISTANCE_PASSES, ClothParams
+from s2g_jax.sim.cloth import ClothParams, check_distance_pass
 from s2g_jax.sim.dress import dress, grasp_vertices
 from s2g_jax.sim.scene import (
     Scene,
@@ -242,10 +242,7 @@ class AlignmentSetup:
     distance_pass: str = "xla"
 
     def __post_init__(self) -> None:
-        if self.distance_pass not in DISTANCE_PASSES:
-            raise ValueError(
-                f"distance_pass must be one of {DISTANCE_PASSES}, got {self.distance_pass!r}"
-            )
+        check_distance_pass(self.distance_pass)
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.regions not in REGION_SETS:

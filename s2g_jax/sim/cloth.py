@@ -355,6 +355,12 @@ def _fused_pass_one(interpret: bool):
 DISTANCE_PASSES = ("xla", "fused", "fused-interpret")
 
 
+def check_distance_pass(name: str) -> None:
+    """Raise a ValueError unless ``name`` is one of `DISTANCE_PASSES`."""
+    if name not in DISTANCE_PASSES:
+        raise ValueError(f"distance_pass must be one of {DISTANCE_PASSES}, got {name!r}")
+
+
 def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
     """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep)."""
     alpha = jnp.asarray(params.stretch_compliance, x.dtype) / h**2
@@ -362,10 +368,7 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
     topo = tuple(getattr(model, name) for name in _TOPOLOGY)
     if model.distance_pass == "xla":
         return _distance_pass_one(topo, x, w, alpha, alpha_b)
-    if model.distance_pass not in DISTANCE_PASSES:
-        raise ValueError(
-            f"distance_pass must be one of {DISTANCE_PASSES}, got {model.distance_pass!r}"
-        )
+    check_distance_pass(model.distance_pass)
     return _fused_pass_one(model.distance_pass == "fused-interpret")(topo, x, w, alpha, alpha_b)
 
 

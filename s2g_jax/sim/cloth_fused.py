@@ -25,21 +25,15 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
+from s2g_jax import _pallas
 from s2g_jax._checks import check_shape
-
-
-def _next_pow2(n: int) -> int:
-    return 1 << max(int(n) - 1, 1).bit_length()
 
 
 def _kernel(num_colours: int, mp: int, vp: int, interpret: bool):
     """One world per program. Positions are laid out per world as x, y, z blocks of
     ``vp`` (a power of 2 above V: the last slot is a dump that padded constraints
     write to); constraints per colour as blocks of ``mp``."""
-    from jax.experimental.pallas import triton as plt
-
-    # the interpreter runs one program at a time, in order: nothing to wait for
-    barrier = (lambda: None) if interpret else plt.debug_barrier
+    barrier = _pallas.barrier(interpret)
 
     def kernel(x_in, w_ref, a_ref, ab_ref, i_ref, j_ref, rest_ref, bend_ref, x_ref):
         b = pl.program_id(0)
@@ -76,7 +70,7 @@ def _layout_topology(topo, vp: int):
     invalid constraints point both ends at the dump slot ``vp - 1``."""
     idx, rest, bend, valid = topo[0], topo[1], topo[2], topo[3]
     n_c, m = idx.shape[0], idx.shape[1]
-    mp = _next_pow2(m)
+    mp = _pallas.next_pow2(m)
     dump = vp - 1
 
     def pad(a, fill):
@@ -122,22 +116,16 @@ def fused_distance_pass(
     check_shape("alpha_b", alpha_b, (n_b,))
     if topo[0].ndim != 3 or topo[0].shape[-1] != 2:
         raise ValueError(f"topo: constraint pairs (C, M, 2) expected, got {topo[0].shape}")
-    vp = _next_pow2(n_v + 1)  # at least one spare slot: the dump
+    vp = _pallas.next_pow2(n_v + 1)  # at least one spare slot: the dump
     n_c, mp, (i, j, rest, bend) = _layout_topology(topo, vp)
     f32 = jnp.float32
     xs = jnp.pad(jnp.swapaxes(x, 1, 2).astype(f32), ((0, 0), (0, 0), (0, vp - n_v)))
     ws = jnp.pad(w.astype(f32), ((0, 0), (0, vp - n_v)))  # the dump weighs nothing
-    if interpret:
-        kw = {"interpret": True}
-    else:
-        from jax.experimental.pallas import triton as plt
-
-        kw = {"compiler_params": plt.CompilerParams(num_warps=num_warps, num_stages=1)}
     out = pl.pallas_call(
         _kernel(n_c, mp, vp, interpret),
         out_shape=jax.ShapeDtypeStruct((n_b * 3 * vp,), f32),
         grid=(n_b,),
-        **kw,
+        **_pallas.call_kwargs(interpret, num_warps),
     )(
         xs.reshape(-1),
         ws.reshape(-1),

@@ -64,12 +64,9 @@ class TuneConfig:
     distance_pass: str = "xla"
 
     def __post_init__(self) -> None:
-        from s2g_jax.sim.cloth import DISTANCE_PASSES
+        from s2g_jax.sim.cloth import check_distance_pass
 
-        if self.distance_pass not in DISTANCE_PASSES:
-            raise ValueError(
-                f"distance_pass must be one of {DISTANCE_PASSES}, got {self.distance_pass!r}"
-            )
+        check_distance_pass(self.distance_pass)
         if self.candidates < 1 or self.trials_per_candidate < 1 or self.batch_size < 1:
             raise ValueError("candidates, trials_per_candidate and batch_size must be positive")
         if self.finalists < 1 or self.validation_trials < 1:
