@@ -79,12 +79,13 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         help="do not keep compiled programs on disk (see s2g_jax/compile_cache.py)",
     )
     args = ap.parse_args(argv)
-    cell = (_sim_device(args.sim_device) or jax.devices()[0]).platform
-    if args.distance_pass == "fused" and not args.no_sim and cell != "gpu":
-        ap.error(
-            f"--distance-pass fused runs a GPU kernel, but the simulated cell would run on "
-            f"{cell}; on a GPU machine add --sim-device default"
-        )
+    if args.distance_pass == "fused" and not args.no_sim:
+        cell = (_sim_device(args.sim_device) or jax.devices()[0]).platform
+        if cell != "gpu":
+            ap.error(
+                f"--distance-pass fused runs a GPU kernel, but the simulated cell would run "
+                f"on {cell}; on a GPU machine add --sim-device default"
+            )
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_compile_cache:
         enable_compilation_cache()

@@ -304,25 +304,34 @@ def _distance_pass_one(topo, x, w, alpha, alpha_b):
     return _distance_pass(topo, x, w, alpha, alpha_b)
 
 
-@_distance_pass_one.def_vmap
-def _distance_pass_worlds(axis_size, in_batched, topo, x, w, alpha, alpha_b):
+def _worlds_rule(run):
+    """A `custom_vmap` rule for a distance pass over worlds: ``run(topo, x (B, V, 3),
+    w (B, V), alpha (B,), alpha_b (B,))`` with the unbatched arguments broadcast to
+    the B worlds; a batch of topologies falls back to vmap of the plain pass."""
+
+    def rule(axis_size, in_batched, topo, x, w, alpha, alpha_b):
+        if any(jax.tree.leaves(in_batched[0])):  # a batch of topologies: the plain form
+            axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
+            return jax.vmap(_distance_pass, in_axes=axes)(topo, x, w, alpha, alpha_b), True
+        x, w, alpha, alpha_b = (
+            a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a)))
+            for a, b in zip((x, w, alpha, alpha_b), in_batched[1:], strict=True)
+        )
+        return run(topo, x, w, alpha, alpha_b), True
+
+    return rule
+
+
+def _distance_pass_worlds(topo, x, w, alpha, alpha_b):
     # vmap gives (B, V, 3) with the world axis first, so a shared-index gather of a
     # vertex reads one 12-byte row per world, B of them V rows apart. Vertex-major,
     # it reads one contiguous (B, 3) block: 64-256 worlds of the 3 cm shirt stepped
     # 1.06-1.40x (mostly 1.37x) faster on 2 CPU cores (same process, alternating).
-    if any(jax.tree.leaves(in_batched[0])):  # a batch of topologies: the plain form
-        axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-        return jax.vmap(_distance_pass, in_axes=axes)(topo, x, w, alpha, alpha_b), True
-
-    def batched(a, b, shape):
-        return a if b else jnp.broadcast_to(a, (axis_size, *shape))
-
-    _, xb, wb, ab, bb = in_batched
-    x = batched(x, xb, x.shape)
-    w = batched(w, wb, w.shape)
-    alpha, alpha_b = batched(alpha, ab, ()), batched(alpha_b, bb, ())
     out = _distance_pass(topo, jnp.swapaxes(x, 0, 1), w.T, alpha, alpha_b)
-    return jnp.swapaxes(out, 0, 1), True
+    return jnp.swapaxes(out, 0, 1)
+
+
+_distance_pass_one.def_vmap(_worlds_rule(_distance_pass_worlds))
 
 
 @functools.lru_cache(maxsize=2)
@@ -337,18 +346,7 @@ def _fused_pass_one(interpret: bool):
     def one(topo, x, w, alpha, alpha_b):
         return run(topo, x[None], w[None], jnp.asarray(alpha)[None], jnp.asarray(alpha_b)[None])[0]
 
-    @one.def_vmap
-    def worlds(axis_size, in_batched, topo, x, w, alpha, alpha_b):
-        if any(jax.tree.leaves(in_batched[0])):  # a batch of topologies: the XLA form
-            axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-            return jax.vmap(_distance_pass, in_axes=axes)(topo, x, w, alpha, alpha_b), True
-        _, xb, wb, ab, bb = in_batched
-        x, w, alpha, alpha_b = (
-            a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a)))
-            for a, b in ((x, xb), (w, wb), (alpha, ab), (alpha_b, bb))
-        )
-        return run(topo, x, w, alpha, alpha_b), True
-
+    one.def_vmap(_worlds_rule(run))
     return one
 
 
