@@ -75,6 +75,8 @@ def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
         # what no rigid move could remove: start and final, median over trials
         "start_rigid_floor_mm": float(np.median(res["initial_rigid_floor"] * 1000)),
         "rigid_floor_mm": float(np.median(res["rigid_floor"] * 1000)),
+        # what would be left if the servo's skeleton were aligned exactly (median)
+        "skeleton_bound_mm": float(np.median(res["skeleton_bound"] * 1000)),
         "p95_mm": float(np.percentile(rf, 95)),
         "max_mm": float(np.max(rf)),
         "mean_loops": float(np.mean(res["loops"])),
@@ -159,15 +161,19 @@ def main(cfg: Config) -> dict:
                 rmse[key] = (res["rmse"] * 1000).tolist()
     print(
         f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm);"
-        " floor: the final RMSE left after the best rigid in-plane fit (median)"
+        " floor: the final RMSE left after the best rigid in-plane fit (median);"
+        " bound: the final RMSE left if the true skeleton were moved exactly onto the"
+        " taught one (median)"
     )
     head = f"{'garment/method':26s} {'start':>6s} {'median':>7s} {'p95':>6s} {'max':>6s} "
-    head += f"{'floor':>6s} {'loops':>6s} {'aligned':>8s} {'fail':>5s} {'trials/min':>11s} "
+    head += f"{'floor':>6s} {'bound':>6s} {'loops':>6s} {'aligned':>8s} {'fail':>5s} "
+    head += f"{'trials/min':>11s} "
     print(head + f"{'est err':>8s}")
     for k, s in table.items():
         print(
             f"{k:26s} {s['start_median_mm']:6.1f} {s['median_mm']:7.2f} {s['p95_mm']:6.2f} "
-            f"{s['max_mm']:6.1f} {s['rigid_floor_mm']:6.1f} {s['mean_loops']:6.2f} "
+            f"{s['max_mm']:6.1f} {s['rigid_floor_mm']:6.1f} {s['skeleton_bound_mm']:6.1f} "
+            f"{s['mean_loops']:6.2f} "
             f"{100 * s['aligned_share']:7.0f}% "
             f"{s['failures']:5d} {s['trials_per_min']:11.1f} "
             + (f"{s['estimate_error_mm']:8.1f}" if s["estimate_error_mm"] is not None else "")

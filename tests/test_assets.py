@@ -90,7 +90,8 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     # test_cloth, the estimator's in test_estimator).
     swapped = run(np.stack([taught_offset, moved]).astype(np.float32), keys, ServoParams(),
                   TrialConfig())  # fmt: skip
-    for k in ("initial_rmse", "rmse", "rmse_per_tick", "loops"):
+    assert res["skeleton_bound"].shape == (2,) and np.all(np.isfinite(res["skeleton_bound"]))
+    for k in ("initial_rmse", "rmse", "rmse_per_tick", "loops", "skeleton_bound"):
         np.testing.assert_allclose(swapped[k][::-1], res[k], rtol=0, atol=1e-6, err_msg=k)
     # One trial as a LoopRecord (what `estimated_servo_loop` returns).
     rec = loop_record(run, res, 0)

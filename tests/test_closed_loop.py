@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from s2g_jax.geometry.platen import Platen
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import GainsFileError, load_gains, save_gains
 from s2g_jax.sim.closed_loop import (
@@ -19,6 +20,7 @@ from s2g_jax.sim.closed_loop import (
     global_skeleton,
     rigid_floor_xy,
     servo_skeleton,
+    skeleton_bound_xy,
     trial_starts,
     with_global_region,
 )
@@ -128,6 +130,66 @@ def test_rigid_floor_matches_a_brute_force_fit(seed, scale):
     assert floor <= float(feature_rmse_xy(jnp.asarray(moved), jnp.asarray(desired))) + 1e-6
     if scale == 0.0:
         assert floor < 1e-5
+
+
+def _kabsch_2d_f64(p, q):
+    """Float64 SVD reference: R (2, 2), t (2,) minimising sum |R p + t - q|^2."""
+    pc, qc = p - p.mean(0), q - q.mean(0)
+    u, _, vt = np.linalg.svd(pc.T @ qc)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, d]) @ u.T
+    return r, q.mean(0) - r @ p.mean(0)
+
+
+@settings(deadline=None, max_examples=25)
+@given(seed=st.integers(0, 2**16), scale=st.floats(0.0, 0.02), drift=st.floats(0.0, 0.03))
+def test_skeleton_bound_matches_a_float64_reference(seed, scale, drift):
+    """On the board's top (where unfolding is a projection) the bound is the feature
+    RMSE after the float64 SVD fit of the valid skeleton vertices: zero when skeleton
+    and features move rigidly together, the features' own drift when only they move.
+    Masked vertices, however far off, do not count."""
+    rng = np.random.default_rng(seed)
+    n, n_valid = 8, 5
+    goal_sk = np.c_[rng.uniform(-0.25, 0.25, (n, 1)), rng.uniform(-0.12, 0.12, (n, 1)),
+                    np.zeros((n, 1))]  # fmt: skip
+    goal_f = np.c_[rng.uniform(-0.1, 0.1, (4, 2)), np.zeros(4)]
+    th, t = rng.uniform(-0.1, 0.1), rng.uniform(-0.02, 0.02, 2)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    sk, f = goal_sk.copy(), goal_f.copy()
+    sk[:, :2] = goal_sk[:, :2] @ rot.T + t + scale * rng.normal(size=(n, 2))
+    sk[n_valid:, :2] += 0.05  # masked out: must not move the fit
+    shift = drift * np.array([np.cos(seed), np.sin(seed)])
+    f[:, :2] = goal_f[:, :2] @ rot.T + t + shift
+    ids = np.arange(n, dtype=np.int32)
+    mask = ids < n_valid
+    # the fit maps current onto goal: invert it for the features, in float64
+    r, tt = _kabsch_2d_f64(sk[:n_valid, :2], goal_sk[:n_valid, :2])
+    want = np.sqrt(np.mean(np.sum((f[:, :2] @ r.T + tt - goal_f[:, :2]) ** 2, -1)))
+    args = [jnp.asarray(a, jnp.float32) for a in (sk, f, goal_sk, goal_f)]
+    got = float(skeleton_bound_xy(*args, jnp.asarray(ids), jnp.asarray(mask), Platen()))
+    assert got == pytest.approx(want, abs=2e-5)
+    if scale == 0.0:
+        assert got == pytest.approx(drift, abs=2e-5)  # the fit undoes the rigid part
+    # jit and vmap agree with the plain call
+    jitted = jax.jit(skeleton_bound_xy)(*args, jnp.asarray(ids), jnp.asarray(mask), Platen())
+    assert float(jitted) == pytest.approx(got, abs=1e-6)
+    both = jax.vmap(skeleton_bound_xy, (0, 0, None, None, None, None, None))(
+        jnp.stack([args[0]] * 2), jnp.stack([args[1]] * 2), *args[2:],
+        jnp.asarray(ids), jnp.asarray(mask), Platen(),
+    )  # fmt: skip
+    np.testing.assert_allclose(np.asarray(both), got, rtol=0, atol=1e-6)
+
+
+def test_skeleton_bound_without_a_valid_fit_is_the_plain_rmse():
+    """Fewer than 2 valid vertices: no fit (identity), the plain feature RMSE, finite."""
+    rng = np.random.default_rng(0)
+    sk, goal_sk = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    f, goal_f = rng.normal(size=(4, 3)) * 0.1, rng.normal(size=(4, 3)) * 0.1
+    ids = jnp.arange(6, dtype=jnp.int32)
+    mask = jnp.zeros(6, bool).at[2].set(True)
+    args = [jnp.asarray(a, jnp.float32) for a in (sk, f, goal_sk, goal_f)]
+    got = float(skeleton_bound_xy(*args, ids, mask, Platen()))
+    assert got == pytest.approx(float(feature_rmse_xy(args[1], args[3])), abs=1e-6)
 
 
 def test_candidates_lie_in_their_ranges():
@@ -264,6 +326,8 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
     # The outcome agrees too, up to rounding that the cloth amplifies a little.
     np.testing.assert_allclose(one["rmse"][order], two["rmse"], rtol=0, atol=1e-4)
     assert one["rmse"].shape == (3,) and np.all(np.isfinite(one["rmse"]))
+    assert one["skeleton_bound"].shape == (3,) and np.all(np.isfinite(one["skeleton_bound"]))
+    assert one["final_skeleton"].shape == (3, 46, 3)
     assert one["errors_per_tick"].shape == (3, 2, 1, 3)
     np.testing.assert_array_equal(one["errors_per_tick"][:, 0], one["first_errors"])
     assert set(np.unique(one["region_per_tick"])) <= {-1, 0}

@@ -29,6 +29,7 @@ from flax import struct
 
 from s2g_jax.garment import SIZES
 from s2g_jax.geometry.kabsch import kabsch_2d
+from s2g_jax.geometry.platen import Platen, unfold_to_platen
 from s2g_jax.servo.controller import (
     ALIGNED,
     MAX_LOOPS,
@@ -90,6 +91,35 @@ def rigid_floor_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
     the garment can remove (it deformed differently, e.g. a drape set by friction)."""
     fit = kabsch_2d(features[..., :2], desired[..., :2])
     return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired)
+
+
+def skeleton_bound_xy(
+    skeleton: jax.Array,
+    features: jax.Array,
+    desired_skeleton: jax.Array,
+    desired_features: jax.Array,
+    vertex_ids: jax.Array,
+    vertex_mask: jax.Array,
+    platen: Platen,
+) -> jax.Array:
+    """() feature RMSE in the xy-plane (m) that would be left if the servo's skeleton
+    vertices were moved exactly onto the desired ones by one rigid in-plane motion.
+
+    The servo sees the skeleton, not the print: this is how far the print can be off
+    while the skeleton says aligned. The skeletons (Vs, 3) are unfolded onto the
+    board (`unfold_to_platen`, as the servo does), the best 2D rigid fit of
+    ``skeleton[vertex_ids]`` onto ``desired_skeleton[vertex_ids]`` (``vertex_mask``
+    (M,) bool weights them) is applied to ``features`` (4, 3), and the result is
+    compared with ``desired_features`` (4, 3). With fewer than 2 valid vertices the
+    fit is the identity (`kabsch_2d`'s flag), and the result is the plain RMSE.
+
+    Example:
+        >>> b = skeleton_bound_xy(sk_now, f_now, sk_goal, f_goal, ids, mask, Platen())
+    """
+    cur = unfold_to_platen(skeleton, platen)[vertex_ids]
+    des = unfold_to_platen(desired_skeleton, platen)[vertex_ids]
+    fit = kabsch_2d(cur, des, vertex_mask.astype(cur.dtype))
+    return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired_features)
 
 
 def global_skeleton(skeleton: Skeleton) -> Skeleton:
@@ -392,7 +422,10 @@ def alignment_trials(setup: AlignmentSetup):
     (`rigid_floor_xy`), ``first_errors`` (N, R, 3) the regional errors the servo
     saw at its first tick, ``errors_per_tick`` (N, T, R, 3) those errors at every tick,
     ``region_per_tick`` (N, T) the region each tick corrected (-1: none),
-    ``rmse_per_tick`` (N, T), ``loops`` (N,) regional loops,
+    ``rmse_per_tick`` (N, T), ``final_features`` (N, 4, 3) and ``final_skeleton`` (N, Vs, 3)
+    the true feature points and skeleton at the end (m), ``skeleton_bound`` (N,) the
+    final feature RMSE that exact alignment of the true skeleton would leave
+    (`skeleton_bound_xy`, over every region's vertices), ``loops`` (N,) regional loops,
     ``ticks`` (N,) ticks that commanded a move, ``aligned`` (N,) whether the servo
     stopped with every region within tolerance, ``reason`` (N,) the final stop reason.
     Servo gains and trial settings are traced: sweeping them does not recompile.
@@ -401,10 +434,13 @@ def alignment_trials(setup: AlignmentSetup):
     skeleton = servo_skeleton(setup)
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
 
-    def one(offset, key, desired_skeleton, desired_features, servo_params, config):
+    every = global_skeleton(skeleton)  # the vertices of all regions, for the bound
+    bound_ids, bound_mask = every.region_vertices[0], every.region_mask[0]
+
+    def one(offset, key, desired_skeleton, desired_features, servo_params, config, taught_sk):
         state = start(offset, grasp_ids)
         f0 = observe(scene, state)["features"]
-        _, servo, recs = servo_trial(
+        final, servo, recs = servo_trial(
             scene,
             skeleton,
             params,
@@ -419,6 +455,11 @@ def alignment_trials(setup: AlignmentSetup):
             open_loop=setup.method == "open_loop",
         )
         per_tick = feature_rmse_xy(recs["features"], desired_features)
+        final_skeleton = observe(scene, final)["skeleton"]
+        bound = skeleton_bound_xy(
+            final_skeleton, recs["features"][-1], taught_sk, desired_features,
+            bound_ids, bound_mask, params.platen,
+        )  # fmt: skip
         return {
             "rmse": per_tick[-1],
             "initial_rmse": feature_rmse_xy(f0, desired_features),
@@ -428,6 +469,9 @@ def alignment_trials(setup: AlignmentSetup):
             "errors_per_tick": recs["errors"],
             "region_per_tick": recs["region"],
             "rmse_per_tick": per_tick,
+            "final_features": recs["features"][-1],
+            "final_skeleton": final_skeleton,
+            "skeleton_bound": bound,
             "loops": servo.regional_loops,
             "ticks": jnp.sum(recs["reason"] == MOVING),
             "aligned": servo.done & (servo.stop_reason == ALIGNED),
@@ -442,9 +486,10 @@ def alignment_trials(setup: AlignmentSetup):
         # resumed run) servos toward the same estimated taught skeleton.
         k_desired = jax.random.PRNGKey(7)
         noise = config.estimate_noise * jax.random.normal(k_desired, taught_skeleton.shape)
-        return jax.vmap(one, in_axes=(0, 0, None, None, 0, None))(
-            offsets, keys, taught_skeleton + noise, taught_features, servo_params, config
-        )
+        return jax.vmap(one, in_axes=(0, 0, None, None, 0, None, None))(
+            offsets, keys, taught_skeleton + noise, taught_features, servo_params, config,
+            taught_skeleton,
+        )  # fmt: skip
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         if not taught:

@@ -35,9 +35,11 @@ from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
     feature_rmse_xy,
+    global_skeleton,
     rigid_floor_xy,
     servo_skeleton,
     setup_cell,
+    skeleton_bound_xy,
     taught_state,
 )
 from s2g_jax.sim.dress import grasp_vertices
@@ -92,6 +94,8 @@ def _over_worlds(f, *args):
 
 _feature_rmse = jax.jit(feature_rmse_xy)  # jitted: eager, each op compiles on its own
 _rigid_floors = jax.jit(jax.vmap(rigid_floor_xy, (0, None)))  # (N, 4, 3), (4, 3) -> (N,)
+# (N, Vs, 3), (N, 4, 3), (Vs, 3), (4, 3), ids, mask, platen -> (N,)
+_skeleton_bounds = jax.jit(jax.vmap(skeleton_bound_xy, (0, 0, None, None, None, None, None)))
 _unfold = jax.jit(unfold_to_platen)
 
 
@@ -158,7 +162,8 @@ def estimated_trials(
     Returns numpy arrays with the keys of `alignment_trials` (``rmse``,
     ``initial_rmse``, ``rmse_per_tick`` (N, T), ``errors_per_tick`` (N, T, R, 3),
     ``region_per_tick``, ``loops``, ``ticks``, ``aligned``, ``reason``; T = ticks run)
-    plus ``estimate_error_mm`` (N,), the median vertex error of the estimates. With
+    plus ``estimate_error_mm`` (N,), the median vertex error of the estimates, and
+    ``skeleton_bound`` (N,) (`closed_loop.skeleton_bound_xy` of the true skeletons). With
     ``keep_states`` also the records of the S = ``ticks_run`` + 1 observed states:
     ``x`` (N, S, Nv, 3), ``features``, ``estimates``, ``truth`` (N, S, V, 3),
     ``valid`` (N, S), and ``desired`` (V, 3), ``desired_features``, ``taught_truth``.
@@ -179,6 +184,7 @@ def estimated_trials(
             f"the estimator has a {estimator.header['num_vertices']}-vertex skeleton, "
             f"{setup.garment} has {skeleton.num_vertices}"
         )
+    bound = global_skeleton(skeleton)  # every region's vertices, for skeleton_bound
     h = estimator.header
     cell = _cell_functions(setup, h["num_points"], h["num_segments"])
     mesh, start, sense, tick = cell.mesh, cell.start, cell.sense, cell.tick
@@ -243,6 +249,11 @@ def estimated_trials(
         per_tick = np.asarray(_feature_rmse(jnp.asarray(out["features"]), jnp.asarray(goal_f)))
         done, stop = np.asarray(servo.done), np.asarray(servo.stop_reason)
         est_err = np.linalg.norm(out["estimates"] - out["truth"], axis=-1)
+        bounds = _skeleton_bounds(
+            jnp.asarray(out["truth"][:, -1]), jnp.asarray(out["features"][:, -1]),
+            taught_truth["skeleton"][0], goal_f,
+            bound.region_vertices[0], bound.region_mask[0], cell.platen,
+        )  # fmt: skip
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
@@ -250,6 +261,7 @@ def estimated_trials(
             "initial_rigid_floor": np.asarray(
                 _rigid_floors(jnp.asarray(out["features"][:, 0]), goal_f)
             ),
+            "skeleton_bound": np.asarray(bounds),
             "loops": np.asarray(servo.regional_loops),
             "aligned": done & (stop == ALIGNED),
             "reason": np.where(done, stop, MOVING),
