@@ -265,6 +265,8 @@ def closed_loop(args) -> dict:
         "start_offset_m_m_rad": np.round(offset, 4).tolist(),
         "start_rmse_mm": round(float(rec.rmse[0] * 1000), 1),
         "final_rmse_mm": round(float(rec.rmse[-1] * 1000), 1),
+        # what would be left if the true skeleton were moved exactly onto the taught one
+        "skeleton_bound_mm": round(rec.skeleton_bound * 1000, 1),
         "rmse_per_tick_mm": np.round(rec.rmse * 1000, 1).tolist(),
         "regional_loops": rec.loops,
         "ticks": len(rec.reasons),

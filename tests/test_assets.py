@@ -100,3 +100,4 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     assert np.all(np.isfinite(rec.rmse)) and np.all(np.isfinite(rec.estimates))
     assert rec.reasons[0] == "moving"  # a 2 cm offset is out of tolerance
     assert rec.rmse[0] == res["initial_rmse"][0] and rec.unfolded.shape == (3, 46, 2)
+    assert rec.skeleton_bound == res["skeleton_bound"][0]

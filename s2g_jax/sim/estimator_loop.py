@@ -60,6 +60,8 @@ class LoopRecord:
         truth: (T+1, V, 3) true skeletons; unfolded truth of start, end and goal in
             ``unfolded`` (3, V, 2). loops: regional loops used. valid: (T+1,) flags.
         region_vertices: list of index arrays of the control regions.
+        skeleton_bound: the final feature RMSE (m) that exact alignment of the true
+            skeleton would leave (`closed_loop.skeleton_bound_xy`).
     """
 
     rmse: np.ndarray
@@ -76,6 +78,7 @@ class LoopRecord:
     valid: np.ndarray
     region_vertices: list
     faces: np.ndarray
+    skeleton_bound: float
 
 
 def on_device(device: jax.Device | None):
@@ -341,4 +344,5 @@ def loop_record(run, results: dict, i: int) -> LoopRecord:
         valid=r["valid"][i],
         region_vertices=[sk.region(n) for n in sk.region_names],
         faces=np.asarray(run.mesh.faces),
+        skeleton_bound=float(r["skeleton_bound"][i]),
     )
