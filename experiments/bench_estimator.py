@@ -63,12 +63,13 @@ def main(cfg: Config) -> list[dict]:
     big = src(jax.random.PRNGKey(0))
     state = init_state(tcfg, model, big)
     params = state.params
-    net = jax.jit(jax.vmap(lambda *a: model.apply(params, *a)))
     rows = []
-    for n in (1, cfg.batch):
-        args = [big[k][:n] for k in INPUTS]
-        t = median_time(net, *args, repeats=cfg.repeats)
-        rows.append({"what": "network", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    for what, m in (("network", model), ("network, bf16", model.clone(dtype=jnp.bfloat16))):
+        net = jax.jit(jax.vmap(lambda *a, m=m: m.apply(params, *a)))
+        for n in (1, cfg.batch):
+            args = [big[k][:n] for k in INPUTS]
+            t = median_time(net, *args, repeats=cfg.repeats)
+            rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     paths = [asset_path(ESTIMATOR), *filter(None, cfg.artifacts.split(","))]
     obs_by_budget = {}
     for j, path in enumerate(paths):
@@ -143,7 +144,8 @@ def _agreement(path: str, fused, obs: dict) -> dict:
 def in_process_rows(cfg: Config, path: str, obs_by_budget: dict, fused: bool) -> list[dict]:
     """The artifact's network and refinement compiled in process (its weights and
     refinement settings), with ``vmap(refine_skeleton)`` and, when ``fused``, with the
-    one-kernel refinement (`s2g_jax.geometry.refine_fused`)."""
+    one-kernel refinement (`s2g_jax.geometry.refine_fused`), also after a network that
+    computes in bfloat16 (the same weights)."""
     from s2g_jax.cli import _run_from_artifact
     from s2g_jax.estimator import make_batched_estimate_fn
     from s2g_jax.geometry import RefineParams
@@ -153,17 +155,25 @@ def in_process_rows(cfg: Config, path: str, obs_by_budget: dict, fused: bool) ->
     rp = RefineParams(**header["refine"])
     obs = obs_by_budget[int(header["num_segments"])]
     rows = []
-    for name, use_fused in (("in process, vmap", False), ("in process, fused", True)):
-        if use_fused and not fused:
-            continue
-        f = make_batched_estimate_fn(model.apply, model.edges, rp, int(header["num_iters"]),
+    variants = [("in process, vmap", False, jnp.float32)]
+    if fused:
+        variants.append(("in process, fused", True, jnp.float32))
+    variants.append((f"in process, bf16+{'fused' if fused else 'vmap'}", fused, jnp.bfloat16))
+    for name, use_fused, dtype in variants:
+        m = model.clone(dtype=dtype)
+        f = make_batched_estimate_fn(m.apply, m.edges, rp, int(header["num_iters"]),
                                      fused=use_fused)  # fmt: skip
         fj = jax.jit(lambda *a, f=f: f(params, *a)[0])
         for n in (1, cfg.batch):
             args = [jnp.asarray(obs[k][:n]) for k in INPUTS]
             t = median_time(fj, *args, repeats=cfg.repeats)
             rows.append({"what": name, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
-    return rows
+    args = [jnp.asarray(obs[k]) for k in INPUTS]
+    x32, x16 = (jax.vmap(lambda *a, m=model.clone(dtype=d): m.apply(params, *a))(*args)
+                for d in (jnp.float32, jnp.bfloat16))  # fmt: skip
+    d = 1e3 * np.linalg.norm(np.asarray(x16 - x32), axis=-1)
+    note = f"bf16 vs f32 network: median {np.median(d):.3f} mm, max {d.max():.3f} mm"
+    return [*rows, {"what": "in process, bf16", "note": note}]
 
 
 def parse(argv=None) -> Config:

@@ -141,3 +141,19 @@ def test_wrong_shapes_raise(net_params):
     p, pm, s, sc, sm = obs(jax.random.PRNGKey(7))
     with pytest.raises(ValueError, match="segment_category"):
         net.apply(params, p, pm, s, sc[:-1], sm)
+
+
+def test_bfloat16_compute_uses_the_same_weights(net_params):
+    net, params = net_params
+    net16 = net.clone(dtype=jnp.bfloat16)
+    o = obs(jax.random.PRNGKey(7))
+    x32, x16 = apply_jit(net)(params, *o), apply_jit(net16)(params, *o)
+    assert x16.dtype == jnp.float32 and x16.shape == x32.shape
+    # bfloat16 rounding (8 bits) does move the output (the layers do compute in it),
+    # by well under 1 % of what the net adds to the template (seen: 0.4 %)
+    dev = np.linalg.norm(np.asarray(x16 - x32), axis=-1)
+    net_part = np.linalg.norm(np.asarray(x32 - SK.template), axis=-1)
+    assert 0 < np.median(dev) < 0.01 * np.median(net_part)
+    p, pm, s, sc, sm = o
+    empty = apply_jit(net16)(params, p, jnp.zeros_like(pm), s, sc, jnp.zeros_like(sm))
+    assert bool(jnp.all(jnp.isfinite(empty)))

@@ -14,6 +14,8 @@ is mapped back to metres. Ablations: ``use_points=False`` (W/o P) and
 
 from __future__ import annotations
 
+from typing import Any
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -48,11 +50,12 @@ def masked_max(x: jax.Array, mask: jax.Array) -> jax.Array:
 class MLP(nn.Module):
     features: tuple[int, ...]
     final_activation: bool = False
+    dtype: Any = jnp.float32  # compute dtype (parameters stay float32)
 
     @nn.compact
     def __call__(self, x):
         for i, f in enumerate(self.features):
-            x = nn.Dense(f)(x)
+            x = nn.Dense(f, dtype=self.dtype)(x)
             if i < len(self.features) - 1 or self.final_activation:
                 x = nn.gelu(x)
         return x
@@ -63,29 +66,39 @@ class CrossAttention(nn.Module):
 
     width: int
     heads: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, nodes, keys, key_mask):
-        attn = nn.MultiHeadDotProductAttention(num_heads=self.heads, qkv_features=self.width)
+        attn = nn.MultiHeadDotProductAttention(
+            num_heads=self.heads,
+            qkv_features=self.width,
+            dtype=self.dtype,
+            force_fp32_for_softmax=True,
+        )
         mask = jnp.broadcast_to(key_mask[None, None, :], (1, nodes.shape[0], keys.shape[0]))
         out = attn(nodes[None], keys[None], mask=mask)[0]
-        out = jnp.where(jnp.any(key_mask), out, 0.0)
+        out = jnp.where(jnp.any(key_mask), out, 0.0).astype(jnp.float32)
         return nn.LayerNorm()(nodes + out)
 
 
 class TransformerLayer(nn.Module):
     width: int
     heads: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x, mask):
         att_mask = (mask[:, None] & mask[None, :])[None]
-        h = nn.MultiHeadDotProductAttention(num_heads=self.heads, qkv_features=self.width)(
-            x[None], x[None], mask=att_mask[None]
-        )[0]
-        x = nn.LayerNorm()(x + jnp.where(mask[:, None], h, 0.0))
-        h = MLP((2 * self.width, self.width))(x)
-        return nn.LayerNorm()(x + h)
+        h = nn.MultiHeadDotProductAttention(
+            num_heads=self.heads,
+            qkv_features=self.width,
+            dtype=self.dtype,
+            force_fp32_for_softmax=True,
+        )(x[None], x[None], mask=att_mask[None])[0]
+        x = nn.LayerNorm()(x + jnp.where(mask[:, None], h, 0.0).astype(jnp.float32))
+        h = MLP((2 * self.width, self.width), dtype=self.dtype)(x)
+        return nn.LayerNorm()(x + h.astype(jnp.float32))
 
 
 class GATLayer(nn.Module):
@@ -93,12 +106,14 @@ class GATLayer(nn.Module):
 
     width: int
     heads: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, h, senders, receivers):
         n = h.shape[0]
         dh = self.width // self.heads
-        wh = nn.Dense(self.heads * dh, use_bias=False)(h).reshape(n, self.heads, dh)
+        wh = nn.Dense(self.heads * dh, use_bias=False, dtype=self.dtype)(h)
+        wh = wh.astype(jnp.float32).reshape(n, self.heads, dh)  # softmax in float32
         a_src = self.param("a_src", nn.initializers.lecun_normal(), (self.heads, dh))
         a_dst = self.param("a_dst", nn.initializers.lecun_normal(), (self.heads, dh))
         score = jnp.sum(wh[senders] * a_src, -1) + jnp.sum(wh[receivers] * a_dst, -1)
@@ -108,8 +123,8 @@ class GATLayer(nn.Module):
         denom = jax.ops.segment_sum(ex, receivers, num_segments=n)
         alpha = ex / jnp.maximum(denom[receivers], 1e-12)
         msg = jax.ops.segment_sum(alpha[..., None] * wh[senders], receivers, num_segments=n)
-        out = nn.Dense(self.width)(nn.elu(msg.reshape(n, -1)))
-        return nn.LayerNorm()(h + out)
+        out = nn.Dense(self.width, dtype=self.dtype)(nn.elu(msg.reshape(n, -1)))
+        return nn.LayerNorm()(h + out.astype(jnp.float32))
 
 
 class SeamToGraph(nn.Module):
@@ -119,6 +134,10 @@ class SeamToGraph(nn.Module):
         template: (V, 3) template coordinates (m). edges: (E, 2) int template edges.
         num_categories: seam categories. width, heads, transformer_layers,
         gat_layers: sizes. use_points, use_seams: ablation switches.
+        dtype: compute dtype of the dense and attention layers (static). float32 by
+        default; bfloat16 halves the activations' memory traffic on GPUs. The
+        parameters, the LayerNorms, the GAT softmax, the normalisation and the
+        output head stay float32, so one set of weights serves both.
     """
 
     template: jax.Array
@@ -130,6 +149,7 @@ class SeamToGraph(nn.Module):
     gat_layers: int = 3
     use_points: bool = True
     use_seams: bool = True
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, points, point_mask, segments, segment_category, segment_mask):
@@ -153,12 +173,12 @@ class SeamToGraph(nn.Module):
         t_c = jnp.mean(t_world, 0)
         t_s = jnp.sqrt(jnp.mean(jnp.sum((t_world - t_c) ** 2, -1)))
         tmpl = (t_world - t_c) / t_s
-        w = self.width
+        w, dt = self.width, self.dtype
 
         glob = []
         if self.use_points:
-            local = MLP((64, w, w), final_activation=True)(p)
-            glob.append(masked_max(MLP((w, 2 * w))(local), pm))
+            local = MLP((64, w, w), final_activation=True, dtype=dt)(p)
+            glob.append(masked_max(MLP((w, 2 * w), dtype=dt)(local), pm).astype(jnp.float32))
         if self.use_seams:
             a, b = sg[:, 0], sg[:, 1]
             d = b - a
@@ -168,23 +188,25 @@ class SeamToGraph(nn.Module):
             emb = nn.Embed(self.num_categories, 16)(
                 jnp.clip(segment_category, 0, self.num_categories - 1)
             )
-            seam = MLP((w, w), final_activation=True)(jnp.concatenate([geo, emb], -1))
+            seam = MLP((w, w), final_activation=True, dtype=dt)(jnp.concatenate([geo, emb], -1))
             for _ in range(self.transformer_layers):
-                seam = TransformerLayer(w, self.heads)(seam, sm)
-            glob.append(masked_max(nn.Dense(2 * w)(seam), sm))
+                seam = TransformerLayer(w, self.heads, dt)(seam, sm)
+            glob.append(masked_max(nn.Dense(2 * w, dtype=dt)(seam), sm).astype(jnp.float32))
         g = jnp.concatenate(glob) if glob else jnp.zeros((2 * w,))
         nv = tmpl.shape[0]
-        nodes = MLP((w, w))(jnp.concatenate([tmpl, jnp.broadcast_to(g, (nv, g.shape[0]))], -1))
+        nodes = MLP((w, w), dtype=dt)(
+            jnp.concatenate([tmpl, jnp.broadcast_to(g, (nv, g.shape[0]))], -1)
+        ).astype(jnp.float32)
         if self.use_points:
-            nodes = CrossAttention(w, self.heads)(nodes, local, pm)
+            nodes = CrossAttention(w, self.heads, dt)(nodes, local, pm)
         if self.use_seams:
-            nodes = CrossAttention(w, self.heads)(nodes, seam, sm)
+            nodes = CrossAttention(w, self.heads, dt)(nodes, seam, sm)
         e = jnp.asarray(self.edges)
         loops = jnp.arange(nv)
         senders = jnp.concatenate([e[:, 0], e[:, 1], loops])
         receivers = jnp.concatenate([e[:, 1], e[:, 0], loops])
         for _ in range(self.gat_layers):
-            nodes = GATLayer(w, self.heads)(nodes, senders, receivers)
+            nodes = GATLayer(w, self.heads, dt)(nodes, senders, receivers)
         delta = MLP((w, 3))(nodes)
         return (tmpl + delta) * s + c
 
