@@ -285,7 +285,12 @@ def plot_closed_loop(rec, out: pathlib.Path) -> None:
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.plot(rec.rmse * 1000, "o-")
+    ax.plot(rec.rmse * 1000, "o-", label="print points")
+    # where exact alignment of the final true skeleton would leave the print: the
+    # servo sees only the skeleton, so it cannot do better than this line
+    ax.axhline(rec.skeleton_bound * 1000, ls="--", c="gray", label="skeleton bound")
+    ax.set_ylim(bottom=0)
+    ax.legend()
     ax.set_xlabel("servo tick")
     ax.set_ylabel("feature RMSE in xy (mm)")
     fig.tight_layout()
