@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from references import kabsch_svd_reference
 
 from s2g_jax.geometry.platen import Platen
 from s2g_jax.servo import ServoParams
@@ -132,15 +133,6 @@ def test_rigid_floor_matches_a_brute_force_fit(seed, scale):
         assert floor < 1e-5
 
 
-def _kabsch_2d_f64(p, q):
-    """Float64 SVD reference: R (2, 2), t (2,) minimising sum |R p + t - q|^2."""
-    pc, qc = p - p.mean(0), q - q.mean(0)
-    u, _, vt = np.linalg.svd(pc.T @ qc)
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    r = vt.T @ np.diag([1.0, d]) @ u.T
-    return r, q.mean(0) - r @ p.mean(0)
-
-
 @settings(deadline=None, max_examples=25)
 @given(seed=st.integers(0, 2**16), scale=st.floats(0.0, 0.02), drift=st.floats(0.0, 0.03))
 def test_skeleton_bound_matches_a_float64_reference(seed, scale, drift):
@@ -163,7 +155,7 @@ def test_skeleton_bound_matches_a_float64_reference(seed, scale, drift):
     ids = np.arange(n, dtype=np.int32)
     mask = ids < n_valid
     # the fit maps current onto goal: invert it for the features, in float64
-    r, tt = _kabsch_2d_f64(sk[:n_valid, :2], goal_sk[:n_valid, :2])
+    r, tt = kabsch_svd_reference(sk[:n_valid, :2], goal_sk[:n_valid, :2])
     want = np.sqrt(np.mean(np.sum((f[:, :2] @ r.T + tt - goal_f[:, :2]) ** 2, -1)))
     args = [jnp.asarray(a, jnp.float32) for a in (sk, f, goal_sk, goal_f)]
     got = float(skeleton_bound_xy(*args, jnp.asarray(ids), jnp.asarray(mask), Platen()))

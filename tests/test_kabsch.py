@@ -2,24 +2,12 @@ import jax.numpy as jnp
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
+from references import kabsch_svd_reference
 from scipy.spatial.transform import Rotation
 
 from s2g_jax.geometry import kabsch_2d, kabsch_3d, rot2, se2_error
 
 seeds = st.integers(0, 2**31 - 1)
-
-
-def kabsch_svd_reference(p, q, w):
-    """Eq. 14-15 in float64: H = Pc^T W Qc, R = V S U^T, t = cq - R cp."""
-    w = w / w.sum()
-    cp, cq = w @ p, w @ q
-    H = (p - cp).T @ np.diag(w) @ (q - cq)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    S = np.eye(p.shape[1])
-    S[-1, -1] = d
-    R = Vt.T @ S @ U.T
-    return R, cq - R @ cp
 
 
 @given(seeds)

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from references import kabsch_svd_reference
 
 from s2g_jax.geometry import Platen
 from s2g_jax.servo import (
@@ -35,15 +36,6 @@ def move_plane(x, th, t, about=np.zeros(2)):
     y = x.copy()
     y[:, :2] = (x[:, :2] - about) @ rot(th).T + about + t
     return y
-
-
-def kabsch_np(p, q):
-    """float64 SVD Kabsch (independent of the closed form): q ~ R p + t."""
-    cp, cq = p.mean(0), q.mean(0)
-    u, _, vt = np.linalg.svd((p - cp).T @ (q - cq))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    R = vt.T @ np.diag([1.0, d]) @ u.T
-    return R, cq - R @ cp
 
 
 def test_rigid_motion_gives_back_its_se2_error(rng):
@@ -79,7 +71,7 @@ def test_regional_errors_match_float64_svd_kabsch(rng):
     d2 = np.asarray(unfold_to_platen(jnp.asarray(desired), Platen()), np.float64)
     for r, name in enumerate(SK.region_names):
         idx = SK.region(name)
-        R, t = kabsch_np(c2[idx], d2[idx])
+        R, t = kabsch_svd_reference(c2[idx], d2[idx])
         np.testing.assert_allclose(np.asarray(e[r, :2]), t, atol=1e-5)
         assert float(e[r, 2]) == pytest.approx(np.arctan2(R[1, 0], R[0, 0]), abs=1e-5)
 
