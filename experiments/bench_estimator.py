@@ -169,7 +169,7 @@ def in_process_rows(cfg: Config, path: str, obs_by_budget: dict, fused: bool) ->
             t = median_time(fj, *args, repeats=cfg.repeats)
             rows.append({"what": name, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     args = [jnp.asarray(obs[k]) for k in INPUTS]
-    x32, x16 = (jax.vmap(lambda *a, m=model.clone(dtype=d): m.apply(params, *a))(*args)
+    x32, x16 = (jax.jit(jax.vmap(lambda *a, m=model.clone(dtype=d): m.apply(params, *a)))(*args)
                 for d in (jnp.float32, jnp.bfloat16))  # fmt: skip
     d = 1e3 * np.linalg.norm(np.asarray(x16 - x32), axis=-1)
     note = f"bf16 vs f32 network: median {np.median(d):.3f} mm, max {d.max():.3f} mm"
