@@ -117,3 +117,29 @@ def test_tune_refuses_bad_ranges_before_simulating(tmp_path, capsys):
     assert main(["tune", "--out", str(tmp_path), "--k-min", "0.5", "0.1"]) == 2
     assert "range" in capsys.readouterr().err
     assert main(["tune", "--out", str(tmp_path), "--garment", "XXL-short"]) == 2
+
+
+def test_estimate_writes_nothing_but_json_to_stdout(tmp_path):
+    """A fresh `s2g estimate` process (imports and all) can be piped into a JSON reader."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    import s2g_jax
+
+    rng = np.random.default_rng(1)
+    obs = tmp_path / "obs.npz"
+    np.savez(
+        obs, points=rng.normal(size=(32, 3)).astype(np.float32), point_mask=np.ones(32, bool),
+        segments=rng.normal(size=(4, 2, 3)).astype(np.float32),
+        segment_category=np.zeros(4, np.int32), segment_mask=np.ones(4, bool),
+    )  # fmt: skip
+    art = Path(s2g_jax.__file__).parent / "assets" / "tshirt_short_full.s2g"
+    cmd = [sys.executable, "-m", "s2g_jax.cli", "estimate", "--artifact", str(art), str(obs)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert np.asarray(out["x"]).shape == (1, 46, 3)

@@ -10,19 +10,25 @@ world; vmap over worlds, jit at the boundary.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from s2g_jax.sim.arms import TOOL_ROTATION, CellLayout, cell_mjcf, min_jerk, solve_ik
 from s2g_jax.sim.cloth import ClothModel, ClothParams, ClothState, build_cloth, cloth_step
 from s2g_jax.sim.dress import Grasp
 from s2g_jax.sim.tshirt_mesh import TShirtMesh
+
+# mujoco.mjx prints a notice on stdout when its optional Warp backend is missing. The
+# cell never uses Warp, and commands such as `s2g estimate` write JSON to stdout.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
 
 
 @struct.dataclass
