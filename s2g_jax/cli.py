@@ -30,10 +30,12 @@ def _flag(s: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {s!r}")
 
 
-def _train_parser(sub) -> None:
+def _train_parser(sub, full: bool) -> None:
+    p = sub.add_parser("train", help="train the Seam-to-Graph network (resumes from --out-dir)")
+    if not full:
+        return
     from s2g_jax.train import TrainConfig
 
-    p = sub.add_parser("train", help="train the Seam-to-Graph network (resumes from --out-dir)")
     for f in dataclasses.fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
         if isinstance(f.default, bool):
@@ -89,15 +91,17 @@ def _batch_source(data: str, split: str, sk, batch_size: int, num_points: int, n
     )  # fmt: skip
 
 
-def _generate_parser(sub) -> None:
-    from s2g_jax.sim.dataset import SPLIT_GARMENTS, GenerateConfig
-
+def _generate_parser(sub, full: bool) -> None:
     p = sub.add_parser(
         "generate",
         help="simulate dressed garments into a sharded data set (resumes in --out)",
         description="Writes <out>/manifest.json and <split>-<index>.npz shards (checksummed). "
         "Rerun the same command to resume after a kill or to repair corrupt shards.",
     )
+    if not full:
+        return
+    from s2g_jax.sim.dataset import SPLIT_GARMENTS, GenerateConfig
+
     p.add_argument("--out", required=True, help="output directory")
     for split in SPLIT_GARMENTS:
         p.add_argument(f"--{split}", type=int, default=0, help=f"samples in split {split!r}")
@@ -316,15 +320,17 @@ def _cmd_estimate(a) -> int:
     return 0
 
 
-def _tune_parser(sub) -> None:
-    from s2g_jax.sim.tuning import TuneConfig
-
+def _tune_parser(sub, full: bool) -> None:
     p = sub.add_parser(
         "tune",
         help="tune the servo gains on batched simulated trials (resumes in --out)",
         description="Random search over k_min, k_max, epsilon and tolerances; prints the "
         "Pareto front of final feature RMSE vs regional loops and writes <out>/gains.json.",
     )
+    if not full:
+        return
+    from s2g_jax.sim.tuning import TuneConfig
+
     p.add_argument("--out", default="outputs/tune", help="output folder")
     for f in dataclasses.fields(TuneConfig):
         flag = "--" + f.name.replace("_", "-")
@@ -384,9 +390,14 @@ def main(argv: list[str] | None = None) -> int:
         prog="s2g", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = p.add_subparsers(dest="cmd", required=True)
-    _generate_parser(sub)
-    _train_parser(sub)
-    _tune_parser(sub)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # Only the chosen command's options are built: generate, train and tune read theirs
+    # from config classes whose modules load the simulator (MuJoCo) or Flax, which
+    # `s2g estimate` on a cell and `s2g --help` do without.
+    chosen = next((x for x in argv if not x.startswith("-")), None)
+    _generate_parser(sub, chosen == "generate")
+    _train_parser(sub, chosen == "train")
+    _tune_parser(sub, chosen == "tune")
     e = sub.add_parser("eval", help="L_vtx, L_edge and MV2E of the newest checkpoint")
     e.add_argument("--out-dir", default="outputs/train", help="the training run's folder")
     e.add_argument("--batches", type=int, default=8)
@@ -407,7 +418,8 @@ def main(argv: list[str] | None = None) -> int:
     x.add_argument(
         "--delta", type=float, default=None,
         help="refinement: radius (m) round the raw skeleton's edges whose points enter "
-        f"the surface term (default: the --artifact's, else {_default_delta()})",
+        "the surface term (default: the --artifact's, else "
+        f"{_default_delta() if chosen == 'export' else 'RefineParams().delta'})",
     )  # fmt: skip
     m = sub.add_parser(
         "estimate",
@@ -427,7 +439,6 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("inputs", nargs="+", help="observation or frame files")
     # `s2g demo ...` is handed to the demo's own parser before this one runs.
     sub.add_parser("demo", help="the end-to-end demo (`s2g demo --help` lists its options)")
-    argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["demo"]:
         from s2g_jax import demo
 

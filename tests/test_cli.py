@@ -119,8 +119,9 @@ def test_tune_refuses_bad_ranges_before_simulating(tmp_path, capsys):
     assert main(["tune", "--out", str(tmp_path), "--garment", "XXL-short"]) == 2
 
 
-def test_estimate_writes_nothing_but_json_to_stdout(tmp_path):
-    """A fresh `s2g estimate` process (imports and all) can be piped into a JSON reader."""
+def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(tmp_path):
+    """A fresh `s2g estimate` process can be piped into a JSON reader, and on a cell it
+    needs neither MuJoCo nor the training stack (Flax, optax, orbax)."""
     import json
     import subprocess
     import sys
@@ -138,8 +139,17 @@ def test_estimate_writes_nothing_but_json_to_stdout(tmp_path):
         segment_category=np.zeros(4, np.int32), segment_mask=np.ones(4, bool),
     )  # fmt: skip
     art = Path(s2g_jax.__file__).parent / "assets" / "tshirt_short_full.s2g"
-    cmd = [sys.executable, "-m", "s2g_jax.cli", "estimate", "--artifact", str(art), str(obs)]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
+    code = (
+        "import sys\n"
+        "from s2g_jax.cli import main\n"
+        f"rc = main(['estimate', '--artifact', {str(art)!r}, {str(obs)!r}])\n"
+        "top = {m.split('.')[0] for m in sys.modules}\n"
+        "heavy = {'mujoco', 'flax', 'optax', 'orbax'}\n"
+        "sys.stderr.write('\\nLOADED=' + ','.join(sorted(top & heavy)))\n"
+        "sys.exit(rc)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
     out = json.loads(done.stdout)
     assert np.asarray(out["x"]).shape == (1, 46, 3)
+    assert done.stderr.rsplit("LOADED=", 1)[1].strip() == ""

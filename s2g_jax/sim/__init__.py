@@ -1,120 +1,86 @@
 """Simulator: procedural T-shirt mesh, XPBD cloth, the bimanual VS087 cell in MJX,
 dressed initial states, batched rollouts, RGB-D rendering, observations with domain
-randomization, and data sets."""
+randomization, and data sets.
 
-from s2g_jax.sim.arms import CellLayout, cell_mjcf, min_jerk, solve_ik, tool_pose
-from s2g_jax.sim.batches import observation_batch_fn
-from s2g_jax.sim.cameras import CELL_CAMERAS, CameraRig, CameraSpec, SensorModel, make_rig
-from s2g_jax.sim.cloth import (
-    DISTANCE_PASSES,
-    ClothModel,
-    ClothParams,
-    ClothState,
-    Pins,
-    board_distance,
-    build_cloth,
-    cloth_step,
-    edge_stretch,
-    kinetic_energy,
-    stretch_ratio,
-)
-from s2g_jax.sim.cloth_fused import fused_distance_pass
-from s2g_jax.sim.dataset import (
-    CorruptShardError,
-    Dataset,
-    GenerateConfig,
-    garments_by_split,
-    generate,
-)
-from s2g_jax.sim.dress import Grasp, dress, dressed_positions, grasp_vertices, random_offset, settle
-from s2g_jax.sim.observation import (
-    Randomization,
-    fast_observation,
-    image_observation,
-    no_randomization,
-    observation_from_images,
-)
-from s2g_jax.sim.render import (
-    GarmentGeometry,
-    Solids,
-    Views,
-    cell_solids,
-    garment_geometry,
-    render_views,
-)
-from s2g_jax.sim.scene import (
-    MoveReport,
-    Scene,
-    SceneState,
-    Workspace,
-    command_move,
-    init_state,
-    make_scene,
-    observe,
-    rollout,
-    scene_step,
-)
-from s2g_jax.sim.tshirt_mesh import PANELS, Seam, TShirtMesh, mesh_edges, tshirt_mesh
+The names are imported on first use, so that importing one module (say
+``s2g_jax.sim.observation``) does not load MuJoCo and the cell with it.
+"""
 
-__all__ = [
-    "CELL_CAMERAS",
-    "DISTANCE_PASSES",
-    "PANELS",
-    "CameraRig",
-    "CameraSpec",
-    "CellLayout",
-    "ClothModel",
-    "ClothParams",
-    "ClothState",
-    "CorruptShardError",
-    "Dataset",
-    "GarmentGeometry",
-    "GenerateConfig",
-    "Grasp",
-    "MoveReport",
-    "Pins",
-    "Randomization",
-    "Scene",
-    "SceneState",
-    "Seam",
-    "SensorModel",
-    "Solids",
-    "TShirtMesh",
-    "Views",
-    "Workspace",
-    "board_distance",
-    "build_cloth",
-    "cell_mjcf",
-    "cell_solids",
-    "cloth_step",
-    "command_move",
-    "dress",
-    "dressed_positions",
-    "edge_stretch",
-    "fast_observation",
-    "fused_distance_pass",
-    "garment_geometry",
-    "garments_by_split",
-    "generate",
-    "grasp_vertices",
-    "image_observation",
-    "init_state",
-    "kinetic_energy",
-    "make_rig",
-    "make_scene",
-    "mesh_edges",
-    "min_jerk",
-    "no_randomization",
-    "observation_batch_fn",
-    "observation_from_images",
-    "observe",
-    "random_offset",
-    "render_views",
-    "rollout",
-    "scene_step",
-    "settle",
-    "solve_ik",
-    "stretch_ratio",
-    "tool_pose",
-    "tshirt_mesh",
-]
+import importlib
+
+# These two share their names with their modules, so they are bound here: a lazy name
+# would be shadowed by the module once anything imports it.
+from s2g_jax.sim.dress import dress as dress
+from s2g_jax.sim.tshirt_mesh import tshirt_mesh as tshirt_mesh
+
+_LAZY = {
+    "CellLayout": "s2g_jax.sim.arms",
+    "cell_mjcf": "s2g_jax.sim.arms",
+    "min_jerk": "s2g_jax.sim.arms",
+    "solve_ik": "s2g_jax.sim.arms",
+    "tool_pose": "s2g_jax.sim.arms",
+    "observation_batch_fn": "s2g_jax.sim.batches",
+    "CELL_CAMERAS": "s2g_jax.sim.cameras",
+    "CameraRig": "s2g_jax.sim.cameras",
+    "CameraSpec": "s2g_jax.sim.cameras",
+    "SensorModel": "s2g_jax.sim.cameras",
+    "make_rig": "s2g_jax.sim.cameras",
+    "ClothModel": "s2g_jax.sim.cloth",
+    "ClothParams": "s2g_jax.sim.cloth",
+    "ClothState": "s2g_jax.sim.cloth",
+    "DISTANCE_PASSES": "s2g_jax.sim.cloth",
+    "Pins": "s2g_jax.sim.cloth",
+    "board_distance": "s2g_jax.sim.cloth",
+    "build_cloth": "s2g_jax.sim.cloth",
+    "cloth_step": "s2g_jax.sim.cloth",
+    "edge_stretch": "s2g_jax.sim.cloth",
+    "kinetic_energy": "s2g_jax.sim.cloth",
+    "stretch_ratio": "s2g_jax.sim.cloth",
+    "fused_distance_pass": "s2g_jax.sim.cloth_fused",
+    "CorruptShardError": "s2g_jax.sim.dataset",
+    "Dataset": "s2g_jax.sim.dataset",
+    "GenerateConfig": "s2g_jax.sim.dataset",
+    "garments_by_split": "s2g_jax.sim.dataset",
+    "generate": "s2g_jax.sim.dataset",
+    "Grasp": "s2g_jax.sim.dress",
+    "dressed_positions": "s2g_jax.sim.dress",
+    "grasp_vertices": "s2g_jax.sim.dress",
+    "random_offset": "s2g_jax.sim.dress",
+    "settle": "s2g_jax.sim.dress",
+    "Randomization": "s2g_jax.sim.observation",
+    "fast_observation": "s2g_jax.sim.observation",
+    "image_observation": "s2g_jax.sim.observation",
+    "no_randomization": "s2g_jax.sim.observation",
+    "observation_from_images": "s2g_jax.sim.observation",
+    "GarmentGeometry": "s2g_jax.sim.render",
+    "Solids": "s2g_jax.sim.render",
+    "Views": "s2g_jax.sim.render",
+    "cell_solids": "s2g_jax.sim.render",
+    "garment_geometry": "s2g_jax.sim.render",
+    "render_views": "s2g_jax.sim.render",
+    "MoveReport": "s2g_jax.sim.scene",
+    "Scene": "s2g_jax.sim.scene",
+    "SceneState": "s2g_jax.sim.scene",
+    "Workspace": "s2g_jax.sim.scene",
+    "command_move": "s2g_jax.sim.scene",
+    "init_state": "s2g_jax.sim.scene",
+    "make_scene": "s2g_jax.sim.scene",
+    "observe": "s2g_jax.sim.scene",
+    "rollout": "s2g_jax.sim.scene",
+    "scene_step": "s2g_jax.sim.scene",
+    "PANELS": "s2g_jax.sim.tshirt_mesh",
+    "Seam": "s2g_jax.sim.tshirt_mesh",
+    "TShirtMesh": "s2g_jax.sim.tshirt_mesh",
+    "mesh_edges": "s2g_jax.sim.tshirt_mesh",
+}
+__all__ = sorted([*_LAZY, "dress", "tshirt_mesh"])
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 's2g_jax.sim' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return __all__
