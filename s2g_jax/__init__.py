@@ -5,7 +5,7 @@ The top-level names are imported on first use, so that ``import s2g_jax.estimato
 (the deployable estimator's loader) needs only jax and numpy.
 """
 
-import importlib
+from s2g_jax._lazy import lazy_getattr
 
 __version__ = "0.1.0"
 
@@ -21,7 +21,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 's2g_jax' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)

@@ -200,6 +200,28 @@ def _default_delta() -> float:
     return float(RefineParams().delta)
 
 
+def _export_parser(sub, full: bool) -> None:
+    x = sub.add_parser("export", help="export a trained run as one deployable estimator file")
+    if not full:
+        return  # its --delta default comes from s2g_jax.geometry, which loads Flax
+    x.add_argument("--run-dir", default="outputs/train", help="the training run's folder")
+    x.add_argument(
+        "--artifact", default="",
+        help="instead of a run: re-export this artifact's weights with the installed jax "
+        "(an artifact exported by a newer jax may not load on an older one)",
+    )  # fmt: skip
+    x.add_argument("--out", default="outputs/estimator.s2g", help="artifact to write")
+    x.add_argument(
+        "--num-iters", type=int, default=None,
+        help="refinement iterations (default: the --artifact's, else 50)",
+    )  # fmt: skip
+    x.add_argument(
+        "--delta", type=float, default=None,
+        help="refinement: radius (m) round the raw skeleton's edges whose points enter "
+        f"the surface term (default: the --artifact's, else {_default_delta()})",
+    )  # fmt: skip
+
+
 def _cmd_export(a) -> int:
     from s2g_jax.estimator import ArtifactError, export_estimator
     from s2g_jax.geometry import RefineParams
@@ -403,24 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--batches", type=int, default=8)
     e.add_argument("--split", default="test", help="data set split (with a --data run)")
     e.add_argument("--batch-size", type=int, default=64)
-    x = sub.add_parser("export", help="export a trained run as one deployable estimator file")
-    x.add_argument("--run-dir", default="outputs/train", help="the training run's folder")
-    x.add_argument(
-        "--artifact", default="",
-        help="instead of a run: re-export this artifact's weights with the installed jax "
-        "(an artifact exported by a newer jax may not load on an older one)",
-    )  # fmt: skip
-    x.add_argument("--out", default="outputs/estimator.s2g", help="artifact to write")
-    x.add_argument(
-        "--num-iters", type=int, default=None,
-        help="refinement iterations (default: the --artifact's, else 50)",
-    )  # fmt: skip
-    x.add_argument(
-        "--delta", type=float, default=None,
-        help="refinement: radius (m) round the raw skeleton's edges whose points enter "
-        "the surface term (default: the --artifact's, else "
-        f"{_default_delta() if chosen == 'export' else 'RefineParams().delta'})",
-    )  # fmt: skip
+    _export_parser(sub, chosen == "export")
     m = sub.add_parser(
         "estimate",
         help="run an exported estimator on observation or calibrated-frame files (.npz)",

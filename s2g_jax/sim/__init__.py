@@ -6,7 +6,7 @@ The names are imported on first use, so that importing one module (say
 ``s2g_jax.sim.observation``) does not load MuJoCo and the cell with it.
 """
 
-import importlib
+from s2g_jax._lazy import lazy_getattr
 
 # These two share their names with their modules, so they are bound here: a lazy name
 # would be shadowed by the module once anything imports it.
@@ -76,10 +76,7 @@ _LAZY = {
 __all__ = sorted([*_LAZY, "dress", "tshirt_mesh"])
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 's2g_jax.sim' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 def __dir__() -> list[str]:
