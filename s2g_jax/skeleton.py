@@ -14,8 +14,8 @@ from collections.abc import Mapping, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax import garment
 from s2g_jax.geometry.platen import Platen, wrap_onto_platen
 

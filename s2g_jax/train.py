@@ -21,9 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import orbax.checkpoint as ocp
-from flax import struct
 from tqdm import tqdm
 
+from s2g_jax import _struct as struct
 from s2g_jax.augment import augment_batch, mirror_permutation
 from s2g_jax.geometry.distance import mean_vertex_to_edge_distance
 from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation

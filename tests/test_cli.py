@@ -121,7 +121,7 @@ def test_tune_refuses_bad_ranges_before_simulating(tmp_path, capsys):
 
 def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(tmp_path):
     """A fresh `s2g estimate` process can be piped into a JSON reader, and on a cell it
-    needs neither MuJoCo nor the training stack (Flax, optax, orbax)."""
+    needs neither MuJoCo nor Flax, optax or orbax, for P/S files and camera frames alike."""
     import json
     import subprocess
     import sys
@@ -138,11 +138,22 @@ def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(t
         segments=rng.normal(size=(4, 2, 3)).astype(np.float32),
         segment_category=np.zeros(4, np.int32), segment_mask=np.ones(4, bool),
     )  # fmt: skip
+    from s2g_jax.sim.cameras import make_rig
+
+    rig = make_rig(scale=0.1)
+    k, h, w = rig.num_views, rig.height, rig.width
+    frames = tmp_path / "frames.npz"
+    np.savez(
+        frames, depth=np.full((k, h, w), 1.0, np.float32), mask=np.ones((k, h, w), bool),
+        segments_uv=np.tile(np.array([[[5.0, 5.0], [20.0, 9.0]]], np.float32), (k, 4, 1, 1)),
+        segment_category=np.zeros((k, 4), np.int32), segment_mask=np.ones((k, 4), bool),
+        K=np.asarray(rig.cams.K), R=np.asarray(rig.cams.R), t=np.asarray(rig.cams.t),
+    )  # fmt: skip
     art = Path(s2g_jax.__file__).parent / "assets" / "tshirt_short_full.s2g"
     code = (
         "import sys\n"
         "from s2g_jax.cli import main\n"
-        f"rc = main(['estimate', '--artifact', {str(art)!r}, {str(obs)!r}])\n"
+        f"rc = main(['estimate', '--artifact', {str(art)!r}, {str(obs)!r}, {str(frames)!r}])\n"
         "top = {m.split('.')[0] for m in sys.modules}\n"
         "heavy = {'mujoco', 'flax', 'optax', 'orbax'}\n"
         "sys.stderr.write('\\nLOADED=' + ','.join(sorted(top & heavy)))\n"
@@ -151,5 +162,6 @@ def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(t
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     out = json.loads(done.stdout)
-    assert np.asarray(out["x"]).shape == (1, 46, 3)
+    assert [np.asarray(r["x"]).shape for r in out] == [(1, 46, 3)] * 2
+    assert out[1]["num_points"][0] > 0  # the frames went through Eq. 2-4
     assert done.stderr.rsplit("LOADED=", 1)[1].strip() == ""

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax._checks import check_shape
 
 

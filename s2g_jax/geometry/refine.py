@@ -43,8 +43,8 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 import optax
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax._checks import check_shape
 from s2g_jax.geometry.distance import (
     candidate_edges,

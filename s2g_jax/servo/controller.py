@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax._checks import check_shape
 from s2g_jax.geometry.kabsch import kabsch_2d, rot2, se2_error
 from s2g_jax.geometry.platen import Platen, unfold_to_platen

@@ -13,8 +13,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax.geometry.camera import Camera, look_at, make_camera, stack_cameras
 
 

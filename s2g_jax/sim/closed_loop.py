@@ -25,8 +25,8 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax.garment import SIZES
 from s2g_jax.geometry.kabsch import kabsch_2d
 from s2g_jax.geometry.platen import Platen, unfold_to_platen

@@ -19,8 +19,8 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax._checks import check_shape
 from s2g_jax._xyz import dot3, max3
 from s2g_jax.geometry.platen import Platen

@@ -11,8 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax.geometry.kabsch import rot2
 from s2g_jax.geometry.platen import Platen, wrap_onto_platen
 from s2g_jax.sim.arms import min_jerk

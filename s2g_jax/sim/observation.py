@@ -20,8 +20,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax._checks import check_shape
 from s2g_jax.geometry.camera import (
     Camera,

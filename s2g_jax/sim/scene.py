@@ -18,8 +18,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from flax import struct
 
+from s2g_jax import _struct as struct
 from s2g_jax.sim.arms import TOOL_ROTATION, CellLayout, cell_mjcf, min_jerk, solve_ik
 from s2g_jax.sim.cloth import ClothModel, ClothParams, ClothState, build_cloth, cloth_step
 from s2g_jax.sim.dress import Grasp
