@@ -17,6 +17,7 @@ from s2g_jax.servo.gains import GainsFileError, load_gains, save_gains
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
+    bound_vertices,
     feature_rmse_xy,
     global_skeleton,
     rigid_floor_xy,
@@ -51,6 +52,13 @@ def test_region_sets():
         assert names["hierarchical"] == base.region_names
         assert names["global"] == names["open_loop"] == ("global",)
         assert names["coarse_to_fine"] == ("global", *base.region_names)
+    for m in METHODS:  # the printed marks, appended after the skeleton's vertices
+        p = servo_skeleton(AlignmentSetup(method=m, regions="print"))
+        assert p.region_names == ("print",) and p.region("print").tolist() == [46, 47, 48, 49]
+    ids, mask = bound_vertices(AlignmentSetup(regions="print"))
+    assert sorted(np.asarray(ids)[np.asarray(mask)].tolist()) == sorted(
+        set(b.region("collar").tolist()) | set(b.region("hem").tolist())
+    )  # the bound is still the skeleton's, over the board regions
     with pytest.raises(ValueError, match="unknown vertices"):
         with_regions(sk, {"x": ("hps_L", "nope")})
     with pytest.raises(ValueError, match="at least 2"):

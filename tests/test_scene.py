@@ -121,3 +121,26 @@ def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world):
         rec["features"][-1], sc.observe(scene, passive)["features"], rtol=0, atol=2e-4
     )
     assert float(feature_rmse_xy(rec["features"][-1], desired["features"])) < 1e-2
+
+
+def test_the_print_region_servos_on_the_printed_marks(world):
+    from s2g_jax.servo import MOVING, ServoParams
+    from s2g_jax.sim.closed_loop import TrialConfig, print_skeleton, servo_trial
+    from s2g_jax.skeleton import tshirt_skeleton
+
+    _, scene, params, start = world
+    state, _ = start(jax.random.PRNGKey(3))
+    now = sc.observe(scene, state)
+    # The skeleton is where it should be; only the marks are asked to move 1 cm in x.
+    goal = jnp.concatenate([now["skeleton"], now["features"] + jnp.array([0.01, 0.0, 0.0])])
+    sk = print_skeleton(tshirt_skeleton("M"))
+    cfg = TrialConfig(estimate_noise=0.0)
+
+    def trial(s):
+        args = (scene, sk, params, ServoParams(), cfg, s, goal, jax.random.PRNGKey(0), 1, 2)
+        return servo_trial(*args, num_substeps=4, print_marks=True)
+
+    _, _, rec = jax.jit(trial)(state)
+    err = np.asarray(rec["errors"][0, 0])  # (t_x, t_y, theta) of the one region
+    np.testing.assert_allclose(np.abs(err), [0.01, 0.0, 0.0], atol=2e-4)
+    assert int(rec["reason"][0]) == MOVING and int(rec["region"][0]) == 0

@@ -58,9 +58,12 @@ from s2g_jax.sim.tshirt_mesh import tshirt_mesh
 from s2g_jax.skeleton import BOARD_REGIONS, Skeleton, tshirt_skeleton, with_regions
 
 METHODS = ("hierarchical", "global", "open_loop", "coarse_to_fine")
-#: Control-region sets: the skeleton's own (neckline + shoulders, sides, hem) or
-#: `BOARD_REGIONS` (vertices on the board's top and the taut hem).
-REGION_SETS = ("paper", "board")
+#: Control-region sets: the skeleton's own (neckline + shoulders, sides, hem),
+#: `BOARD_REGIONS` (vertices on the board's top and the taut hem), or ``print``: one
+#: region made of the 4 printed marks on the front, observed like the skeleton (truth
+#: plus the estimate noise), as a detector of the print would give them. ``print`` goes
+#: beyond the paper, whose servo sees the skeleton only (`skeleton_bound_xy`).
+REGION_SETS = ("paper", "board", "print")
 
 
 @struct.dataclass
@@ -162,6 +165,7 @@ def servo_trial(
     steps_per_tick: int,
     num_substeps: int = 8,
     open_loop: bool = False,
+    print_marks: bool = False,
 ) -> tuple[SceneState, ServoState, dict[str, jax.Array]]:
     """Run one closed-loop trial for ``num_ticks`` servo ticks (static).
 
@@ -169,10 +173,13 @@ def servo_trial(
         scene, skeleton: the cell and the skeleton definition (regions).
         cloth_params, servo_params, config: traced parameters.
         state: the dressed starting state.
-        desired_skeleton: (Vs, 3) the skeleton of the taught, aligned state.
+        desired_skeleton: (Vs, 3) the skeleton of the taught, aligned state; with
+            ``print_marks`` (Vs + 4, 3), the taught marks appended.
         key: PRNG key for the estimate noise.
         open_loop: static; instead of Algorithm 1, command the full compensated
             error of region 0 once, from the first estimate, and nothing after.
+        print_marks: static; the servo also observes the 4 printed marks (truth plus
+            the same noise) as vertices Vs..Vs+3, which ``skeleton``'s regions may use.
 
     Returns:
         final scene state, final servo state, and per-tick records: ``reason``,
@@ -187,6 +194,12 @@ def servo_trial(
         obs = observe(scene, st)
         noise = config.estimate_noise * jax.random.normal(k, obs["skeleton"].shape)
         estimate = obs["skeleton"] + noise
+        if print_marks:
+            marks = obs["features"]
+            marks = marks + config.estimate_noise * jax.random.normal(
+                jax.random.fold_in(k, 1), marks.shape
+            )
+            estimate = jnp.concatenate([estimate, marks])
         errors, ok = regional_errors(
             estimate, desired_skeleton, skeleton.region_vertices, skeleton.region_mask, platen
         )
@@ -394,11 +407,33 @@ def taught_offset(setup: AlignmentSetup, device: jax.Device | None = None) -> np
     return np.asarray(_taught(setup, device)[1], np.float64)
 
 
+def print_skeleton(skeleton: Skeleton) -> Skeleton:
+    """The skeleton with one control region, ``print``: the 4 printed marks, which
+    `servo_trial` (``print_marks=True``) appends as vertices Vs..Vs+3. Every method
+    servos this one region."""
+    v = skeleton.num_vertices
+    return skeleton.replace(
+        region_vertices=jnp.arange(v, v + 4, dtype=jnp.int32)[None],
+        region_mask=jnp.ones((1, 4), bool),
+        region_names=("print",),
+    )
+
+
+def bound_vertices(setup: AlignmentSetup) -> tuple[jax.Array, jax.Array]:
+    """Skeleton vertex ids (M,) and mask (M,) over which `skeleton_bound_xy` fits:
+    every vertex of the servo's regions (the board regions' for ``print``)."""
+    regions = "board" if setup.regions == "print" else setup.regions
+    every = global_skeleton(servo_skeleton(dataclasses.replace(setup, regions=regions)))
+    return every.region_vertices[0], every.region_mask[0]
+
+
 def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
     """The skeleton whose control regions the servo of ``setup`` corrects (one merged
     region for the global and open-loop methods)."""
     size, _, sleeves = setup.garment.partition("-")
     skeleton = tshirt_skeleton(size, sleeves == "long")
+    if setup.regions == "print":
+        return print_skeleton(skeleton)
     if setup.regions == "board":
         skeleton = with_regions(skeleton, BOARD_REGIONS)
     if setup.method == "hierarchical":
@@ -434,8 +469,8 @@ def alignment_trials(setup: AlignmentSetup):
     skeleton = servo_skeleton(setup)
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
 
-    every = global_skeleton(skeleton)  # the vertices of all regions, for the bound
-    bound_ids, bound_mask = every.region_vertices[0], every.region_mask[0]
+    bound_ids, bound_mask = bound_vertices(setup)
+    marks = setup.regions == "print"
 
     def one(offset, key, desired_skeleton, desired_features, servo_params, config, taught_sk):
         state = start(offset, grasp_ids)
@@ -453,6 +488,7 @@ def alignment_trials(setup: AlignmentSetup):
             setup.steps_per_tick,
             setup.num_substeps,
             open_loop=setup.method == "open_loop",
+            print_marks=marks,
         )
         per_tick = feature_rmse_xy(recs["features"], desired_features)
         final_skeleton = observe(scene, final)["skeleton"]
@@ -485,11 +521,11 @@ def alignment_trials(setup: AlignmentSetup):
         # One fixed noise draw for the goal, so every trial in every batch (and every
         # resumed run) servos toward the same estimated taught skeleton.
         k_desired = jax.random.PRNGKey(7)
-        noise = config.estimate_noise * jax.random.normal(k_desired, taught_skeleton.shape)
+        goal = jnp.concatenate([taught_skeleton, taught_features]) if marks else taught_skeleton
+        goal = goal + config.estimate_noise * jax.random.normal(k_desired, goal.shape)
         return jax.vmap(one, in_axes=(0, 0, None, None, 0, None, None))(
-            offsets, keys, taught_skeleton + noise, taught_features, servo_params, config,
-            taught_skeleton,
-        )  # fmt: skip
+            offsets, keys, goal, taught_features, servo_params, config, taught_skeleton
+        )
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         if not taught:

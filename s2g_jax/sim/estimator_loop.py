@@ -34,8 +34,8 @@ from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
+    bound_vertices,
     feature_rmse_xy,
-    global_skeleton,
     rigid_floor_xy,
     servo_skeleton,
     setup_cell,
@@ -181,13 +181,18 @@ def estimated_trials(
     """
     if setup.method == "open_loop":
         raise ValueError("estimated_trials runs the feedback methods only")
+    if setup.regions == "print":
+        raise ValueError(
+            "regions 'print' servos on the printed marks, which the estimator does not "
+            "give; run it with the ground-truth estimator (closed_loop.alignment_trials)"
+        )
     skeleton = servo_skeleton(setup)
     if estimator.header["num_vertices"] != skeleton.num_vertices:
         raise ValueError(
             f"the estimator has a {estimator.header['num_vertices']}-vertex skeleton, "
             f"{setup.garment} has {skeleton.num_vertices}"
         )
-    bound = global_skeleton(skeleton)  # every region's vertices, for skeleton_bound
+    bound_ids, bound_mask = bound_vertices(setup)
     h = estimator.header
     cell = _cell_functions(setup, h["num_points"], h["num_segments"])
     mesh, start, sense, tick = cell.mesh, cell.start, cell.sense, cell.tick
@@ -255,7 +260,7 @@ def estimated_trials(
         bounds = _skeleton_bounds(
             jnp.asarray(out["truth"][:, -1]), jnp.asarray(out["features"][:, -1]),
             taught_truth["skeleton"][0], goal_f,
-            bound.region_vertices[0], bound.region_mask[0], cell.platen,
+            bound_ids, bound_mask, cell.platen,
         )  # fmt: skip
         res = {
             "rmse": per_tick[:, -1],
