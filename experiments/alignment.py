@@ -42,7 +42,7 @@ from s2g_jax.sim.closed_loop import (
 class Config:
     garments: str = "S-short,M-short,L-short,M-long"
     methods: str = ",".join(METHODS)
-    regions: str = "paper"
+    regions: str = "paper"  # paper, board, or print (the 4 printed marks; truth only)
     trials: int = 100
     batch_size: int = 100
     seed: int = 0
