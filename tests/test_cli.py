@@ -46,6 +46,23 @@ def test_generate_writes_a_data_set_and_refuses_an_empty_request(tmp_path, capsy
     assert "different config" in capsys.readouterr().err
 
 
+def _write_frames(path) -> str:
+    """A calibrated-frames file (four small views of flat depth, 4 seams each)."""
+    import numpy as np
+
+    from s2g_jax.sim.cameras import make_rig
+
+    rig = make_rig(scale=0.1)
+    k, h, w = rig.num_views, rig.height, rig.width
+    np.savez(
+        path, depth=np.full((k, h, w), 1.0, np.float32), mask=np.ones((k, h, w), bool),
+        segments_uv=np.tile(np.array([[[5.0, 5.0], [20.0, 9.0]]], np.float32), (k, 4, 1, 1)),
+        segment_category=np.zeros((k, 4), np.int32), segment_mask=np.ones((k, 4), bool),
+        K=np.asarray(rig.cams.K), R=np.asarray(rig.cams.R), t=np.asarray(rig.cams.t),
+    )  # fmt: skip
+    return str(path)
+
+
 def test_train_export_estimate_round_trip(tmp_path, capsys):
     import json
 
@@ -66,17 +83,7 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
         segments=rng.normal(size=(8, 2, 3)).astype(np.float32),
         segment_category=np.zeros(8, np.int32), segment_mask=np.ones(8, bool),
     )  # fmt: skip
-    from s2g_jax.sim.cameras import make_rig
-
-    rig = make_rig(scale=0.1)
-    k, h, w = rig.num_views, rig.height, rig.width
-    frames = str(tmp_path / "frames.npz")
-    np.savez(
-        frames, depth=np.full((k, h, w), 1.0, np.float32), mask=np.ones((k, h, w), bool),
-        segments_uv=np.tile(np.array([[[5.0, 5.0], [20.0, 9.0]]], np.float32), (k, 4, 1, 1)),
-        segment_category=np.zeros((k, 4), np.int32), segment_mask=np.ones((k, 4), bool),
-        K=np.asarray(rig.cams.K), R=np.asarray(rig.cams.R), t=np.asarray(rig.cams.t),
-    )  # fmt: skip
+    frames = _write_frames(tmp_path / "frames.npz")
     # Re-exported from the artifact alone (as on a cell with another jax): same outputs.
     again = str(tmp_path / "again.s2g")
     argv = ["export", "--artifact", art, "--out", again, "--num-iters", "3", "--delta", "0.005"]
@@ -138,17 +145,7 @@ def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(t
         segments=rng.normal(size=(4, 2, 3)).astype(np.float32),
         segment_category=np.zeros(4, np.int32), segment_mask=np.ones(4, bool),
     )  # fmt: skip
-    from s2g_jax.sim.cameras import make_rig
-
-    rig = make_rig(scale=0.1)
-    k, h, w = rig.num_views, rig.height, rig.width
-    frames = tmp_path / "frames.npz"
-    np.savez(
-        frames, depth=np.full((k, h, w), 1.0, np.float32), mask=np.ones((k, h, w), bool),
-        segments_uv=np.tile(np.array([[[5.0, 5.0], [20.0, 9.0]]], np.float32), (k, 4, 1, 1)),
-        segment_category=np.zeros((k, 4), np.int32), segment_mask=np.ones((k, 4), bool),
-        K=np.asarray(rig.cams.K), R=np.asarray(rig.cams.R), t=np.asarray(rig.cams.t),
-    )  # fmt: skip
+    frames = _write_frames(tmp_path / "frames.npz")
     art = Path(s2g_jax.__file__).parent / "assets" / "tshirt_short_full.s2g"
     code = (
         "import sys\n"
