@@ -34,8 +34,8 @@ from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
     run_alignment,
-    servo_skeleton,
 )
+from s2g_jax.sim.control_regions import servo_skeleton
 
 
 @dataclasses.dataclass

@@ -17,13 +17,15 @@ from s2g_jax.servo.gains import GainsFileError, load_gains, save_gains
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
-    bound_vertices,
     feature_rmse_xy,
-    global_skeleton,
     rigid_floor_xy,
-    servo_skeleton,
     skeleton_bound_xy,
     trial_starts,
+)
+from s2g_jax.sim.control_regions import (
+    bound_vertices,
+    global_skeleton,
+    servo_skeleton,
     with_global_region,
 )
 from s2g_jax.sim.tuning import TuneConfig, pareto_front, sample_candidates, tune

@@ -125,7 +125,8 @@ def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world):
 
 def test_the_print_region_servos_on_the_printed_marks(world):
     from s2g_jax.servo import MOVING, ServoParams
-    from s2g_jax.sim.closed_loop import TrialConfig, print_skeleton, servo_trial
+    from s2g_jax.sim.closed_loop import TrialConfig, servo_trial
+    from s2g_jax.sim.control_regions import print_skeleton
     from s2g_jax.skeleton import tshirt_skeleton
 
     _, scene, params, start = world

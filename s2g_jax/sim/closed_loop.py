@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -43,6 +44,10 @@ from s2g_jax.servo.controller import (
     servo_update,
 )
 from s2g_jax.sim.cloth import ClothParams, check_distance_pass
+from s2g_jax.sim.control_regions import (
+    bound_vertices,
+    servo_skeleton,
+)
 from s2g_jax.sim.dress import dress, grasp_vertices
 from s2g_jax.sim.scene import (
     Scene,
@@ -54,8 +59,9 @@ from s2g_jax.sim.scene import (
     observe,
     scene_step,
 )
+from s2g_jax.sim.taught_store import load_taught, taught_dir, taught_key, taught_path
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
-from s2g_jax.skeleton import BOARD_REGIONS, Skeleton, tshirt_skeleton, with_regions
+from s2g_jax.skeleton import Skeleton
 
 METHODS = ("hierarchical", "global", "open_loop", "coarse_to_fine")
 #: Control-region sets: the skeleton's own (neckline + shoulders, sides, hem),
@@ -123,33 +129,6 @@ def skeleton_bound_xy(
     des = unfold_to_platen(desired_skeleton, platen)[vertex_ids]
     fit = kabsch_2d(cur, des, vertex_mask.astype(cur.dtype))
     return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired_features)
-
-
-def global_skeleton(skeleton: Skeleton) -> Skeleton:
-    """The skeleton with its control regions merged into one rigid region (the
-    single global PBVS baseline)."""
-    ids = np.unique(np.concatenate([skeleton.region(n) for n in skeleton.region_names]))
-    return skeleton.replace(
-        region_vertices=jnp.asarray(ids[None], jnp.int32),
-        region_mask=jnp.ones((1, ids.size), bool),
-        region_names=("global",),
-    )
-
-
-def with_global_region(skeleton: Skeleton) -> Skeleton:
-    """The skeleton with one more control region, ``global`` (every region's
-    vertices), in front of its own."""
-    g = global_skeleton(skeleton)
-    m = max(g.region_vertices.shape[1], skeleton.region_vertices.shape[1])
-
-    def pad(a):
-        return jnp.pad(a, ((0, 0), (0, m - a.shape[1])))
-
-    return skeleton.replace(
-        region_vertices=jnp.concatenate([pad(g.region_vertices), pad(skeleton.region_vertices)]),
-        region_mask=jnp.concatenate([pad(g.region_mask), pad(skeleton.region_mask)]),
-        region_names=("global", *skeleton.region_names),
-    )
 
 
 def servo_trial(
@@ -357,7 +336,12 @@ def taught_offsets(num_dressings: int, radius: float) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), np.zeros(num_dressings)], 1)
 
 
-def dress_taught(start, mesh, scene: Scene, num_dressings: int = 16, radius: float = 0.002):
+TAUGHT_DRESSINGS, TAUGHT_RADIUS = 16, 0.002  # `dress_taught`'s defaults
+
+
+def dress_taught(
+    start, mesh, scene: Scene, num_dressings: int = TAUGHT_DRESSINGS, radius: float = TAUGHT_RADIUS
+):
     """(state, offset (3,)): the taught state (symmetric grasp) and the offset it was
     dressed at (within ``radius`` m of 0). The state is the medoid,
     by print-point positions (xy), of ``num_dressings`` (static) dressings by ``start``
@@ -374,8 +358,8 @@ def dress_taught(start, mesh, scene: Scene, num_dressings: int = 16, radius: flo
     apart all chose the rare pose. The medoid takes the pose most of these 16
     dressings share. How often each pose comes still depends on the program: for the M
     long shirt, 16 redressings at the chosen offset in another batch mostly took the
-    other pose (`experiments/drape_repeatability.py`). Ground-truth and
-    estimator-in-the-loop trials both take their goal from this one program."""
+    other pose (`experiments/drape_repeatability.py`). So `taught_state` takes the
+    goal from a file when one was taught for the setup (`taught_store`)."""
     ids = grasp_vertices(mesh, 0.0)
     offsets = jnp.asarray(taught_offsets(num_dressings, radius), jnp.float32)
 
@@ -389,58 +373,27 @@ def dress_taught(start, mesh, scene: Scene, num_dressings: int = 16, radius: flo
 
 
 @functools.lru_cache(maxsize=8)
-def _taught(setup: AlignmentSetup, device: jax.Device | None):
+def _taught(setup: AlignmentSetup, device: jax.Device | None, folder: Path | None):
     mesh, scene, _, start = setup_cell(setup)
+    key = taught_key(setup, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
     with contextlib.nullcontext() if device is None else jax.default_device(device):
+        if folder is not None and taught_path(folder, key).exists():
+            like = jax.eval_shape(start, jnp.zeros(3), grasp_vertices(mesh, 0.0))
+            return load_taught(taught_path(folder, key), key, like)
         return dress_taught(start, mesh, scene)
 
 
 def taught_state(setup: AlignmentSetup, device: jax.Device | None = None) -> SceneState:
-    """`dress_taught`'s taught state for ``setup`` (its garment, mesh and dressing
-    settings), dressed once per process for each setup and device (None: the default
-    device) and shared by the ground-truth and the estimator-in-the-loop runners."""
-    return _taught(setup, device)[0]
+    """The taught state for ``setup`` (its garment, mesh and dressing settings): read
+    from the taught-state file of the setup if there is one (`taught_store`), else
+    `dress_taught`'s. Once per process for each setup and device (None: the default
+    device), shared by the ground-truth and the estimator-in-the-loop runners."""
+    return _taught(setup, device, taught_dir())[0]
 
 
 def taught_offset(setup: AlignmentSetup, device: jax.Device | None = None) -> np.ndarray:
     """(3,) the offset (m, m, rad) that `taught_state`'s shirt was dressed at."""
-    return np.asarray(_taught(setup, device)[1], np.float64)
-
-
-def print_skeleton(skeleton: Skeleton) -> Skeleton:
-    """The skeleton with one control region, ``print``: the 4 printed marks, which
-    `servo_trial` (``print_marks=True``) appends as vertices Vs..Vs+3. Every method
-    servos this one region."""
-    v = skeleton.num_vertices
-    return skeleton.replace(
-        region_vertices=jnp.arange(v, v + 4, dtype=jnp.int32)[None],
-        region_mask=jnp.ones((1, 4), bool),
-        region_names=("print",),
-    )
-
-
-def bound_vertices(setup: AlignmentSetup) -> tuple[jax.Array, jax.Array]:
-    """Skeleton vertex ids (M,) and mask (M,) over which `skeleton_bound_xy` fits:
-    every vertex of the servo's regions (the board regions' for ``print``)."""
-    regions = "board" if setup.regions == "print" else setup.regions
-    every = global_skeleton(servo_skeleton(dataclasses.replace(setup, regions=regions)))
-    return every.region_vertices[0], every.region_mask[0]
-
-
-def servo_skeleton(setup: AlignmentSetup) -> Skeleton:
-    """The skeleton whose control regions the servo of ``setup`` corrects (one merged
-    region for the global and open-loop methods)."""
-    size, _, sleeves = setup.garment.partition("-")
-    skeleton = tshirt_skeleton(size, sleeves == "long")
-    if setup.regions == "print":
-        return print_skeleton(skeleton)
-    if setup.regions == "board":
-        skeleton = with_regions(skeleton, BOARD_REGIONS)
-    if setup.method == "hierarchical":
-        return skeleton
-    if setup.method == "coarse_to_fine":
-        return with_global_region(skeleton)
-    return global_skeleton(skeleton)
+    return np.asarray(_taught(setup, device, taught_dir())[1], np.float64)
 
 
 @functools.lru_cache(maxsize=8)

@@ -34,14 +34,13 @@ from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
-    bound_vertices,
     feature_rmse_xy,
     rigid_floor_xy,
-    servo_skeleton,
     setup_cell,
     skeleton_bound_xy,
     taught_state,
 )
+from s2g_jax.sim.control_regions import bound_vertices, servo_skeleton
 from s2g_jax.sim.dress import grasp_vertices
 from s2g_jax.sim.observation import Randomization, fast_observation
 from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids

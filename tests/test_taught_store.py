@@ -1,0 +1,105 @@
+"""Taught states in files: round trip, refusals, atomic writes, and `taught_state` reading them."""
+
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from s2g_jax.sim.closed_loop import (
+    TAUGHT_DRESSINGS,
+    TAUGHT_RADIUS,
+    AlignmentSetup,
+    setup_cell,
+    taught_offset,
+    taught_state,
+)
+from s2g_jax.sim.dress import grasp_vertices
+from s2g_jax.sim.taught_store import (
+    DEFAULT_DIR,
+    TaughtFileError,
+    load_taught,
+    save_taught,
+    taught_dir,
+    taught_key,
+    taught_path,
+)
+
+SETUP = AlignmentSetup(method="global", regions="board").quick()
+
+
+def _like(setup):
+    mesh, _, _, start = setup_cell(setup)
+    return jax.eval_shape(start, jnp.zeros(3), grasp_vertices(mesh, 0.0))
+
+
+def _fake_state(like, seed=0):
+    rng = np.random.default_rng(seed)
+    return jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape)).astype(s.dtype), like)
+
+
+def test_round_trip_and_refusals(tmp_path):
+    like = _like(SETUP)
+    key = taught_key(SETUP, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
+    state = _fake_state(like)
+    path = save_taught(taught_path(tmp_path, key), key, state, [0.001, -0.002, 0.0])
+    assert path.name.startswith("M-short-") and os.listdir(tmp_path) == [path.name]  # no .tmp
+    got, offset = load_taught(path, key, like)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_allclose(offset, [0.001, -0.002, 0.0])
+    # another setup's key: another file name, and this file is refused for it
+    other = taught_key(dataclasses.replace(SETUP, pull=0.0), TAUGHT_DRESSINGS, TAUGHT_RADIUS)
+    assert taught_path(tmp_path, other) != path
+    with pytest.raises(TaughtFileError, match="taught for"):
+        load_taught(path, other, like)
+    # a cell state of another shape (another mesh)
+    with pytest.raises(TaughtFileError, match="do not fit"):
+        load_taught(path, key, _like(dataclasses.replace(SETUP, spacing=0.09)))
+    # truncated, and one byte flipped inside the arrays
+    raw = path.read_bytes()
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(TaughtFileError, match="not a readable"):
+        load_taught(bad, key, like)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["leaf_000"] = arrays["leaf_000"] + 1
+    np.savez(bad, **arrays)
+    with pytest.raises(TaughtFileError, match="checksum"):
+        load_taught(bad, key, like)
+
+
+def test_taught_state_reads_the_setups_file(tmp_path, monkeypatch):
+    like = _like(SETUP)
+    key = taught_key(SETUP, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
+    state = _fake_state(like, seed=1)
+    save_taught(taught_path(tmp_path, key), key, state, [0.0005, 0.0, 0.0])
+    monkeypatch.setenv("S2G_TAUGHT_DIR", str(tmp_path))
+    assert taught_dir() == tmp_path
+    got = taught_state(SETUP)
+    np.testing.assert_array_equal(np.asarray(got.cloth.x), np.asarray(state.cloth.x))
+    np.testing.assert_allclose(taught_offset(SETUP), [0.0005, 0.0, 0.0])
+    # With the files off, the goal is dressed here: another state than the fake one.
+    monkeypatch.setenv("S2G_TAUGHT_DIR", "")
+    assert taught_dir() is None
+    dressed = taught_state(SETUP)
+    assert not np.allclose(np.asarray(dressed.cloth.x), np.asarray(state.cloth.x))
+    assert np.all(np.isfinite(np.asarray(dressed.cloth.x)))
+    monkeypatch.delenv("S2G_TAUGHT_DIR")
+    assert taught_dir() == DEFAULT_DIR
+
+
+def test_the_shipped_goals_fit_their_setups():
+    # Every shipped file loads for its setup with this version's cell state.
+    files = sorted(DEFAULT_DIR.glob("*.npz"))
+    assert len(files) == 8
+    pairs = (("S-short", 0.04), ("M-short", 0.05), ("L-short", 0.04), ("M-long", 0.05))
+    for garment, spacing in pairs:
+        setup = AlignmentSetup(garment=garment, spacing=spacing)
+        key = taught_key(setup, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
+        state, offset = load_taught(taught_path(DEFAULT_DIR, key), key, _like(setup))
+        assert np.all(np.isfinite(np.asarray(state.cloth.x)))
+        assert np.linalg.norm(offset[:2]) <= TAUGHT_RADIUS + 1e-9
