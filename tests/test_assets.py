@@ -68,6 +68,8 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
         estimated_servo_loop(est, AlignmentSetup(garment="M-long"), np.zeros(3), ServoParams())
     with pytest.raises(ValueError, match="feedback"):
         estimated_servo_loop(est, AlignmentSetup(method="open_loop"), np.zeros(3), ServoParams())
+    with pytest.raises(ValueError, match="printed marks"):
+        estimated_servo_loop(est, AlignmentSetup(regions="print"), np.zeros(3), ServoParams())
     setup = AlignmentSetup(method="global", regions="board", num_ticks=2, steps_per_tick=10)
     setup = setup.quick()
     # The cell placed on an explicit device (the host CPU); on a CPU-only machine that

@@ -64,11 +64,9 @@ from s2g_jax.sim.tshirt_mesh import tshirt_mesh
 from s2g_jax.skeleton import Skeleton
 
 METHODS = ("hierarchical", "global", "open_loop", "coarse_to_fine")
-#: Control-region sets: the skeleton's own (neckline + shoulders, sides, hem),
-#: `BOARD_REGIONS` (vertices on the board's top and the taut hem), or ``print``: one
-#: region made of the 4 printed marks on the front, observed like the skeleton (truth
-#: plus the estimate noise), as a detector of the print would give them. ``print`` goes
-#: beyond the paper, whose servo sees the skeleton only (`skeleton_bound_xy`).
+#: Control-region sets (`control_regions`); ``print`` (the 4 printed marks, observed
+#: like the skeleton, as a detector of the print would give them) goes beyond the
+#: paper, whose servo sees the skeleton only (`skeleton_bound_xy`).
 REGION_SETS = ("paper", "board", "print")
 
 

@@ -51,8 +51,8 @@ def with_global_region(skeleton: Skeleton) -> Skeleton:
 
 def print_skeleton(skeleton: Skeleton) -> Skeleton:
     """The skeleton with one control region, ``print``: the 4 printed marks, which
-    `servo_trial` (``print_marks=True``) appends as vertices Vs..Vs+3. Every method
-    servos this one region."""
+    `closed_loop.servo_trial` (``print_marks=True``) appends as vertices Vs..Vs+3; every
+    method servos this one region."""
     v = skeleton.num_vertices
     return skeleton.replace(
         region_vertices=jnp.arange(v, v + 4, dtype=jnp.int32)[None],

@@ -108,5 +108,6 @@ def load_taught(path: Path, key: dict, like: Any) -> tuple[Any, np.ndarray]:
     want, treedef = jax.tree.flatten(like)
     got = [(a.shape, a.dtype) for a in leaves]
     if got != [(tuple(w.shape), np.dtype(w.dtype)) for w in want] or offset.shape != (3,):
-        raise TaughtFileError(f"{path}: its arrays do not fit this version's cell state")
+        raise TaughtFileError(f"{path}: its arrays do not fit this version's cell state; "
+                              "rewrite it: python experiments/teach.py --force")  # fmt: skip
     return jax.tree.unflatten(treedef, [jax.numpy.asarray(a) for a in leaves]), offset
