@@ -82,12 +82,10 @@ def test_taught_state_reads_the_setups_file(tmp_path, monkeypatch):
     got = taught_state(SETUP)
     np.testing.assert_array_equal(np.asarray(got.cloth.x), np.asarray(state.cloth.x))
     np.testing.assert_allclose(taught_offset(SETUP), [0.0005, 0.0, 0.0])
-    # With the files off, the goal is dressed here: another state than the fake one.
+    # Set empty, the files are off (the goal is then dressed, as test_closed_loop's
+    # trials of setups without a file do).
     monkeypatch.setenv("S2G_TAUGHT_DIR", "")
     assert taught_dir() is None
-    dressed = taught_state(SETUP)
-    assert not np.allclose(np.asarray(dressed.cloth.x), np.asarray(state.cloth.x))
-    assert np.all(np.isfinite(np.asarray(dressed.cloth.x)))
     monkeypatch.delenv("S2G_TAUGHT_DIR")
     assert taught_dir() == DEFAULT_DIR
 
