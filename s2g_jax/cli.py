@@ -438,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument(
         "--refinement", choices=("exported", "fused"), default="exported",
         help="exported: the artifact's own program (any machine); fused: its network, "
-        "then the one-kernel refinement (GPU only, not yet timed on one)",
+        "then the one-kernel refinement (GPU only; slower than exported on an H100)",
     )  # fmt: skip
     m.add_argument("--out", default="", help="write the JSON result here (default: stdout)")
     m.add_argument("inputs", nargs="+", help="observation or frame files")

@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         default="xla",
         choices=["xla", "fused"],
         help="the servoed cloth's distance pass: xla (default) or fused (one Pallas "
-        "kernel; GPUs only, with --sim-device default; not yet timed on a GPU)",
+        "kernel; GPUs only, with --sim-device default; on an H100 the demo's closed loop "
+        "took 15.4 s warm with it)",
     )
     ap.add_argument(
         "--no-compile-cache",
