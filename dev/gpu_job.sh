@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: pass sim_fused demo_fused fused fused_geo fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: pass sim_fused demo_fused demo_cmp fused fused_geo fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -58,6 +58,10 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   demo_fused) run demo_fused_cold python3 -m s2g_jax.cli demo --out $R/demo_fused_c1 --no-plot --sim-device default --distance-pass fused
         run demo_fused_warm python3 -m s2g_jax.cli demo --out $R/demo_fused_c2 --no-plot --sim-device default --distance-pass fused
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
+  demo_cmp) run demo_gpu_cold python3 -m s2g_jax.cli demo --out $R/demo_gpu_c1 --no-plot --sim-device default
+        run demo_gpu_warm python3 -m s2g_jax.cli demo --out $R/demo_gpu_c2 --no-plot --sim-device default
+        run demo_cpucell_cold python3 -m s2g_jax.cli demo --out $R/demo_cpucell_c1 --no-plot --sim-device cpu
+        run demo_cpucell_warm python3 -m s2g_jax.cli demo --out $R/demo_cpucell_c2 --no-plot --sim-device cpu ;;
   demo_auto) run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
   demo_dev) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"

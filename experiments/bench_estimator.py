@@ -53,6 +53,9 @@ class Config:
     # not a timing), off
     fused: str = "auto"
     train: str = "on"  # the training-step row (off: skip its compile)
+    # the shipped artifact re-exported with a bfloat16 network (`s2g export
+    # --network-dtype bfloat16`), timed as a deployed row: on, off
+    bf16_export: str = "on"
 
 
 def main(cfg: Config) -> list[dict]:
@@ -83,6 +86,8 @@ def main(cfg: Config) -> list[dict]:
             args = [np.asarray(obs[k][:n]) for k in INPUTS]
             t = median_time(est, *args, repeats=cfg.repeats)
             rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    if cfg.bf16_export == "on":
+        rows += bf16_export_rows(cfg, paths[0], obs_by_budget)
     dev = jax.devices()[0]
     if cfg.fused == "on" or (cfg.fused == "auto" and dev.platform == "gpu"):
         try:  # a kernel that fails to compile must not cost the rows above
@@ -131,14 +136,50 @@ def fused_rows(cfg: Config, path: str, obs_by_budget: dict, interpret: bool) -> 
     return [*rows, _agreement(path, est, obs)]
 
 
-def _agreement(path: str, fused, obs: dict) -> dict:
-    """How far the fused artifact's refined skeletons are from the exported program's
-    on the benchmark's observations (mm; median and max over vertices)."""
+def bf16_export_rows(cfg: Config, path: str, obs_by_budget: dict) -> list[dict]:
+    """The artifact at ``path`` re-exported with a bfloat16 network into a temporary
+    file and loaded from it: timings at batch 1 and ``cfg.batch``, and its agreement
+    with the float32 artifact."""
+    import os
+    import tempfile
+
+    from s2g_jax.cli import _run_from_artifact
+    from s2g_jax.estimator import export_estimator
+    from s2g_jax.geometry import RefineParams
+
+    saved, model, params, _, old = _run_from_artifact(path)
+    with tempfile.TemporaryDirectory() as d:
+        tmp = os.path.join(d, "bf16.s2g")
+        export_estimator(
+            tmp, model, params, saved["num_points"], saved["num_segments"],
+            num_iters=old["num_iters"], min_points=old["min_points"],
+            refine_params=RefineParams(**old["refine"]), network_dtype="bfloat16",
+        )  # fmt: skip
+        est = load_estimator(tmp)
+    obs = obs_by_budget[int(est.header["num_segments"])]
+    rows = []
+    for n in (1, cfg.batch):
+        args = [np.asarray(obs[k][:n]) for k in INPUTS]
+        t = median_time(est, *args, repeats=cfg.repeats)
+        rows.append({"what": "deployed, bf16 net", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    return [*rows, _agreement(path, est, obs, "bf16 net vs f32", "deployed, bf16 net")]
+
+
+def _agreement(path: str, other, obs: dict, label="fused vs exported", what="deployed, fused"):
+    """How far another loading of the artifact (``other``) is from its exported
+    program on the benchmark's observations: refined and raw skeletons, mm (median
+    and max over vertices) and the share of vertices more than 0.01 mm apart."""
     args = [np.asarray(obs[k]) for k in INPUTS]
-    a, b = fused(*args)["x"], load_estimator(path)(*args)["x"]
-    d = 1e3 * np.linalg.norm(np.asarray(a, float) - np.asarray(b, float), axis=-1)
-    note = f"fused vs exported: median {np.median(d):.4f} mm, max {d.max():.4f} mm"
-    return {"what": "deployed, fused", "note": note}
+    a, b = other(*args), load_estimator(path)(*args)
+    parts = []
+    for key in ("x", "x_raw"):
+        d = 1e3 * np.linalg.norm(np.asarray(a[key], float) - np.asarray(b[key], float), axis=-1)
+        parts.append(f"{key} median {np.median(d):.4f} max {d.max():.4f} mm, "
+                     f"{100 * np.mean(d > 0.01):.1f}% > 0.01 mm")  # fmt: skip
+    g = np.asarray(obs["x_gt"], float)
+    e = [np.median(1e3 * np.linalg.norm(np.asarray(o["x"], float) - g, axis=-1)) for o in (a, b)]
+    parts.append(f"error to truth median {e[0]:.2f} vs {e[1]:.2f} mm")
+    return {"what": what, "note": f"{label}: " + "; ".join(parts)}
 
 
 def in_process_rows(cfg: Config, path: str, obs_by_budget: dict, fused: bool) -> list[dict]:

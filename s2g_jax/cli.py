@@ -220,6 +220,12 @@ def _export_parser(sub, full: bool) -> None:
         help="refinement: radius (m) round the raw skeleton's edges whose points enter "
         f"the surface term (default: the --artifact's, else {_default_delta()})",
     )  # fmt: skip
+    x.add_argument(
+        "--network-dtype", choices=["float32", "bfloat16"], default=None,
+        help="compute dtype of the network's layers (weights stay float32; the refinement "
+        "is float32): bfloat16 is faster on GPUs, see README (default: the --artifact's, "
+        "else float32)",
+    )  # fmt: skip
 
 
 def _cmd_export(a) -> int:
@@ -228,7 +234,7 @@ def _cmd_export(a) -> int:
 
     extra = {}
     # refinement settings: the flags, else the re-exported artifact's own, else defaults
-    refine, num_iters, min_points = {}, 50, 32
+    refine, num_iters, min_points, dtype = {}, 50, 32, "float32"
     if a.artifact:  # re-export the weights of an artifact with this jax
         try:
             run = _run_from_artifact(a.artifact)
@@ -240,6 +246,7 @@ def _cmd_export(a) -> int:
             # the first artifact of the chain (usually the one the training run made)
             extra = {"reexported_from": old.get("reexported_from", old["sha256"])}
             refine, num_iters, min_points = old["refine"], old["num_iters"], old["min_points"]
+            dtype = old.get("network_dtype", dtype)
             run = run[:-1]
     else:
         run = _load_run(a.run_dir)
@@ -253,6 +260,7 @@ def _cmd_export(a) -> int:
         a.out, model, params, saved["num_points"], saved["num_segments"],
         num_iters=num_iters if a.num_iters is None else a.num_iters, min_points=min_points,
         metadata={"run": saved, "step": step, **extra}, refine_params=RefineParams(**refine),
+        network_dtype=a.network_dtype or dtype,
     )  # fmt: skip
     print(json.dumps({"out": a.out, "sha256": header["sha256"], "step": step}))
     return 0

@@ -68,11 +68,11 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     )
     ap.add_argument(
         "--distance-pass",
-        default="xla",
-        choices=["xla", "fused"],
-        help="the servoed cloth's distance pass: xla (default) or fused (one Pallas "
-        "kernel; GPUs only, with --sim-device default; on an H100 the demo's closed loop "
-        "took 15.4 s warm with it)",
+        default="auto",
+        choices=["auto", "xla", "fused"],
+        help="the servoed cloth's distance pass: auto (default) is fused (one Pallas "
+        "kernel, GPUs only) when the simulated cell runs on a GPU and xla otherwise; "
+        "one world of cloth ran 4.2x faster fused on an H100",
     )
     ap.add_argument(
         "--no-compile-cache",
@@ -80,8 +80,10 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         help="do not keep compiled programs on disk (see s2g_jax/compile_cache.py)",
     )
     args = ap.parse_args(argv)
+    cell = (_sim_device(args.sim_device) or jax.devices()[0]).platform
+    if args.distance_pass == "auto":
+        args.distance_pass = "fused" if cell == "gpu" else "xla"
     if args.distance_pass == "fused" and not args.no_sim:
-        cell = (_sim_device(args.sim_device) or jax.devices()[0]).platform
         if cell != "gpu":
             ap.error(
                 f"--distance-pass fused runs a GPU kernel, but the simulated cell would run "
@@ -263,6 +265,7 @@ def closed_loop(args) -> dict:
     return {
         "gains": gains_path,
         "setup": f"{args.method} PBVS on the board regions, 5 cm mesh, estimator in the loop",
+        "distance_pass": args.distance_pass,
         "start_offset_m_m_rad": np.round(offset, 4).tolist(),
         "start_rmse_mm": round(float(rec.rmse[0] * 1000), 1),
         "final_rmse_mm": round(float(rec.rmse[-1] * 1000), 1),

@@ -36,6 +36,8 @@ INPUT_NAMES = ("points", "point_mask", "segments", "segment_category", "segment_
 OUTPUT_NAMES = ("x", "x_raw", "valid", "seam_distance", "num_points", "num_segments")
 #: how a loaded artifact refines: its own exported program, or (GPU) the fused kernel
 REFINEMENTS = ("exported", "fused")
+#: compute dtypes an artifact's network may be exported with (its weights stay float32)
+NETWORK_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
 class ArtifactError(RuntimeError):
@@ -190,11 +192,15 @@ def export_estimator(
     min_points: int = 32,
     metadata: dict | None = None,
     refine_params=None,
+    network_dtype: str = "float32",
 ) -> dict:
     """Write the estimator (batch size symbolic) to ``path``; returns its header.
 
     ``refine_params`` (a `RefineParams`; None: its defaults) are compiled into the
     artifact as constants and recorded in the header under ``"refine"``.
+    ``network_dtype`` (a key of `NETWORK_DTYPES`) is the compute dtype of the
+    network's dense and attention layers; its weights are stored in float32 either
+    way, and the refinement always runs in float32.
 
     Example:
         >>> export_estimator("s2g_estimator.s2g", model, params, 2048, 64)
@@ -202,6 +208,11 @@ def export_estimator(
     from s2g_jax.geometry import RefineParams
 
     rp = RefineParams() if refine_params is None else refine_params
+    if network_dtype not in NETWORK_DTYPES:
+        raise ValueError(
+            f"network_dtype must be one of {list(NETWORK_DTYPES)}, got {network_dtype!r}"
+        )
+    model = model.clone(dtype=NETWORK_DTYPES[network_dtype])
     leaves, treedef = jax.tree_util.tree_flatten(params)
     one = make_estimate_fn(model.apply, model.edges, rp, num_iters=num_iters,
                            min_points=min_points)  # fmt: skip
@@ -245,6 +256,7 @@ def export_estimator(
         "inputs": list(INPUT_NAMES),
         "outputs": list(OUTPUT_NAMES),
         "network_program": True,
+        "network_dtype": network_dtype,
         **(metadata or {}),
     }
     hbytes = json.dumps(header, sort_keys=True).encode()

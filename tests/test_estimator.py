@@ -82,6 +82,28 @@ def test_refinement_settings_are_compiled_in_and_recorded(exported, tmp_path):
     _close_refined(est(*args)["x"], ref["x"])
 
 
+def test_bfloat16_network_export_matches_the_bfloat16_model(exported, tmp_path):
+    import jax.numpy as jnp
+
+    model, params, batch, f32_path = exported
+    path = str(tmp_path / "bf16.s2g")
+    header = export_estimator(path, model, params, NP, NS, num_iters=5, network_dtype="bfloat16")
+    est = load_estimator(path)
+    assert header["network_dtype"] == est.header["network_dtype"] == "bfloat16"
+    assert all(w.dtype == np.float32 for w in est.weights)  # weights stay float32
+    args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
+    m16 = model.clone(dtype=jnp.bfloat16)
+    f = make_estimate_fn(m16.apply, m16.edges, num_iters=5)
+    ref = dict(zip(OUTPUT_NAMES, jax.jit(jax.vmap(lambda *a: f(params, *a)))(*args), strict=True))
+    out, out32 = est(*args), load_estimator(f32_path)(*args)
+    np.testing.assert_allclose(out["x_raw"], ref["x_raw"], atol=1e-5)
+    # bfloat16 rounding moves the raw skeleton, but not by centimetres
+    d = np.linalg.norm(out["x_raw"] - out32["x_raw"], axis=-1)
+    assert 0 < d.max() < 0.02, d.max()
+    with pytest.raises(ValueError, match="network_dtype"):
+        export_estimator(path, model, params, NP, NS, network_dtype="float16")
+
+
 def _close_refined(a, b):
     """Refined skeletons of two XLA compilations of the same function. The refinement
     makes discrete choices (Omega, each point's candidate edge, the sign of the
