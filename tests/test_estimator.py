@@ -93,10 +93,9 @@ def test_bfloat16_network_export_matches_the_bfloat16_model(exported, tmp_path):
     assert all(w.dtype == np.float32 for w in est.weights)  # weights stay float32
     args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
     m16 = model.clone(dtype=jnp.bfloat16)
-    f = make_estimate_fn(m16.apply, m16.edges, num_iters=5)
-    ref = dict(zip(OUTPUT_NAMES, jax.jit(jax.vmap(lambda *a: f(params, *a)))(*args), strict=True))
+    raw16 = jax.jit(jax.vmap(lambda *a: m16.apply(params, *a)))(*args)
     out, out32 = est(*args), load_estimator(f32_path)(*args)
-    np.testing.assert_allclose(out["x_raw"], ref["x_raw"], atol=1e-5)
+    np.testing.assert_allclose(out["x_raw"], raw16, atol=1e-5)
     # bfloat16 rounding moves the raw skeleton, but not by centimetres
     d = np.linalg.norm(out["x_raw"] - out32["x_raw"], axis=-1)
     assert 0 < d.max() < 0.02, d.max()

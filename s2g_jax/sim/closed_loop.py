@@ -18,7 +18,6 @@ Methods compared by `experiments/alignment.py` (`METHODS`):
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 from pathlib import Path
@@ -372,10 +371,10 @@ def dress_taught(
 
 
 @functools.lru_cache(maxsize=8)
-def _taught(setup: AlignmentSetup, device: jax.Device | None, folder: Path | None):
+def _taught(setup: AlignmentSetup, device: jax.Device, folder: Path | None):
     mesh, scene, _, start = setup_cell(setup)
     key = taught_key(setup, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
-    with contextlib.nullcontext() if device is None else jax.default_device(device):
+    with jax.default_device(device):
         if folder is not None and taught_path(folder, key).exists():
             like = jax.eval_shape(start, jnp.zeros(3), grasp_vertices(mesh, 0.0))
             return load_taught(taught_path(folder, key), key, like)
@@ -387,12 +386,24 @@ def taught_state(setup: AlignmentSetup, device: jax.Device | None = None) -> Sce
     from the taught-state file of the setup if there is one (`taught_store`), else
     `dress_taught`'s. Once per process for each setup and device (None: the default
     device), shared by the ground-truth and the estimator-in-the-loop runners."""
-    return _taught(setup, device, taught_dir())[0]
+    return _taught(setup, _placement(device), taught_dir())[0]
 
 
 def taught_offset(setup: AlignmentSetup, device: jax.Device | None = None) -> np.ndarray:
     """(3,) the offset (m, m, rad) that `taught_state`'s shirt was dressed at."""
-    return np.asarray(_taught(setup, device, taught_dir())[1], np.float64)
+    return np.asarray(_taught(setup, _placement(device), taught_dir())[1], np.float64)
+
+
+def _placement(device: jax.Device | None) -> jax.Device:
+    """The device that ``device`` names (None: where computations go now, the
+    `jax.default_device` in force or the first device), so that each spelling of one
+    place shares one cached taught state instead of dressing it again."""
+    if device is not None:
+        return device
+    default = jax.config.jax_default_device
+    if isinstance(default, str):
+        return jax.devices(default)[0]
+    return default if default is not None else jax.devices()[0]
 
 
 @functools.lru_cache(maxsize=8)
