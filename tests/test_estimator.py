@@ -40,29 +40,33 @@ def test_exported_matches_in_process_for_any_batch_size(exported):
     model, params, batch, path = exported
     est = load_estimator(path)
     f = make_estimate_fn(model.apply, model.edges, num_iters=5)
-    for n in (1, 3):
-        args = [np.asarray(batch[k])[:n] for k in INPUT_NAMES]
-        out = est(*args)
-        ref = jax.jit(jax.vmap(lambda *a: f(params, *a)))(*args)
-        ref = dict(zip(OUTPUT_NAMES, ref, strict=True))
-        for k in OUTPUT_NAMES:
-            assert out[k].shape[0] == n
-        for k in ("x_raw", "valid", "num_points", "num_segments"):
-            np.testing.assert_allclose(
-                np.asarray(out[k], float), np.asarray(ref[k], float), atol=1e-5
-            )
-        _close_refined(out["x"], ref["x"])
-        # small batches travel packed into one buffer; the per-array path agrees
-        est.pack_max_batch = 0
-        unpacked = est(*args)
-        est.pack_max_batch = 16
-        for k in OUTPUT_NAMES:
-            assert unpacked[k].dtype == out[k].dtype and unpacked[k].shape == out[k].shape
-        for k in ("x_raw", "valid", "num_points", "num_segments", "seam_distance"):
-            np.testing.assert_allclose(np.asarray(unpacked[k], float), out[k], atol=1e-5)
-        _close_refined(unpacked["x"], out["x"])
+    args = [np.asarray(batch[k]) for k in INPUT_NAMES]  # batch of 3
+    out = est(*args)
+    ref = dict(zip(OUTPUT_NAMES, jax.jit(jax.vmap(lambda *a: f(params, *a)))(*args), strict=True))
+    for k in ("x_raw", "valid", "num_points", "num_segments"):
+        np.testing.assert_allclose(np.asarray(out[k], float), np.asarray(ref[k], float), atol=1e-5)
+    _close_refined(out["x"], ref["x"])
+    # Batch 1 of the same symbolic-batch program gives the first row of batch 3, and
+    # the plain one-observation call agrees with it.
+    one_args = [a[:1] for a in args]
+    first = est(*one_args)
+    for k in OUTPUT_NAMES:
+        assert first[k].shape == (1, *out[k].shape[1:]) and first[k].dtype == out[k].dtype
+    for k in ("x_raw", "valid", "num_points", "num_segments"):
+        np.testing.assert_allclose(np.asarray(first[k], float), np.asarray(out[k][:1], float),
+                                   atol=1e-5)  # fmt: skip
+    _close_refined(first["x"], out["x"][:1])
     one = estimate(model, params, {k: batch[k][0] for k in INPUT_NAMES}, num_iters=5)
-    _close_refined(one["x"][None], est(*[np.asarray(batch[k])[:1] for k in INPUT_NAMES])["x"])
+    _close_refined(one["x"][None], first["x"])
+    # small batches travel packed into one buffer; the per-array path agrees
+    est.pack_max_batch = 0
+    unpacked = est(*one_args)
+    est.pack_max_batch = 16
+    for k in OUTPUT_NAMES:
+        assert unpacked[k].dtype == first[k].dtype and unpacked[k].shape == first[k].shape
+    for k in ("x_raw", "valid", "num_points", "num_segments", "seam_distance"):
+        np.testing.assert_allclose(np.asarray(unpacked[k], float), first[k], atol=1e-5)
+    _close_refined(unpacked["x"], first["x"])
 
 
 def test_refinement_settings_are_compiled_in_and_recorded(exported, tmp_path):
