@@ -95,11 +95,13 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
     # the refinement radius is part of the artifact: default for the first, as set here
     assert load_estimator(art).header["refine"]["delta"] == pytest.approx(RefineParams().delta)
     assert load_estimator(again).header["refine"]["delta"] == pytest.approx(0.005)
-    # re-exported with no flags, an artifact keeps its own refinement settings
+    # re-exported without refinement flags, an artifact keeps its own refinement
+    # settings; the network's compute dtype is a flag of its own
     third = str(tmp_path / "third.s2g")
-    assert main(["export", "--artifact", again, "--out", third]) == 0
+    assert main(["export", "--artifact", again, "--out", third, "--network-dtype", "bfloat16"]) == 0
     h2, h3 = load_estimator(again).header, load_estimator(third).header
     assert (h3["refine"], h3["num_iters"], h3["min_points"]) == (h2["refine"], 3, h2["min_points"])
+    assert (h2["network_dtype"], h3["network_dtype"]) == ("float32", "bfloat16")
     assert h3["reexported_from"] == h2["reexported_from"] == load_estimator(art).sha256
     capsys.readouterr()
     assert main(["estimate", "--artifact", again, obs]) == 0
