@@ -143,18 +143,12 @@ def bf16_export_rows(cfg: Config, path: str, obs_by_budget: dict) -> list[dict]:
     import os
     import tempfile
 
-    from s2g_jax.cli import _run_from_artifact
-    from s2g_jax.estimator import export_estimator
-    from s2g_jax.geometry import RefineParams
+    from s2g_jax.cli import main as s2g
 
-    saved, model, params, _, old = _run_from_artifact(path)
     with tempfile.TemporaryDirectory() as d:
         tmp = os.path.join(d, "bf16.s2g")
-        export_estimator(
-            tmp, model, params, saved["num_points"], saved["num_segments"],
-            num_iters=old["num_iters"], min_points=old["min_points"],
-            refine_params=RefineParams(**old["refine"]), network_dtype="bfloat16",
-        )  # fmt: skip
+        if s2g(["export", "--artifact", path, "--out", tmp, "--network-dtype", "bfloat16"]):
+            raise RuntimeError(f"could not re-export {path}")
         est = load_estimator(tmp)
     obs = obs_by_budget[int(est.header["num_segments"])]
     rows = []
