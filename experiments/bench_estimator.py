@@ -82,10 +82,7 @@ def main(cfg: Config) -> list[dict]:
             obs_by_budget[budget] = simulated_observations(cfg.batch, num_segments=budget)
         obs = obs_by_budget[budget]
         what = "deployed estimator" if j == 0 else f"deployed #{j} ({budget} seg)"
-        for n in (1, cfg.batch):
-            args = [np.asarray(obs[k][:n]) for k in INPUTS]
-            t = median_time(est, *args, repeats=cfg.repeats)
-            rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+        rows += _timed_rows(what, est, obs, cfg)
     if cfg.bf16_export == "on":
         rows += bf16_export_rows(cfg, paths[0], obs_by_budget)
     dev = jax.devices()[0]
@@ -128,12 +125,17 @@ def fused_rows(cfg: Config, path: str, obs_by_budget: dict, interpret: bool) -> 
     ``cfg.batch``, and its agreement with the exported program."""
     est = load_estimator(path, refinement="fused", interpret=interpret)
     obs = obs_by_budget[int(est.header["num_segments"])]
+    return [*_timed_rows("deployed, fused", est, obs, cfg), _agreement(path, est, obs)]
+
+
+def _timed_rows(what: str, est, obs: dict, cfg: Config) -> list[dict]:
+    """Rows timing a loaded artifact on ``obs`` at batch 1 and ``cfg.batch``."""
     rows = []
     for n in (1, cfg.batch):
         args = [np.asarray(obs[k][:n]) for k in INPUTS]
         t = median_time(est, *args, repeats=cfg.repeats)
-        rows.append({"what": "deployed, fused", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
-    return [*rows, _agreement(path, est, obs)]
+        rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    return rows
 
 
 def bf16_export_rows(cfg: Config, path: str, obs_by_budget: dict) -> list[dict]:
@@ -151,12 +153,8 @@ def bf16_export_rows(cfg: Config, path: str, obs_by_budget: dict) -> list[dict]:
             raise RuntimeError(f"could not re-export {path}")
         est = load_estimator(tmp)
     obs = obs_by_budget[int(est.header["num_segments"])]
-    rows = []
-    for n in (1, cfg.batch):
-        args = [np.asarray(obs[k][:n]) for k in INPUTS]
-        t = median_time(est, *args, repeats=cfg.repeats)
-        rows.append({"what": "deployed, bf16 net", "batch": n, "ms": 1e3 * t, "frames_s": n / t})
-    return [*rows, _agreement(path, est, obs, "bf16 net vs f32", "deployed, bf16 net")]
+    what = "deployed, bf16 net"
+    return [*_timed_rows(what, est, obs, cfg), _agreement(path, est, obs, "bf16 net vs f32", what)]
 
 
 def _agreement(path: str, other, obs: dict, label="fused vs exported", what="deployed, fused"):
