@@ -70,8 +70,19 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
         estimated_servo_loop(est, AlignmentSetup(method="open_loop"), np.zeros(3), ServoParams())
     with pytest.raises(ValueError, match="printed marks"):
         estimated_servo_loop(est, AlignmentSetup(regions="print"), np.zeros(3), ServoParams())
-    setup = AlignmentSetup(method="global", regions="board", num_ticks=2, steps_per_tick=10)
-    setup = setup.quick()
+    # The dressing settings of test_closed_loop's and test_drape's tiny setups: the
+    # taught state's 16-dressing program is then one compile for all of them (the
+    # compile cache is shared by the test workers).
+    setup = AlignmentSetup(
+        method="global",
+        regions="board",
+        spacing=0.08,
+        num_ticks=2,
+        steps_per_tick=8,
+        num_substeps=2,
+        free_steps=8,
+        held_steps=8,
+    )
     # The cell placed on an explicit device (the host CPU); on a CPU-only machine that
     # checks the placement plumbing only, not a transfer between devices.
     run = estimated_trials(est, setup, keep_states=True, sim_device=jax.devices("cpu")[0])
