@@ -82,6 +82,8 @@ def test_taught_state_reads_the_setups_file(tmp_path, monkeypatch):
     got = taught_state(SETUP)
     np.testing.assert_array_equal(np.asarray(got.cloth.x), np.asarray(state.cloth.x))
     np.testing.assert_allclose(taught_offset(SETUP), [0.0005, 0.0, 0.0])
+    # Read once per process and place: None and the default device are one place.
+    assert taught_state(SETUP, jax.devices()[0]) is got
     # Set empty, the files are off (the goal is then dressed, as test_closed_loop's
     # trials of setups without a file do).
     monkeypatch.setenv("S2G_TAUGHT_DIR", "")
