@@ -204,6 +204,8 @@ def _export_parser(sub, full: bool) -> None:
     x = sub.add_parser("export", help="export a trained run as one deployable estimator file")
     if not full:
         return  # its --delta default comes from s2g_jax.geometry, which loads Flax
+    from s2g_jax.estimator import NETWORK_DTYPES
+
     x.add_argument("--run-dir", default="outputs/train", help="the training run's folder")
     x.add_argument(
         "--artifact", default="",
@@ -221,7 +223,7 @@ def _export_parser(sub, full: bool) -> None:
         f"the surface term (default: the --artifact's, else {_default_delta()})",
     )  # fmt: skip
     x.add_argument(
-        "--network-dtype", choices=["float32", "bfloat16"], default=None,
+        "--network-dtype", choices=list(NETWORK_DTYPES), default=None,
         help="compute dtype of the network's layers (weights stay float32; the refinement "
         "is float32): bfloat16 is faster on GPUs, see README (default: the --artifact's, "
         "else float32)",

@@ -42,3 +42,19 @@ def taught_features():
         return np.asarray(jax.jit(observe)(scene, state)["features"]), np.asarray(offset)
 
     return features
+
+
+@pytest.fixture
+def tiny_setup():
+    """``f(**changes) -> AlignmentSetup``: the suite's one tiny closed-loop setup (8 cm
+    mesh, 8 + 8 dressing steps, 2 ticks of 8 steps). Tests that dress with it share
+    the taught state's 16-dressing program, one compile for the suite (the workers
+    share the compile cache)."""
+    from s2g_jax.sim.closed_loop import AlignmentSetup
+
+    def make(**changes):
+        tiny = dict(spacing=0.08, num_ticks=2, steps_per_tick=8, num_substeps=2,
+                    free_steps=8, held_steps=8)  # fmt: skip
+        return AlignmentSetup(**{**tiny, **changes})
+
+    return make

@@ -58,7 +58,7 @@ def test_shipped_estimator_beats_the_template_on_a_fresh_state(long_sleeve):
     assert err < 0.6 * err_template, (err, err_template)
 
 
-def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_features):
+def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_features, tiny_setup):
     from s2g_jax.servo import ServoParams
     from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig
     from s2g_jax.sim.estimator_loop import estimated_servo_loop, estimated_trials, loop_record
@@ -70,19 +70,7 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
         estimated_servo_loop(est, AlignmentSetup(method="open_loop"), np.zeros(3), ServoParams())
     with pytest.raises(ValueError, match="printed marks"):
         estimated_servo_loop(est, AlignmentSetup(regions="print"), np.zeros(3), ServoParams())
-    # The dressing settings of test_closed_loop's and test_drape's tiny setups: the
-    # taught state's 16-dressing program is then one compile for all of them (the
-    # compile cache is shared by the test workers).
-    setup = AlignmentSetup(
-        method="global",
-        regions="board",
-        spacing=0.08,
-        num_ticks=2,
-        steps_per_tick=8,
-        num_substeps=2,
-        free_steps=8,
-        held_steps=8,
-    )
+    setup = tiny_setup(method="global", regions="board")
     # The cell placed on an explicit device (the host CPU); on a CPU-only machine that
     # checks the placement plumbing only, not a transfer between devices.
     run = estimated_trials(est, setup, keep_states=True, sim_device=jax.devices("cpu")[0])

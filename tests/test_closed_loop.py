@@ -303,7 +303,7 @@ def test_validation_trials_start_elsewhere_than_the_search():
     assert not np.any(np.all(np.isclose(np.asarray(search)[:, None], np.asarray(val)[None]), -1))
 
 
-def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
+def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features, tiny_setup):
     from s2g_jax.sim.closed_loop import (
         TrialConfig,
         alignment_trials,
@@ -313,8 +313,7 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features):
     )
 
     # `test_tune_resumes_...` runs this setup at this batch size too (one compile).
-    setup = AlignmentSetup(method="global", spacing=0.08, num_ticks=2, steps_per_tick=8,
-                           num_substeps=2, free_steps=8, held_steps=8)  # fmt: skip
+    setup = tiny_setup(method="global")
     # 3 trials in batches of 2: (0, 1), then (2, 2), the last padded by repeating trial 2.
     one = run_alignment(setup, 3, 2, seed=5, progress=False)
     # The same starts in the other order, in one batch of the same compiled runner.

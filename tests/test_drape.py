@@ -75,10 +75,8 @@ def test_dressed_features_refuses_bad_offsets():
         dressed_features(setup, np.array([[np.nan, 0.0, 0.0]]))
 
 
-def test_dressing_at_the_taught_offset_gives_the_taught_print_points(taught_features):
-    from s2g_jax.sim.closed_loop import AlignmentSetup
-
-    setup = AlignmentSetup(spacing=0.08, num_substeps=2, free_steps=8, held_steps=8)
+def test_dressing_at_the_taught_offset_gives_the_taught_print_points(taught_features, tiny_setup):
+    setup = tiny_setup()
     goal, offset = taught_features(setup)
     feats = dressed_features(setup, np.stack([offset, offset + np.array([0.01, 0.0, 0.0])]))
     assert feats.shape == (2, 4, 3) and np.all(np.isfinite(feats))
