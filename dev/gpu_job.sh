@@ -33,7 +33,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   fused_geo) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1 ;;
   fused_quick) run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 10 \
-        --in-process off --train off ;;
+        --in-process off --train off --fused on ;;
   tune_h) run tune_h timeout ${TUNE_LIMIT:-420} python3 -m s2g_jax.cli tune --out $R/tune_h --method hierarchical --regions paper \
         --candidates ${CANDS:-128} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-8} --validation-trials ${VALN:-24} ;;
   tune_g) run tune_g python3 -m s2g_jax.cli tune --out $R/tune_g --method global --regions board \
