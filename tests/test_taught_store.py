@@ -17,6 +17,7 @@ from s2g_jax.sim.closed_loop import (
     taught_state,
 )
 from s2g_jax.sim.dress import grasp_vertices
+from s2g_jax.sim.scene import state_shapes
 from s2g_jax.sim.taught_store import (
     DEFAULT_DIR,
     TaughtFileError,
@@ -92,6 +93,16 @@ def test_taught_state_reads_the_setups_file(tmp_path, monkeypatch):
     assert taught_dir() == DEFAULT_DIR
 
 
+def test_state_shapes_are_the_dressed_states_without_dressing():
+    # `taught_state` checks a file against `state_shapes`; that must be what `start`
+    # gives (structure, shapes, dtypes, weak types), or good files would be refused.
+    setup = dataclasses.replace(SETUP, garment="L-long")
+    mesh, scene, _, _ = setup_cell(setup)
+    got = state_shapes(scene, grasp_vertices(mesh, 0.0))
+    assert jax.tree.structure(got) == jax.tree.structure(_like(setup))
+    assert jax.tree.leaves(got) == jax.tree.leaves(_like(setup))
+
+
 def test_the_shipped_goals_fit_their_setups():
     # Every shipped file loads for its setup with this version's cell state.
     files = sorted(DEFAULT_DIR.glob("*.npz"))
@@ -100,6 +111,8 @@ def test_the_shipped_goals_fit_their_setups():
     for garment, spacing in pairs:
         setup = AlignmentSetup(garment=garment, spacing=spacing)
         key = taught_key(setup, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
-        state, offset = load_taught(taught_path(DEFAULT_DIR, key), key, _like(setup))
+        mesh, scene, _, _ = setup_cell(setup)
+        like = state_shapes(scene, grasp_vertices(mesh, 0.0))
+        state, offset = load_taught(taught_path(DEFAULT_DIR, key), key, like)
         assert np.all(np.isfinite(np.asarray(state.cloth.x)))
         assert np.linalg.norm(offset[:2]) <= TAUGHT_RADIUS + 1e-9

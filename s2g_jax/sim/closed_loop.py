@@ -57,6 +57,7 @@ from s2g_jax.sim.scene import (
     make_scene,
     observe,
     scene_step,
+    state_shapes,
 )
 from s2g_jax.sim.taught_store import load_taught, taught_dir, taught_key, taught_path
 from s2g_jax.sim.tshirt_mesh import tshirt_mesh
@@ -376,7 +377,7 @@ def _taught(setup: AlignmentSetup, device: jax.Device, folder: Path | None):
     key = taught_key(setup, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
     with jax.default_device(device):
         if folder is not None and taught_path(folder, key).exists():
-            like = jax.eval_shape(start, jnp.zeros(3), grasp_vertices(mesh, 0.0))
+            like = state_shapes(scene, grasp_vertices(mesh, 0.0))
             return load_taught(taught_path(folder, key), key, like)
         return dress_taught(start, mesh, scene)
 

@@ -151,6 +151,22 @@ def init_state(
     return st, err
 
 
+def state_shapes(scene: Scene, grasp_ids: np.ndarray) -> SceneState:
+    """The `jax.ShapeDtypeStruct` tree of `init_state`'s state for grasp ids (2, K),
+    without tracing a dressing, the IK or ``mjx.forward`` (seconds each): what a
+    stored state is checked against before it is loaded."""
+    v, k = scene.cloth.num_vertices, np.shape(grasp_ids)[1]
+
+    def build():
+        x = jnp.zeros((v, 3), jnp.float32)
+        grasp = Grasp(jnp.zeros((2, k), jnp.int32), jnp.zeros((2, k, 3), jnp.float32))
+        q, tool, zero = jnp.zeros(12, jnp.float32), jnp.zeros((2, 3), jnp.float32), jnp.zeros(())
+        data = mjx.make_data(scene.mjx_model).replace(qpos=q, ctrl=q)
+        return SceneState(data, ClothState(x, x), grasp, q, tool, tool, zero, zero, zero)
+
+    return jax.eval_shape(build)
+
+
 @struct.dataclass
 class MoveReport:
     """What `command_move` did: clipped (2,) bool per arm, per_step_clipped (2,) bool."""
