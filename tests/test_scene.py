@@ -2,8 +2,10 @@
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from s2g_jax.sim import scene as sc
 from s2g_jax.sim.cloth import ClothParams, board_distance
@@ -64,6 +66,16 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world):
     run = jax.jit(lambda s, d: sc.rollout(scene, params, s, policy_for(d), 4, 40, num_substeps=4))
     final, rec = run(state, disp)
     np.testing.assert_allclose(final.tool_points(scene), tool0 + np.asarray(disp), atol=1e-3)
+    # init_state runs MJX kinematics only: its tool points are MuJoCo C's at that pose,
+    # and the run from it is the run from the fully forwarded data.
+    m = mujoco.MjModel.from_xml_string(sc.cell_mjcf(scene.layout))
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(state.data.qpos, np.float64)
+    mujoco.mj_forward(m, d)
+    np.testing.assert_allclose(tool0, d.site_xpos[list(scene.tool_sites)], rtol=0, atol=1e-5)
+    full, _ = run(state.replace(data=jax.jit(mjx.forward)(scene.mjx_model, state.data)), disp)
+    np.testing.assert_allclose(full.data.qpos, final.data.qpos, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(full.cloth.x, final.cloth.x, rtol=0, atol=1e-6)
     assert np.all(np.isfinite(np.asarray(rec["x"])))
     assert rec["x"].shape == (4, mesh.num_vertices, 3)
     # The shirt followed the pull: the hem-end feature points moved toward -x.

@@ -145,7 +145,10 @@ def init_state(
     q, err = arm_ik(scene, seed, tool, num_iters=60)
     data = mjx.make_data(scene.mjx_model)
     data = data.replace(qpos=q, ctrl=q)
-    data = mjx.forward(scene.mjx_model, data)
+    # Kinematics only (frames and sites: the tool points): every step recomputes the
+    # rest (dynamics, contacts) from qpos and ctrl, so a full mjx.forward here would
+    # change no later state, and it doubled the XLA time of every dressing program.
+    data = mjx.kinematics(scene.mjx_model, data)
     zero = jnp.zeros((), jnp.float32)
     st = SceneState(data, cloth, grasp, q, tool, tool, zero, zero, zero)
     return st, err
@@ -153,7 +156,7 @@ def init_state(
 
 def state_shapes(scene: Scene, grasp_ids: np.ndarray) -> SceneState:
     """The `jax.ShapeDtypeStruct` tree of `init_state`'s state for grasp ids (2, K),
-    without tracing a dressing, the IK or ``mjx.forward`` (seconds each): what a
+    without tracing a dressing, the IK or ``mjx.kinematics`` (seconds each): what a
     stored state is checked against before it is loaded."""
     v, k = scene.cloth.num_vertices, np.shape(grasp_ids)[1]
 
