@@ -312,10 +312,12 @@ def _observations_from_file(path: str, header: dict):
         if missing:
             raise ValueError(f"{path}: frames file lacks {missing}")
         cams = stack_cameras([make_camera(*c) for c in zip(d["K"], d["R"], d["t"], strict=True)])
-        obs = observation_from_images(
+        # one compiled program (eagerly, each of its small ops would compile on its own)
+        front_end = jax.jit(observation_from_images, static_argnames=("num_points", "num_segments"))
+        obs = front_end(
             jax.random.PRNGKey(0), cams, d["depth"], d["mask"].astype(bool), d["segments_uv"],
-            d["segment_category"], d["segment_mask"].astype(bool), header["num_points"],
-            header["num_segments"],
+            d["segment_category"], d["segment_mask"].astype(bool),
+            num_points=header["num_points"], num_segments=header["num_segments"],
         )  # fmt: skip
         return [np.asarray(obs[k])[None] for k in INPUT_NAMES]
     missing = [k for k in INPUT_NAMES if k not in d]
