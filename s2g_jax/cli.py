@@ -144,9 +144,11 @@ def _run_skeleton(saved: dict):
 
 
 def _fresh_model(saved: dict):
-    """(model, freshly initialised train state) for a saved run config: the tree and
-    shapes that a checkpoint or an artifact's weights are restored into."""
+    """(model, a train state of zeros) for a saved run config: the tree and shapes
+    that a checkpoint or an artifact's weights are restored into. Only shapes are
+    traced; nothing is compiled or initialised."""
     import jax
+    import numpy as np
 
     from s2g_jax.train import TrainConfig, init_state, make_model, synthetic_batch_fn
 
@@ -154,7 +156,8 @@ def _fresh_model(saved: dict):
     sk = _run_skeleton(saved)
     model = make_model(cfg, sk)
     shapes = synthetic_batch_fn(sk, 1, saved["num_points"], saved["num_segments"])
-    return model, init_state(cfg, model, shapes(jax.random.PRNGKey(0)))
+    like = jax.eval_shape(lambda k: init_state(cfg, model, shapes(k)), jax.random.PRNGKey(0))
+    return model, jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
 
 
 def _load_run(out_dir: str):
