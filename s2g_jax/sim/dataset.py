@@ -226,6 +226,28 @@ def _simulator(cfg: GenerateConfig, mesh: TShirtMesh):
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
 
+#: `_garment_simulator`'s (mesh, simulator) per (simulation settings, size, sleeves)
+_SIMULATORS: dict[tuple, tuple[TShirtMesh, Callable]] = {}
+#: GenerateConfig fields that do not change what one sample is
+_NOT_SIMULATION = ("counts", "shard_size", "seed", "sleeves")
+
+
+def _garment_simulator(cfg: GenerateConfig, size: str, long_sleeve: bool):
+    """(mesh, `_simulator`) of one garment, kept for the process, so that a resumed
+    or repeated `generate` with the same simulation settings traces its program once
+    (about 3 s each time on 2 CPU cores)."""
+    settings = tuple(
+        getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in _NOT_SIMULATION
+    )
+    key = (settings, size, long_sleeve)
+    if key not in _SIMULATORS:
+        if len(_SIMULATORS) >= 8:
+            _SIMULATORS.clear()
+        mesh = tshirt_mesh(size, long_sleeve, spacing=cfg.spacing)
+        _SIMULATORS[key] = (mesh, _simulator(cfg, mesh))
+    return _SIMULATORS[key]
+
+
 def _sha256(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -284,19 +306,13 @@ def generate(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=sum(p.count for p in todo), unit="sample", desc="generate")
-    sims: dict[tuple, Callable] = {}
-    meshes: dict[tuple, TShirtMesh] = {}
     for plan in todo:
-        gk = (plan.size, plan.long_sleeve)
-        if gk not in meshes:
-            meshes[gk] = tshirt_mesh(plan.size, plan.long_sleeve, spacing=cfg.spacing)
-        if gk not in sims:
-            sims[gk] = _simulator(cfg, meshes[gk])
-        ids = jnp.asarray(grasp_vertices(meshes[gk], plan.grasp_offset))
+        mesh, sim = _garment_simulator(cfg, plan.size, plan.long_sleeve)
+        ids = jnp.asarray(grasp_vertices(mesh, plan.grasp_offset))
         keys = jax.random.split(
             jax.random.fold_in(jax.random.PRNGKey(cfg.seed), plan.index), plan.count
         )
-        arrays = {k: np.asarray(v) for k, v in sims[gk](keys, ids).items()}
+        arrays = {k: np.asarray(v) for k, v in sim(keys, ids).items()}
         meta = dataclasses.asdict(plan) | {"spacing": cfg.spacing, "seed": cfg.seed}
         buf = io.BytesIO()
         np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
