@@ -14,6 +14,7 @@ from s2g_jax.sim.dataset import (
     CorruptShardError,
     Dataset,
     GenerateConfig,
+    _garment_simulator,
     garments_by_split,
     generate,
     plan_shards,
@@ -80,6 +81,16 @@ def test_configs_are_checked():
     with pytest.raises(ValueError, match="stored_segments must be"):
         GenerateConfig(stored_segments=0)
     assert GenerateConfig(stored_segments=96).to_json()["stored_segments"] == 96
+
+
+def test_one_simulator_serves_configs_that_simulate_alike():
+    # Counts, shards and seed do not change what a sample is: the traced simulator of
+    # a garment is reused; any simulation setting makes another one.
+    mesh, sim = _garment_simulator(TINY, "M", False)
+    same = dataclasses.replace(TINY, counts={"train": 2}, shard_size=1, seed=3)
+    assert _garment_simulator(same, "M", False)[1] is sim
+    assert _garment_simulator(dataclasses.replace(TINY, held_steps=5), "M", False)[1] is not sim
+    assert _garment_simulator(TINY, "M", True)[0].num_vertices != mesh.num_vertices
 
 
 def test_an_older_manifest_reads_and_resumes_as_before(tiny, tmp_path):
