@@ -49,11 +49,12 @@ def test_dressed_state_is_on_the_board_and_held(world):
     np.testing.assert_allclose(x[pins.index], pins.target, atol=2e-3)
 
 
-def test_move_is_tracked_and_bad_commands_do_not_move(world):
-    mesh, scene, params, start = world
-    state, _ = start(jax.random.PRNGKey(1))
-    tool0 = np.asarray(state.tool_points(scene))
-    disp = jnp.array([[-0.02, 0.01, 0.0], [-0.02, 0.01, 0.0]])
+@pytest.fixture(scope="module")
+def move_once(world):
+    """``run(state, displacement (2, 3)) -> (final, records)``: a move over 0.5 s
+    commanded at the start, 4 records of 40 steps (4 substeps); one compile for the
+    tests that use it."""
+    _, scene, params, _ = world
 
     def policy_for(d):
         def policy(s, k):
@@ -63,8 +64,15 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world):
 
         return policy
 
-    run = jax.jit(lambda s, d: sc.rollout(scene, params, s, policy_for(d), 4, 40, num_substeps=4))
-    final, rec = run(state, disp)
+    return jax.jit(lambda s, d: sc.rollout(scene, params, s, policy_for(d), 4, 40, num_substeps=4))
+
+
+def test_move_is_tracked_and_bad_commands_do_not_move(world, move_once):
+    mesh, scene, _, start = world
+    state, _ = start(jax.random.PRNGKey(1))
+    tool0 = np.asarray(state.tool_points(scene))
+    disp = jnp.array([[-0.02, 0.01, 0.0], [-0.02, 0.01, 0.0]])
+    final, rec = move_once(state, disp)
     np.testing.assert_allclose(final.tool_points(scene), tool0 + np.asarray(disp), atol=1e-3)
     # init_state runs MJX kinematics only: its tool points are MuJoCo C's at that pose,
     # and the run from it is the run from the fully forwarded data.
@@ -74,7 +82,7 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world):
     mujoco.mj_forward(m, d)
     np.testing.assert_allclose(tool0, d.site_xpos[list(scene.tool_sites)], rtol=0, atol=1e-5)
     forward = jax.jit(lambda d: mjx.forward(scene.mjx_model, d))  # model closed over: its
-    full, _ = run(state.replace(data=forward(state.data)), disp)  # output places like state
+    full, _ = move_once(state.replace(data=forward(state.data)), disp)  # output places like state
     np.testing.assert_allclose(full.data.qpos, final.data.qpos, rtol=0, atol=1e-6)
     np.testing.assert_allclose(full.cloth.x, final.cloth.x, rtol=0, atol=1e-6)
     assert np.all(np.isfinite(np.asarray(rec["x"])))
@@ -95,7 +103,7 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world):
     assert np.all(np.asarray(s3.move_to) >= np.asarray(ws.lower) - 1e-6)
 
 
-def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world):
+def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world, move_once):
     from s2g_jax.servo import ALIGNED, ServoParams
     from s2g_jax.sim.closed_loop import TrialConfig, feature_rmse_xy, servo_trial
     from s2g_jax.skeleton import tshirt_skeleton
@@ -115,8 +123,8 @@ def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world):
             s,
             desired["skeleton"],
             jax.random.PRNGKey(0),
-            2,
-            10,
+            4,
+            40,
             num_substeps=4,
         )
     )
@@ -126,10 +134,9 @@ def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world):
     # No motion was commanded: the tools stayed where they were.
     np.testing.assert_allclose(final.tool_points(scene), state.tool_points(scene), atol=1e-5)
     # The coarse, briefly settled test shirt still creeps (a few millimetres), and it
-    # creeps exactly as it does when the cell is stepped with no servo at all.
-    passive = jax.jit(
-        lambda s: jax.lax.fori_loop(0, 2 * 10, lambda _, q: sc.scene_step(scene, params, q, 4), s)
-    )(state)
+    # creeps exactly as it does when the cell is stepped with no servo at all (the
+    # same 4 x 40 steps, a zero move).
+    passive, _ = move_once(state, jnp.zeros((2, 3)))
     np.testing.assert_allclose(
         rec["features"][-1], sc.observe(scene, passive)["features"], rtol=0, atol=2e-4
     )
