@@ -81,8 +81,10 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world, move_once):
     d.qpos[:] = np.asarray(state.data.qpos, np.float64)
     mujoco.mj_forward(m, d)
     np.testing.assert_allclose(tool0, d.site_xpos[list(scene.tool_sites)], rtol=0, atol=1e-5)
-    forward = jax.jit(lambda d: mjx.forward(scene.mjx_model, d))  # model closed over: its
-    full, _ = move_once(state.replace(data=forward(state.data)), disp)  # output places like state
+    # (the model is closed over, so the forwarded data is placed like the state's and
+    # the compiled rollout is reused)
+    forward = jax.jit(lambda d: mjx.forward(scene.mjx_model, d))
+    full, _ = move_once(state.replace(data=forward(state.data)), disp)
     np.testing.assert_allclose(full.data.qpos, final.data.qpos, rtol=0, atol=1e-6)
     np.testing.assert_allclose(full.cloth.x, final.cloth.x, rtol=0, atol=1e-6)
     assert np.all(np.isfinite(np.asarray(rec["x"])))

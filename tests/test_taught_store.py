@@ -98,9 +98,9 @@ def test_state_shapes_are_the_dressed_states_without_dressing():
     # gives (structure, shapes, dtypes, weak types), or good files would be refused.
     setup = dataclasses.replace(SETUP, garment="L-long")
     mesh, scene, _, _ = setup_cell(setup)
-    got = state_shapes(scene, grasp_vertices(mesh, 0.0))
-    assert jax.tree.structure(got) == jax.tree.structure(_like(setup))
-    assert jax.tree.leaves(got) == jax.tree.leaves(_like(setup))
+    got, want = state_shapes(scene, grasp_vertices(mesh, 0.0)), _like(setup)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    assert jax.tree.leaves(got) == jax.tree.leaves(want)
 
 
 def test_the_shipped_goals_fit_their_setups():
