@@ -308,16 +308,14 @@ def _observations_from_file(path: str, header: dict):
         import jax
 
         from s2g_jax.geometry import make_camera, stack_cameras
-        from s2g_jax.sim.observation import observation_from_images
+        from s2g_jax.sim.observation import observation_from_images_jit
 
         need = ("depth", "mask", "segments_uv", "segment_category", "segment_mask", "K", "R", "t")
         missing = [k for k in need if k not in d]
         if missing:
             raise ValueError(f"{path}: frames file lacks {missing}")
         cams = stack_cameras([make_camera(*c) for c in zip(d["K"], d["R"], d["t"], strict=True)])
-        # one compiled program (eagerly, each of its small ops would compile on its own)
-        front_end = jax.jit(observation_from_images, static_argnames=("num_points", "num_segments"))
-        obs = front_end(
+        obs = observation_from_images_jit(
             jax.random.PRNGKey(0), cams, d["depth"], d["mask"].astype(bool), d["segments_uv"],
             d["segment_category"], d["segment_mask"].astype(bool),
             num_points=header["num_points"], num_segments=header["num_segments"],

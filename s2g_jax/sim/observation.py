@@ -363,7 +363,11 @@ def fast_observation(
 _render_images = jax.jit(_sensed_views, static_argnames=("num_occluders", "tile"))
 
 
-_from_images = jax.jit(observation_from_images, static_argnames=("num_points", "num_segments"))
+#: `observation_from_images` as one compiled program (op by op, each of its small ops
+#: would compile on its own): `image_observation`'s and `s2g estimate`'s front end.
+observation_from_images_jit = jax.jit(
+    observation_from_images, static_argnames=("num_points", "num_segments")
+)
 _randomize = jax.jit(randomize_segments, static_argnames=("num_categories",))
 
 
@@ -394,7 +398,7 @@ def image_observation(
     seams = np.asarray(views.seams)
     found = [extract_seam_segments(s, num_categories, segments_per_view, hough) for s in seams]
     uv, cat, ok = (jnp.asarray(np.stack([f[i] for f in found])) for i in range(3))
-    obs = _from_images(
+    obs = observation_from_images_jit(
         k2,
         draw.believed,
         depth,
