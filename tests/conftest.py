@@ -3,7 +3,17 @@
 import os
 import tempfile
 
-import jax
+# Most of the suite's time is XLA compiling small programs that then run for
+# milliseconds. LLVM's optimisation passes are the slow part of a CPU compile, and the
+# HLO (what the tests check) is the same without them: the suite runs in about two
+# thirds of the time. The subprocesses the tests start inherit the flag.
+# S2G_TEST_FULL_OPT=1 runs the suite with XLA's default code generation instead.
+if os.environ.get("S2G_TEST_FULL_OPT") != "1":
+    os.environ["XLA_FLAGS"] = " ".join(
+        [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]
+    ).strip()
+
+import jax  # after XLA_FLAGS, which jax reads when its backend starts
 import numpy as np
 import pytest
 from hypothesis import settings

@@ -140,7 +140,7 @@ SCRIPT = textwrap.dedent(
 def test_two_device_data_parallel_matches_one_device(tmp_path, full_run):
     env = dict(
         os.environ,
-        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2",
         JAX_PLATFORMS="cpu",
         JAX_COMPILATION_CACHE_DIR=os.path.join(tempfile.gettempdir(), "s2g_jax_test_cache"),
     )
