@@ -46,6 +46,8 @@ class Config:
     repeats: int = 5
     unrolls: str = "1"  # comma-separated lax.scan unroll factors for the default variant
     fused: str = "auto"  # the one-kernel form: auto (on a GPU), on (interpreted off a GPU), off
+    # the kernel's launch settings, one row each: "warps/chunk" pairs, comma-separated
+    fused_settings: str = "4/128"
     seed: int = 0
 
 
@@ -108,15 +110,18 @@ def main(cfg: Config) -> list[dict]:
         f1 = jax.jit(lambda *a, single=single: single(*a).x)
         fns.append((name, f1, jax.jit(jax.vmap(single))))
     fused = cfg.fused == "on" or (cfg.fused == "auto" and dev.platform == "gpu")
-    if fused:  # one Pallas kernel (s2g_jax.geometry.refine_fused); Triton needs a GPU
+    for setting in cfg.fused_settings.split(",") if fused else []:
+        # one Pallas kernel (s2g_jax.geometry.refine_fused); Triton needs a GPU
+        warps, chunk = (int(v) for v in setting.split("/"))
 
-        def batched(*a):
+        def batched(*a, warps=warps, chunk=chunk):
             return refine_skeletons_fused(a[0], sk.edges, *a[1:], num_iters=cfg.num_iters,
-                                          interpret=dev.platform != "gpu")  # fmt: skip
+                                          interpret=dev.platform != "gpu", num_warps=warps,
+                                          chunk=chunk)  # fmt: skip
 
         fns.append((
-            "fused kernel (Pallas), k=8, Omega<=512",
-            jax.jit(lambda *a: batched(*[v[None] for v in a]).x[0]),
+            f"fused kernel (Pallas), k=8, Omega<=512, {warps} warps, chunk {chunk}",
+            jax.jit(lambda *a, batched=batched: batched(*[v[None] for v in a]).x[0]),
             jax.jit(batched),
         ))  # fmt: skip
     rows, exact = [], None

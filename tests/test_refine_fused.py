@@ -34,8 +34,9 @@ def _reference(args, params, num_iters, max_omega):
     )(*args)
 
 
-@pytest.mark.parametrize("seed,max_omega", [(0, 512), (1, 48)])
-def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega):
+# the second case also sums its points 32 at a time (two chunks of its 64 slots)
+@pytest.mark.parametrize("seed,max_omega,chunk", [(0, 512, 128), (1, 48, 32)])
+def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk):
     xr, p, pm, s, sm = _problems(3, seed)
     # masked-out points and segments in one observation, a cut Omega with max_omega 48
     pm = pm.at[1, 90:].set(False)
@@ -44,8 +45,9 @@ def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega):
     params = RefineParams(lambda_len=0.3, learning_rate=2e-3)
     ref = _reference(args, params, 8, max_omega)
     out = refine_skeletons_fused(
-        xr, SK.edges, p, pm, s, sm, params, num_iters=8, max_omega=max_omega, interpret=True
-    )
+        xr, SK.edges, p, pm, s, sm, params, num_iters=8, max_omega=max_omega, interpret=True,
+        chunk=chunk,
+    )  # fmt: skip
     if max_omega < p.shape[1]:  # the cut case does cut Omega
         assert np.all(np.asarray(ref.num_omega) > max_omega)
     moved = np.median(np.linalg.norm(np.asarray(ref.x - xr), axis=-1))

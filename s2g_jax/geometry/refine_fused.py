@@ -125,7 +125,8 @@ def _schedule(learning_rate, num_iters: int) -> jax.Array:
 
 
 def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
-                num_iters, num_candidates, max_omega, interpret):  # fmt: skip
+                num_iters, num_candidates, max_omega, interpret, num_warps=4,
+                chunk=CHUNK):  # fmt: skip
     """Batched `refine._candidate_refine` as one Pallas kernel: (x_fit (B, V, 3),
     energy at x0 (B,), energy at x_fit (B,), n_end, n_omega, n_used (B,))."""
     n_b, n_v = x0.shape[0], x0.shape[1]
@@ -157,9 +158,9 @@ def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
     lam = jnp.broadcast_to(arrays["lam_len"], (n_b,)).astype(f32)
     ew = pad(jnp.broadcast_to(lam[:, None], (n_b, n_e)), en).reshape(-1)  # 0 on padding
     sched = _schedule(params.learning_rate, num_iters)
-    call_kw = _pallas.call_kwargs(interpret)
+    call_kw = _pallas.call_kwargs(interpret, num_warps)
     x_flat = pl.pallas_call(
-        _kernel(num_iters, k, pn, vn, en, min(CHUNK, pn), interpret),
+        _kernel(num_iters, k, pn, vn, en, min(chunk, pn), interpret),
         out_shape=jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),
         grid=(n_b,),
         **call_kw,
@@ -176,7 +177,8 @@ def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
 
 
 @functools.partial(
-    jax.jit, static_argnames=("num_iters", "num_candidates", "max_omega", "interpret")
+    jax.jit,
+    static_argnames=("num_iters", "num_candidates", "max_omega", "interpret", "num_warps", "chunk"),
 )
 def refine_skeletons_fused(
     x_raw: jax.Array,
@@ -190,6 +192,8 @@ def refine_skeletons_fused(
     num_candidates: int = 8,
     max_omega: int | None = 512,
     interpret: bool = False,
+    num_warps: int = 4,
+    chunk: int = CHUNK,
 ) -> RefineResult:
     """`refine_skeleton` (candidates method) for a batch, as one GPU kernel.
 
@@ -197,6 +201,8 @@ def refine_skeletons_fused(
     points (B, Np, 3), point_mask (B, Np), segments (B, Ns, 2, 3) and segment_mask
     (B, Ns); ``edges`` (E, 2) and the traced ``params`` are shared by the batch.
     ``interpret``: run the kernel in Pallas's interpreter (any backend; slow).
+    ``num_warps`` (Triton warps per program) and ``chunk`` (points per one-hot
+    reduction, a power of 2) change the speed only, not the result.
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
@@ -219,6 +225,6 @@ def refine_skeletons_fused(
     x0 = jnp.where(raw_ok[:, None, None], x_raw, 0.0)
     x_fit, e0, e_fit, n_end, n_omega, n_used = _fused_core(
         x0, edges, points, point_mask, segments, segment_mask, params, num_iters,
-        num_candidates, max_omega, interpret,
+        num_candidates, max_omega, interpret, num_warps, chunk,
     )  # fmt: skip
     return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
