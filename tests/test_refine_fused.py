@@ -71,6 +71,9 @@ def test_bad_rows_are_flagged_and_shapes_checked():
         refine_skeletons_fused(xr, SK.edges, p, pm[:, :10], s, sm, interpret=True)
     with pytest.raises(ValueError, match="x_raw"):
         refine_skeletons_fused(xr[0], SK.edges, p, pm, s, sm, interpret=True)
+    # a chunk that does not divide the padded points would leave some out
+    with pytest.raises(ValueError, match="chunk must be a power of 2"):
+        refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, chunk=48)
 
 
 def test_the_kernel_lowers_to_triton_for_cuda():

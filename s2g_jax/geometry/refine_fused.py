@@ -221,6 +221,9 @@ def refine_skeletons_fused(
     _refine._check_inputs(x_raw[0], edges, points[0], point_mask[0], segments[0],
                           segment_mask[0], "candidates")  # fmt: skip
     _refine._check_static(num_iters, num_candidates, max_omega)
+    for name, v in (("chunk", chunk), ("num_warps", num_warps)):
+        if not isinstance(v, int) or v < 1 or v & (v - 1):
+            raise ValueError(f"{name} must be a power of 2, got {v!r}")
     raw_ok = jnp.all(jnp.isfinite(x_raw), (1, 2))
     x0 = jnp.where(raw_ok[:, None, None], x_raw, 0.0)
     x_fit, e0, e_fit, n_end, n_omega, n_used = _fused_core(
