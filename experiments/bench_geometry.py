@@ -81,7 +81,17 @@ def _percentiles_mm(a, b) -> tuple[float, float, float]:
     return float(d.max()), float(np.percentile(d, 99)), float(np.median(d))
 
 
+def _settings(text: str) -> list[tuple[int, int]]:
+    """ "4/128,8/32" -> [(4, 128), (8, 32)] (warps, chunk) for the fused rows."""
+    try:
+        return [(int(w), int(c)) for w, c in (s.split("/") for s in text.split(","))]
+    except ValueError:
+        msg = f"--fused-settings {text!r}: give warps/chunk pairs, e.g. 4/128,8/32"
+        raise SystemExit(msg) from None
+
+
 def main(cfg: Config) -> list[dict]:
+    settings = _settings(cfg.fused_settings)  # before the inputs: a typo fails at once
     sk = tshirt_skeleton("M")
     make = rendered_inputs if cfg.inputs == "rendered" else synthetic_inputs
     xr, obs = make(cfg.batch, cfg.seed)
@@ -110,9 +120,9 @@ def main(cfg: Config) -> list[dict]:
         f1 = jax.jit(lambda *a, single=single: single(*a).x)
         fns.append((name, f1, jax.jit(jax.vmap(single))))
     fused = cfg.fused == "on" or (cfg.fused == "auto" and dev.platform == "gpu")
-    for setting in cfg.fused_settings.split(",") if fused else []:
+    for setting in settings if fused else []:
         # one Pallas kernel (s2g_jax.geometry.refine_fused); Triton needs a GPU
-        warps, chunk = (int(v) for v in setting.split("/"))
+        warps, chunk = setting
 
         def batched(*a, warps=warps, chunk=chunk):
             return refine_skeletons_fused(a[0], sk.edges, *a[1:], num_iters=cfg.num_iters,
