@@ -33,7 +33,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   fused_geo) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1 ;;
   fused_tune) run fused_tune python3 experiments/bench_geometry.py --batch 256 --repeats 10 --unrolls 1 \
-        --fused on --fused-settings ${FUSED_SETTINGS:-4/128,1/128,2/128,8/128,4/32,8/32,4/512} ;;
+        --fused on --fused-settings ${FUSED_SETTINGS:-4/128,8/128,16/128,4/64,8/64,2/32,4/32,8/32} ;;
   fused_quick) run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 10 \
         --in-process off --train off --fused on ;;
   tune_h) run tune_h timeout ${TUNE_LIMIT:-420} python3 -m s2g_jax.cli tune --out $R/tune_h --method hierarchical --regions paper \

@@ -52,7 +52,9 @@ def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk):
         assert np.all(np.asarray(ref.num_omega) > max_omega)
     moved = np.median(np.linalg.norm(np.asarray(ref.x - xr), axis=-1))
     assert moved > 5e-4  # the refinement did move the vertices
-    np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=1e-6)
+    # the sums run in another order; Adam's normalised step can turn that rounding in a
+    # near-zero gradient component into a micrometre (1.4e-6 m seen at chunk 32)
+    np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=5e-6)
     np.testing.assert_allclose(out.energy_final, ref.energy_final, rtol=1e-4)
     np.testing.assert_allclose(out.energy_initial, ref.energy_initial, rtol=1e-6)
     for k in ("refined", "num_endpoints", "num_omega", "num_omega_used"):

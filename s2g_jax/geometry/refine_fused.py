@@ -5,11 +5,12 @@ iterations as a chain of small kernels (nearest candidate, scatter, update) and 
 on every launch: about 20 us per iteration at batch 1 on an H100 or H200, where the
 arithmetic needs well under one. Here one program per skeleton runs every iteration:
 it keeps the vertex coordinates in global memory (the gathers read them by index),
-sums the gradient contributions into the vertices with one-hot reductions, and
-carries Adam's moments in registers. The setup (Omega, the compaction, each point's
-candidate edges) is the XLA code of `refine._candidate_problem`, so both forms
-minimise the same energy from the same inputs; they differ only in the order of
-floating-point sums.
+adds the gradient contributions into one vertex-by-point tile per coordinate by
+one-hot selects and sums it once per iteration, skips the point chunks past the
+last active point, and carries Adam's moments in registers. The setup (Omega, the
+compaction, each point's candidate edges) is the XLA code of
+`refine._candidate_problem`, so both forms minimise the same energy from the same
+inputs; they differ only in the order of floating-point sums.
 
 `refine_skeletons_fused` is meant for GPUs. ``interpret=True`` runs the same kernel
 through Pallas's interpreter on any backend (slow; for tests).
@@ -38,26 +39,28 @@ def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
 
     Per iteration: for each chunk of ``chunk`` points, the nearest of its k candidate
     edges (gathered from the coordinates in ``x_ref``) and its gradient contributions,
-    summed into the vertices by a one-hot reduction (deterministic, unlike atomics);
-    then the edge-length term the same way, and Adam's update."""
+    added into one (n_v, chunk) tile per coordinate by one-hot selects; the tiles are
+    summed over their points once per iteration (deterministic, unlike atomics). Only
+    the chunks that hold active points run (``cnt_ref``: endpoint slots plus the Omega
+    points used). Then the edge-length term the same way, and Adam's update."""
     barrier = _pallas.barrier(interpret)
 
-    def kernel(pts, w_ref, ia_ref, ib_ref, x0_ref, e_ref, rest_ref, ew_ref, sched_ref, x_ref):
+    def kernel(pts, w_ref, ia_ref, ib_ref, x0_ref, e_ref, rest_ref, ew_ref, sched_ref,
+               cnt_ref, x_ref):  # fmt: skip
         b = pl.program_id(0)
         xo = b * 3 * n_v  # this skeleton's coordinates: x, y, z blocks of n_v
         po, co, eo = b * 3 * n_p, b * k * n_p, b * n_e
+        n_chunks = (cnt_ref[b] + (chunk - 1)) // chunk
         e0, e1 = e_ref[pl.ds(0, n_e)], e_ref[pl.ds(n_e, n_e)]
         rest, ew = rest_ref[pl.ds(eo, n_e)], ew_ref[pl.ds(eo, n_e)]
         xs0 = [x0_ref[pl.ds(xo + c * n_v, n_v)] for c in range(3)]
         for c in range(3):
             x_ref[pl.ds(xo + c * n_v, n_v)] = xs0[c]
         zeros = jnp.zeros((n_v,), jnp.float32)
+        tile0 = jnp.zeros((n_v, chunk), jnp.float32)
         vid = jnp.arange(n_v, dtype=jnp.int32)[:, None]
 
-        def to_vertices(idx, val):  # (n,) contributions to vertices idx -> (n_v,)
-            return jnp.sum(jnp.where(vid == idx[None, :], val[None, :], 0.0), axis=1)
-
-        def points_chunk(ci, g):
+        def points_chunk(ci, acc):
             off = ci * chunk
             px = [pts[pl.ds(po + c * n_p + off, chunk)] for c in range(3)]
             w = w_ref[pl.ds(b * n_p + off, chunk)]
@@ -81,21 +84,29 @@ def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
                         [jnp.where(closer, u, q) for u, q in zip(dv, best[4], strict=True)],
                     )
             _, ia, ib, t, dv = best
+            # an edge's two ends differ, so each tile entry takes at most one of them
+            at_a, at_b = vid == ia[None, :], vid == ib[None, :]
             out = []
             for c in range(3):
-                gq = -2.0 * w * dv[c]  # dE/dq for each point's closest point q
-                out.append(g[c] + to_vertices(ia, (1.0 - t) * gq) + to_vertices(ib, t * gq))
+                gq = (-2.0 * w * dv[c])[None, :]  # dE/dq for each point's closest point q
+                out.append(acc[c] + jnp.where(at_a, (1.0 - t[None, :]) * gq,
+                                              jnp.where(at_b, t[None, :] * gq, 0.0)))  # fmt: skip
             return out
 
         def step(it, carry):
             xs, m, v = carry
             barrier()  # this iteration's coordinates visible to every thread
-            g = jax.lax.fori_loop(0, n_p // chunk, points_chunk, [zeros] * 3)
+            acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)
             # edge-length term: d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0)
             de = [x_ref[xo + c * n_v + e0] - x_ref[xo + c * n_v + e1] for c in range(3)]
             length = jnp.sqrt(_refine._sq(de) + 1e-12)
             s = jnp.where(length >= rest, 1.0, -1.0) * ew / length
-            g = [g[c] + to_vertices(e0, s * de[c]) - to_vertices(e1, s * de[c]) for c in range(3)]
+            at_0, at_1 = vid == e0[None, :], vid == e1[None, :]
+            g = []
+            for c in range(3):
+                gl = (s * de[c])[None, :]
+                edge_tile = jnp.where(at_0, gl, 0.0) - jnp.where(at_1, gl, 0.0)
+                g.append(jnp.sum(acc[c], axis=1) + jnp.sum(edge_tile, axis=1))
             lr = sched_ref[it]
             bc1, bc2 = sched_ref[num_iters + it], sched_ref[2 * num_iters + it]
             m = [_B1 * mc + (1.0 - _B1) * gc for mc, gc in zip(m, g, strict=True)]
@@ -158,13 +169,18 @@ def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
     lam = jnp.broadcast_to(arrays["lam_len"], (n_b,)).astype(f32)
     ew = pad(jnp.broadcast_to(lam[:, None], (n_b, n_e)), en).reshape(-1)  # 0 on padding
     sched = _schedule(params.learning_rate, num_iters)
+    n_slots = 2 * segments.shape[1]  # the endpoint slots come first, then the points
+    if max_omega is not None and max_omega < points.shape[1]:  # Omega compacted, as
+        active = (n_slots + n_used).astype(jnp.int32)  # refine does: later slots weigh 0
+    else:
+        active = jnp.full((n_b,), n_pts, jnp.int32)
     call_kw = _pallas.call_kwargs(interpret, num_warps)
     x_flat = pl.pallas_call(
         _kernel(num_iters, k, pn, vn, en, min(chunk, pn), interpret),
         out_shape=jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),
         grid=(n_b,),
         **call_kw,
-    )(pts, w, ia, ib, xs0, e, rest, ew, sched)
+    )(pts, w, ia, ib, xs0, e, rest, ew, sched, active)
     x_fit = jnp.swapaxes(x_flat.reshape(n_b, 3, vn)[:, :, :n_v], 1, 2)
 
     def energies(a, x, xf):  # from the setup's arrays, without a second dense pass
