@@ -9,7 +9,11 @@ passes (``--passes``, the cloth's substeps) in a jitted loop:
   updating all V rows through a gather of the colour's corrections;
 - ``vertex-major scatter``: the same layout, each colour adding its corrections to
   the two ends of its constraints only (one scatter of unique rows per colour), so a
-  colour touches its own vertices instead of all V.
+  colour touches its own vertices instead of all V;
+- ``fused planes`` / ``fused xyzw`` (on a GPU, or ``--fused on``: interpreted, a
+  check rather than a timing): the pass as one Pallas kernel
+  (`s2g_jax.sim.cloth_fused`), a world's vertices as x, y, z blocks or as one
+  (x, y, z, inverse mass) vector each.
 
 It prints vertex-substeps/s per form and the largest difference of each form's
 result from the library's (they differ by rounding only: a colour's constraints share
@@ -21,6 +25,7 @@ no vertex).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 
 import jax
@@ -31,6 +36,7 @@ from _timing import median_time, parse_config
 from s2g_jax._xyz import dot3
 from s2g_jax.sim import ClothParams, build_cloth, tshirt_mesh
 from s2g_jax.sim import cloth as cloth_mod
+from s2g_jax.sim.cloth_fused import fused_distance_pass
 
 
 @dataclasses.dataclass
@@ -40,6 +46,7 @@ class Config:
     repeats: int = 5
     size: str = "M"
     out: str = ""
+    fused: str = "auto"  # the one-kernel forms: auto (on a GPU), on, off
 
 
 def scatter_topology(model) -> tuple:
@@ -80,8 +87,9 @@ def scatter_pass(topo, x, w, alpha, alpha_b):
     return jax.lax.scan(colour, x, topo)[0]
 
 
-def pass_loops(topo, stopo, w, a, ab, passes: int) -> dict:
-    """Jitted ``x -> x`` running ``passes`` distance passes, per form, for w (B, V)."""
+def pass_loops(topo, stopo, w, a, ab, passes: int, fused: str = "off") -> dict:
+    """Jitted ``x -> x`` running ``passes`` distance passes, per form, for w (B, V);
+    ``fused``: "off", "triton" or "interpret" (the kernel forms)."""
     a_b, ab_b = jnp.full(w.shape[:1], a), jnp.full(w.shape[:1], ab)
     world_major = jax.vmap(cloth_mod._distance_pass, (None, 0, 0, None, None))
     one_pass = {
@@ -89,6 +97,12 @@ def pass_loops(topo, stopo, w, a, ab, passes: int) -> dict:
         "vertex-major": lambda y: cloth_mod._distance_pass(topo, y, w.T, a_b, ab_b),
         "vertex-major scatter": lambda y: scatter_pass(stopo, y, w.T, a_b, ab_b),
     }
+    for layout in ("planes", "xyzw") if fused != "off" else ():
+        one_pass[f"fused {layout}"] = functools.partial(
+            lambda y, layout: fused_distance_pass(topo, y, w, a_b, ab_b, layout=layout,
+                                                  interpret=fused == "interpret"),
+            layout=layout,
+        )  # fmt: skip
     return {
         k: jax.jit(lambda x, f=f: jax.lax.fori_loop(0, passes, lambda _, y: f(y), x))
         for k, f in one_pass.items()
@@ -108,6 +122,9 @@ def main(cfg: Config) -> list[dict]:
     w1 = model.inv_mass
     flat = np.concatenate([np.asarray(mesh.flat), np.zeros((nv, 1))], 1)
     rows = []
+    on_gpu = jax.devices()[0].platform == "gpu"
+    fused = "off" if cfg.fused == "off" or (cfg.fused == "auto" and not on_gpu) else (
+        "triton" if on_gpu else "interpret")  # fmt: skip
     print(f"M shirt, {nv} vertices, {topo[0].shape[0]} colours, {cfg.passes} passes per call")
     print(f"{'worlds':>6} | {'form':<22} | {'vertex-substeps/s':>17} | {'max diff (m)':>12}")
     for b in cfg.envs:
@@ -115,14 +132,15 @@ def main(cfg: Config) -> list[dict]:
         x = jnp.asarray(flat, jnp.float32)[None] + 0.01 * jax.random.normal(key, (b, nv, 3))
         w = jnp.broadcast_to(w1, (b, nv))
 
-        forms = pass_loops(topo, stopo, w, a, ab, cfg.passes)
+        forms = pass_loops(topo, stopo, w, a, ab, cfg.passes, fused)
         inputs = {"world-major": x, "vertex-major": jnp.swapaxes(x, 0, 1)}
         inputs["vertex-major scatter"] = inputs["vertex-major"]
+        inputs["fused planes"] = inputs["fused xyzw"] = x
         ref = np.asarray(forms["vertex-major"](inputs["vertex-major"]))
         for name, f in forms.items():
             t = median_time(f, inputs[name], repeats=cfg.repeats)
             out = np.asarray(f(inputs[name]))
-            if name == "world-major":
+            if name == "world-major" or name.startswith("fused"):
                 out = np.swapaxes(out, 0, 1)
             diff = float(np.max(np.abs(out - ref)))
             rate = b * nv * cfg.passes / t

@@ -1,5 +1,7 @@
 """XPBD cloth: constraint set, contact, friction against Coulomb's law, pins, jit/vmap."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -230,3 +232,16 @@ def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
         fused_distance_pass(topo, xs, w[:, 1:], jnp.ones(3), jnp.ones(3), interpret=True)
     with pytest.raises(ValueError, match="alpha"):
         fused_distance_pass(topo, xs, w, jnp.ones(2), jnp.ones(3), interpret=True)
+    with pytest.raises(ValueError, match="layout"):
+        fused_distance_pass(topo, xs, w, jnp.ones(3), jnp.ones(3), interpret=True, layout="aos")
+    # the vertex-interleaved layout: the same pass (one pinned vertex, other compliances)
+    w = w.at[:, 7].set(0.0)
+    args = (topo, xs, w, jnp.array([1e-2, 1.0, 30.0]), jnp.array([0.1, 10.0, 300.0]))
+    planes = fused_distance_pass(*args, interpret=True)
+    assert float(jnp.abs(planes - xs).max()) > 1e-3
+    np.testing.assert_array_equal(planes[:, 7], xs[:, 7])  # pinned
+    xyzw = fused_distance_pass(*args, interpret=True, layout="xyzw")
+    np.testing.assert_allclose(xyzw, planes, atol=1e-6)
+    run = functools.partial(fused_distance_pass, layout="xyzw")
+    text = jax.jit(run).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+    assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))

@@ -65,6 +65,44 @@ def _kernel(num_colours: int, mp: int, vp: int, interpret: bool):
     return kernel
 
 
+def _kernel_xyzw(num_colours: int, mp: int, vp: int, interpret: bool):
+    """`_kernel` with each vertex's x, y, z and inverse mass side by side (16 bytes):
+    a constraint end is one vector load and one vector store, not three scattered
+    words and a fourth for the mass. Scattered stores reach L2 a sector at a time,
+    so this moves a third of the bytes per colour."""
+    barrier = _pallas.barrier(interpret)
+
+    def kernel(x_in, a_ref, ab_ref, i_ref, j_ref, rest_ref, bend_ref, x_ref):
+        b = pl.program_id(0)
+        xo = b * 4 * vp
+        for c in range(4):
+            x_ref[pl.ds(xo + c * vp, vp)] = x_in[pl.ds(xo + c * vp, vp)]
+        alpha, alpha_b = a_ref[b], ab_ref[b]
+        lane = jnp.arange(4, dtype=jnp.int32)[None, :]
+
+        def colour(k, carry):
+            barrier()  # the previous colour's writes visible to every thread
+            co = k * mp
+            i, j = i_ref[pl.ds(co, mp)], j_ref[pl.ds(co, mp)]
+            rest, bend = rest_ref[pl.ds(co, mp)], bend_ref[pl.ds(co, mp)]
+            at_i, at_j = xo + i[:, None] * 4 + lane, xo + j[:, None] * 4 + lane
+            xi, xj = x_ref[at_i], x_ref[at_j]  # (mp, 4): x, y, z, inverse mass
+            wi = jnp.sum(jnp.where(lane == 3, xi, 0.0), axis=1)
+            wj = jnp.sum(jnp.where(lane == 3, xj, 0.0), axis=1)
+            d = jnp.where(lane < 3, xi - xj, 0.0)
+            dist = jnp.sqrt(jnp.sum(d * d, axis=1) + 1e-18)
+            a = jnp.where(bend > 0.5, alpha_b, alpha)
+            dl = -(dist - rest) / (wi + wj + a + 1e-12)  # padding: rest = dist = 0
+            step = dl[:, None] * (d / dist[:, None])  # 0 in the mass lane
+            x_ref[at_i] = xi + wi[:, None] * step
+            x_ref[at_j] = xj - wj[:, None] * step
+            return carry
+
+        jax.lax.fori_loop(0, num_colours, colour, 0)
+
+    return kernel
+
+
 def _layout_topology(topo, vp: int):
     """Flat per-colour constraint arrays, padded to a power of 2; padded and
     invalid constraints point both ends at the dump slot ``vp - 1``."""
@@ -84,7 +122,7 @@ def _layout_topology(topo, vp: int):
     return n_c, mp, (i, j, r, bd)
 
 
-@functools.partial(jax.jit, static_argnames=("interpret", "num_warps"))
+@functools.partial(jax.jit, static_argnames=("interpret", "num_warps", "layout"))
 def fused_distance_pass(
     topo: tuple,
     x: jax.Array,
@@ -93,6 +131,7 @@ def fused_distance_pass(
     alpha_b: jax.Array,
     interpret: bool = False,
     num_warps: int = 4,
+    layout: str = "planes",
 ) -> jax.Array:
     """One Gauss-Seidel pass over the colours for B worlds, as one kernel.
 
@@ -102,6 +141,9 @@ def fused_distance_pass(
         alpha, alpha_b: (B,) stretch and bending compliance over h^2.
         interpret: run in Pallas's interpreter (any backend) instead of Triton.
         num_warps: static, warps per world's program.
+        layout: static; how a world's vertices lie in the kernel: ``"planes"`` (x, y
+            and z blocks, masses apart) or ``"xyzw"`` (each vertex's coordinates and
+            inverse mass side by side). The same result up to rounding.
 
     Returns:
         (B, V, 3) positions after the pass.
@@ -116,24 +158,26 @@ def fused_distance_pass(
     check_shape("alpha_b", alpha_b, (n_b,))
     if topo[0].ndim != 3 or topo[0].shape[-1] != 2:
         raise ValueError(f"topo: constraint pairs (C, M, 2) expected, got {topo[0].shape}")
+    if layout not in ("planes", "xyzw"):
+        raise ValueError(f"layout must be 'planes' or 'xyzw', got {layout!r}")
     vp = _pallas.next_pow2(n_v + 1)  # at least one spare slot: the dump
     n_c, mp, (i, j, rest, bend) = _layout_topology(topo, vp)
     f32 = jnp.float32
-    xs = jnp.pad(jnp.swapaxes(x, 1, 2).astype(f32), ((0, 0), (0, 0), (0, vp - n_v)))
-    ws = jnp.pad(w.astype(f32), ((0, 0), (0, vp - n_v)))  # the dump weighs nothing
-    out = pl.pallas_call(
-        _kernel(n_c, mp, vp, interpret),
-        out_shape=jax.ShapeDtypeStruct((n_b * 3 * vp,), f32),
-        grid=(n_b,),
-        **_pallas.call_kwargs(interpret, num_warps),
-    )(
-        xs.reshape(-1),
-        ws.reshape(-1),
-        alpha.astype(f32),
-        alpha_b.astype(f32),
-        i,
-        j,
-        rest,
-        bend,
+    call = functools.partial(
+        pl.pallas_call, grid=(n_b,), **_pallas.call_kwargs(interpret, num_warps)
     )
+    topo_args = (alpha.astype(f32), alpha_b.astype(f32), i, j, rest, bend)
+    ws = jnp.pad(w.astype(f32), ((0, 0), (0, vp - n_v)))  # the dump weighs nothing
+    if layout == "xyzw":
+        xw = jnp.concatenate([x.astype(f32), w.astype(f32)[..., None]], -1)
+        xw = jnp.pad(xw, ((0, 0), (0, vp - n_v), (0, 0)))  # (B, vp, 4)
+        out = call(
+            _kernel_xyzw(n_c, mp, vp, interpret),
+            out_shape=jax.ShapeDtypeStruct((n_b * vp * 4,), f32),
+        )(xw.reshape(-1), *topo_args)
+        return out.reshape(n_b, vp, 4)[:, :n_v, :3].astype(x.dtype)
+    xs = jnp.pad(jnp.swapaxes(x, 1, 2).astype(f32), ((0, 0), (0, 0), (0, vp - n_v)))
+    out = call(
+        _kernel(n_c, mp, vp, interpret), out_shape=jax.ShapeDtypeStruct((n_b * 3 * vp,), f32)
+    )(xs.reshape(-1), ws.reshape(-1), *topo_args)
     return jnp.swapaxes(out.reshape(n_b, 3, vp)[:, :, :n_v], 1, 2).astype(x.dtype)
