@@ -29,6 +29,23 @@ settings.register_profile("ci", max_examples=20, deadline=None, derandomize=True
 settings.load_profile("ci")
 
 
+# The files in order of their time on 2 cores (cold compile cache, 2026-12-18), heaviest
+# first; the rest follow in collection order. `make test` passes
+# --no-loadscope-reorder, so `--dist loadfile` hands the files out in this order and no
+# long file starts last while the other worker idles (xdist's own order is by the
+# number of tests in a file).
+HEAVY_FIRST = (
+    "test_assets.py", "test_train.py", "test_closed_loop.py", "test_estimator.py",
+    "test_scene.py", "test_refine.py", "test_cloth.py", "test_render.py", "test_nets.py",
+    "test_observation.py", "test_dataset.py", "test_cli.py", "test_refine_fused.py",
+)  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
