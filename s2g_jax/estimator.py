@@ -369,7 +369,7 @@ class LoadedEstimator:
         self.sha256 = digest
         self.refinement = refinement
         self._exported = exported
-        self._weights = [jnp.asarray(w) for w in weights]
+        self._weights = jax.device_put(list(weights))  # a copy each, no eager programs
         if refinement == "fused":
             program = _fused_program(header, network, interpret)
         else:

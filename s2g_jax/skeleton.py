@@ -12,7 +12,6 @@ import itertools
 from collections.abc import Mapping, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from s2g_jax import _struct as struct
@@ -72,7 +71,11 @@ class Skeleton:
     def region(self, name: str) -> np.ndarray:
         """(n,) int, the vertex indices of the region called ``name``."""
         r = self.region_names.index(name)
-        return np.asarray(self.region_vertices[r])[np.asarray(self.region_mask[r])]
+        return np.asarray(self.region_vertices)[r][np.asarray(self.region_mask)[r]]
+
+
+# one compiled program for the template, not some 25 eager operations
+_wrap_onto_platen = jax.jit(wrap_onto_platen)
 
 
 def build_skeleton(
@@ -153,11 +156,12 @@ def build_skeleton(
         reg_idx[r, : v.size] = v
         reg_mask[r, : v.size] = True
     return Skeleton(
-        template=jnp.asarray(tmpl, jnp.float32),
-        edges=jnp.asarray(e, jnp.int32),
-        edge_category=jnp.asarray(cat, jnp.int32),
-        region_vertices=jnp.asarray(reg_idx),
-        region_mask=jnp.asarray(reg_mask),
+        # device_put, not jnp.asarray: the latter compiles a program per shape
+        template=jax.device_put(tmpl.astype(np.float32)),
+        edges=jax.device_put(e.astype(np.int32)),
+        edge_category=jax.device_put(cat.astype(np.int32)),
+        region_vertices=jax.device_put(reg_idx),
+        region_mask=jax.device_put(reg_mask),
         vertex_names=names,
         region_names=tuple(reg_names),
         category_names=tuple(category_names),
@@ -332,7 +336,7 @@ def tshirt_skeleton(
     names, flat, back, edges, cats, regions = tshirt_flat_layout(
         size, long_sleeve, float(platen.length)
     )
-    template = wrap_onto_platen(jnp.asarray(flat), jnp.asarray(back), platen)
+    template = _wrap_onto_platen(flat, back, platen)
     return build_skeleton(np.asarray(template), edges, cats, regions, names)
 
 
@@ -372,5 +376,5 @@ def with_regions(skeleton: Skeleton, regions: Mapping[str, Sequence[str]]) -> Sk
         rv[r, : len(idx)] = idx
         rm[r, : len(idx)] = True
     return skeleton.replace(
-        region_vertices=jnp.asarray(rv), region_mask=jnp.asarray(rm), region_names=tuple(ids)
+        region_vertices=jax.device_put(rv), region_mask=jax.device_put(rm), region_names=tuple(ids)
     )

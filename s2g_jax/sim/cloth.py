@@ -201,15 +201,16 @@ def build_cloth(
         sign[k, pairs[sel, 1]] = -1.0
     lp = np.zeros((0, 2), np.int32) if layer_pairs is None else np.asarray(layer_pairs, np.int32)
     return ClothModel(
-        inv_mass=jnp.asarray(1.0 / mass, jnp.float32),
-        con_idx=jnp.asarray(idx),
-        con_rest=jnp.asarray(rl),
-        con_bend=jnp.asarray(bd),
-        con_valid=jnp.asarray(valid),
-        con_slot=jnp.asarray(slot),
-        con_sign=jnp.asarray(sign),
-        layer_pairs=jnp.asarray(lp.reshape(-1, 2)),
-        faces=jnp.asarray(faces, jnp.int32),
+        # device_put, not jnp.asarray: the latter compiles a program per shape
+        inv_mass=jax.device_put(np.asarray(1.0 / mass, np.float32)),
+        con_idx=jax.device_put(idx),
+        con_rest=jax.device_put(rl),
+        con_bend=jax.device_put(bd),
+        con_valid=jax.device_put(valid),
+        con_slot=jax.device_put(slot),
+        con_sign=jax.device_put(sign),
+        layer_pairs=jax.device_put(lp.reshape(-1, 2)),
+        faces=jax.device_put(np.asarray(faces, np.int32)),
     )
 
 

@@ -101,6 +101,13 @@ _skeleton_bounds = jax.jit(jax.vmap(skeleton_bound_xy, (0, 0, None, None, None, 
 _unfold = jax.jit(unfold_to_platen)
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _copies(tree, n: int):
+    """``n`` copies of every leaf of ``tree`` along a new leading axis, as one
+    program (eager broadcasts compile one program per leaf)."""
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), tree)
+
+
 @functools.lru_cache(maxsize=8)
 def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     """The jitted pieces of the loop for ``setup`` and one observation size, cached
@@ -225,7 +232,7 @@ def estimated_trials(
         # size, not once per batch.
         if n not in goals:
             one = taught_state(setup, sim_device)  # dressed once per setup and device
-            taught = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), one)
+            taught = _copies(one, n)
             goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
             x_goal, _, truth_goal = estimate(goal_keys, taught)
             goals[n] = (jnp.asarray(x_goal[0]), truth_goal)

@@ -120,7 +120,7 @@ def garment_geometry(
         a = np.asarray(a, dtype)
         out = np.full((n, *a.shape[1:]), fill, dtype)
         out[: len(a)] = a
-        return jnp.asarray(out)
+        return jax.device_put(out)
 
     return GarmentGeometry(
         faces=pad(mesh.faces, num_faces, np.int32),

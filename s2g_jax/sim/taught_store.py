@@ -110,4 +110,4 @@ def load_taught(path: Path, key: dict, like: Any) -> tuple[Any, np.ndarray]:
     if got != [(tuple(w.shape), np.dtype(w.dtype)) for w in want] or offset.shape != (3,):
         raise TaughtFileError(f"{path}: its arrays do not fit this version's cell state; "
                               "rewrite it: python experiments/teach.py --force")  # fmt: skip
-    return jax.tree.unflatten(treedef, [jax.numpy.asarray(a) for a in leaves]), offset
+    return jax.tree.unflatten(treedef, jax.device_put(leaves)), offset  # no eager programs
