@@ -3,12 +3,16 @@ geometry demo (the simulator's rendered observations replace them for training).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
 from s2g_jax._checks import check_shape
 
 
+# compiled as one program each: called eagerly, they would compile some 40 small ones
+@functools.partial(jax.jit, static_argnames=("num_points", "num_segments"))
 def sample_skeleton_observation(
     key: jax.Array,
     x: jax.Array,
@@ -68,6 +72,7 @@ def sample_skeleton_observation(
     }
 
 
+@jax.jit
 def perturb_skeleton(
     key: jax.Array, x: jax.Array, rigid: jax.Array | float = 0.01, local: jax.Array | float = 0.005
 ) -> jax.Array:
@@ -83,6 +88,7 @@ def perturb_skeleton(
     return (x - centre) @ rz.T + centre + tr + jnp.asarray(local) * jax.random.normal(kn, x.shape)
 
 
+@functools.partial(jax.jit, static_argnames=("num_points", "num_segments"))
 def refinement_problem(
     key: jax.Array,
     template: jax.Array,
