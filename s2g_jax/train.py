@@ -145,11 +145,11 @@ def init_state(cfg: TrainConfig, model: SeamToGraph, sample: dict) -> TrainState
     opt = make_optimizer(cfg)
 
     @jax.jit  # compiled: initialising op by op costs seconds of tiny compiles
-    def init(key, *inputs):
-        params = model.init(key, *inputs)
+    def init(key, *batches):  # the first sample of each input (sliced in the program)
+        params = model.init(key, *[b[0] for b in batches])
         return TrainState(params=params, opt_state=opt.init(params), step=jnp.zeros((), jnp.int32))
 
-    return init(jax.random.PRNGKey(cfg.seed), *[sample[k][0] for k in INPUTS])
+    return init(jax.random.PRNGKey(cfg.seed), *[sample[k] for k in INPUTS])
 
 
 def make_train_step(cfg: TrainConfig, model: SeamToGraph):

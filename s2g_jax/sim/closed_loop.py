@@ -311,6 +311,7 @@ def setup_cell(setup: AlignmentSetup):
     return mesh, scene, params, dressed_start(setup, mesh, scene, params)
 
 
+@jax.jit
 def medoid(points: jax.Array) -> jax.Array:
     """() int32 index of the medoid of ``points`` (K, ...): the sample whose summed
     RMS distance to all K samples is smallest. Of a sample drawn from two modes it
