@@ -167,7 +167,6 @@ def fused_distance_pass(
         pl.pallas_call, grid=(n_b,), **_pallas.call_kwargs(interpret, num_warps)
     )
     topo_args = (alpha.astype(f32), alpha_b.astype(f32), i, j, rest, bend)
-    ws = jnp.pad(w.astype(f32), ((0, 0), (0, vp - n_v)))  # the dump weighs nothing
     if layout == "xyzw":
         xw = jnp.concatenate([x.astype(f32), w.astype(f32)[..., None]], -1)
         xw = jnp.pad(xw, ((0, 0), (0, vp - n_v), (0, 0)))  # (B, vp, 4)
@@ -177,6 +176,7 @@ def fused_distance_pass(
         )(xw.reshape(-1), *topo_args)
         return out.reshape(n_b, vp, 4)[:, :n_v, :3].astype(x.dtype)
     xs = jnp.pad(jnp.swapaxes(x, 1, 2).astype(f32), ((0, 0), (0, 0), (0, vp - n_v)))
+    ws = jnp.pad(w.astype(f32), ((0, 0), (0, vp - n_v)))  # the dump weighs nothing
     out = call(
         _kernel(n_c, mp, vp, interpret), out_shape=jax.ShapeDtypeStruct((n_b * 3 * vp,), f32)
     )(xs.reshape(-1), ws.reshape(-1), *topo_args)
