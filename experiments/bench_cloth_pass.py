@@ -98,11 +98,12 @@ def pass_loops(topo, stopo, w, a, ab, passes: int, fused: str = "off") -> dict:
         "vertex-major scatter": lambda y: scatter_pass(stopo, y, w.T, a_b, ab_b),
     }
     for layout in ("planes", "xyzw") if fused != "off" else ():
-        one_pass[f"fused {layout}"] = functools.partial(
-            lambda y, layout: fused_distance_pass(topo, y, w, a_b, ab_b, layout=layout,
-                                                  interpret=fused == "interpret"),
-            layout=layout,
-        )  # fmt: skip
+
+        def kernel(y, layout=layout):
+            run = functools.partial(fused_distance_pass, interpret=fused == "interpret")
+            return run(topo, y, w, a_b, ab_b, layout=layout)
+
+        one_pass[f"fused {layout}"] = kernel
     return {
         k: jax.jit(lambda x, f=f: jax.lax.fori_loop(0, passes, lambda _, y: f(y), x))
         for k, f in one_pass.items()

@@ -224,7 +224,7 @@ def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
     with pytest.raises(ValueError, match="distance_pass"):
         step(model.replace(distance_pass="magic"))(xs[0], c0)
     from s2g_jax.sim import fused_distance_pass
-    from s2g_jax.sim.cloth import _TOPOLOGY
+    from s2g_jax.sim.cloth import _TOPOLOGY, _distance_pass
 
     topo = tuple(getattr(model, n) for n in _TOPOLOGY)
     w = jnp.ones(xs.shape[:2])
@@ -234,14 +234,15 @@ def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
         fused_distance_pass(topo, xs, w, jnp.ones(2), jnp.ones(3), interpret=True)
     with pytest.raises(ValueError, match="layout"):
         fused_distance_pass(topo, xs, w, jnp.ones(3), jnp.ones(3), interpret=True, layout="aos")
-    # the vertex-interleaved layout: the same pass (one pinned vertex, other compliances)
+    # both kernel layouts against the XLA pass (one pinned vertex, per-world compliances)
     w = w.at[:, 7].set(0.0)
     args = (topo, xs, w, jnp.array([1e-2, 1.0, 30.0]), jnp.array([0.1, 10.0, 300.0]))
-    planes = fused_distance_pass(*args, interpret=True)
-    assert float(jnp.abs(planes - xs).max()) > 1e-3
-    np.testing.assert_array_equal(planes[:, 7], xs[:, 7])  # pinned
-    xyzw = fused_distance_pass(*args, interpret=True, layout="xyzw")
-    np.testing.assert_allclose(xyzw, planes, atol=1e-6)
+    want = jax.vmap(_distance_pass, (None, 0, 0, 0, 0))(*args)
+    assert float(jnp.abs(want - xs).max()) > 1e-3
+    for layout in ("planes", "xyzw"):
+        got = fused_distance_pass(*args, interpret=True, layout=layout)
+        np.testing.assert_allclose(got, want, atol=1e-6, err_msg=layout)
+        np.testing.assert_array_equal(got[:, 7], xs[:, 7])  # pinned
     run = functools.partial(fused_distance_pass, layout="xyzw")
     text = jax.jit(run).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
     assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))

@@ -52,9 +52,12 @@ def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk):
         assert np.all(np.asarray(ref.num_omega) > max_omega)
     moved = np.median(np.linalg.norm(np.asarray(ref.x - xr), axis=-1))
     assert moved > 5e-4  # the refinement did move the vertices
-    # the sums run in another order; Adam's normalised step can turn that rounding in a
-    # near-zero gradient component into a micrometre (1.4e-6 m seen at chunk 32)
+    # The sums run in another order. Adam's normalised step turns that rounding in a
+    # near-zero gradient component into up to a micrometre: 1 of the 414 coordinates of
+    # the cut case is 1.6e-6 m off (chunks 32 and 128); the rest stay within 1e-6 m.
     np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=5e-6)
+    off = np.abs(np.asarray(out.x - ref.x)) > 1e-6
+    assert off.sum() <= 2, f"{off.sum()} coordinates more than 1e-6 m off"
     np.testing.assert_allclose(out.energy_final, ref.energy_final, rtol=1e-4)
     np.testing.assert_allclose(out.energy_initial, ref.energy_initial, rtol=1e-6)
     for k in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
@@ -73,7 +76,8 @@ def test_bad_rows_are_flagged_and_shapes_checked():
         refine_skeletons_fused(xr, SK.edges, p, pm[:, :10], s, sm, interpret=True)
     with pytest.raises(ValueError, match="x_raw"):
         refine_skeletons_fused(xr[0], SK.edges, p, pm, s, sm, interpret=True)
-    # a chunk that does not divide the padded points would leave some out
+    # Triton blocks are powers of 2; a chunk that did not divide the padded points
+    # would run past them
     with pytest.raises(ValueError, match="chunk must be a power of 2"):
         refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, chunk=48)
 

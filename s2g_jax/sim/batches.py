@@ -139,7 +139,7 @@ def stored_batch_fn(
     groups = ds.load_split(split)
     groups = _matching(groups, split, num_vertices)
     data = {
-        k: jnp.asarray(np.concatenate([g[k] for g in groups.values()]))
+        k: jax.device_put(np.concatenate([g[k] for g in groups.values()]))
         for k in (*OBSERVATION_KEYS, "skeleton")
     }
     n = int(data["skeleton"].shape[0])
@@ -175,7 +175,7 @@ def simulated_observations(
                              store_observations=True, stored_segments=num_segments)  # fmt: skip
         generate(cfg, d, progress=progress)
         groups = Dataset(d).load_split("train")
-    out = {k: jnp.asarray(np.concatenate([g[k] for g in groups.values()]))
+    out = {k: jax.device_put(np.concatenate([g[k] for g in groups.values()]))
            for k in (*OBSERVATION_KEYS, "skeleton")}  # fmt: skip
     out["x_gt"] = out.pop("skeleton")
     return out

@@ -237,7 +237,7 @@ def estimated_trials(
             x_goal, _, truth_goal = estimate(goal_keys, taught)
             goals[n] = (jnp.asarray(x_goal[0]), truth_goal)
         desired, taught_truth = goals[n]
-        st = start(jnp.asarray(offsets, jnp.float32), grasp_vertices(mesh, setup.grasp_offset))
+        st = start(np.asarray(offsets, np.float32), grasp_vertices(mesh, setup.grasp_offset))
         servo = jax.vmap(lambda _: init_servo())(jnp.arange(n))
         keys = jnp.asarray(keys)
         fold_in = jax.vmap(jax.random.fold_in, in_axes=(0, None))
@@ -252,29 +252,26 @@ def estimated_trials(
             rec["valid"].append(np.asarray(valid))
             if t == setup.num_ticks or bool(np.all(servo.done)):
                 break
-            servo, st, info, errors = tick(
-                servo, st, jnp.asarray(x_hat), jnp.asarray(valid), desired, servo_params, config
-            )
+            servo, st, info, errors = tick(servo, st, x_hat, valid, desired, servo_params, config)
             ticks["errors"].append(np.asarray(errors))
             ticks["region"].append(np.asarray(info.region))
             ticks["reason"].append(np.asarray(info.reason))
         out = {k: np.stack(v, axis=1) for k, v in rec.items()}
         goal_f = np.asarray(taught_truth["features"][0])
-        per_tick = np.asarray(_feature_rmse(jnp.asarray(out["features"]), jnp.asarray(goal_f)))
+        # the jitted helpers take host arrays as they are: no eager copy programs
+        per_tick = np.asarray(_feature_rmse(out["features"], goal_f))
         done, stop = np.asarray(servo.done), np.asarray(servo.stop_reason)
         est_err = np.linalg.norm(out["estimates"] - out["truth"], axis=-1)
         bounds = _skeleton_bounds(
-            jnp.asarray(out["truth"][:, -1]), jnp.asarray(out["features"][:, -1]),
+            out["truth"][:, -1], out["features"][:, -1],
             taught_truth["skeleton"][0], goal_f,
             bound_ids, bound_mask, cell.platen,
         )  # fmt: skip
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
-            "rigid_floor": np.asarray(_rigid_floors(jnp.asarray(out["features"][:, -1]), goal_f)),
-            "initial_rigid_floor": np.asarray(
-                _rigid_floors(jnp.asarray(out["features"][:, 0]), goal_f)
-            ),
+            "rigid_floor": np.asarray(_rigid_floors(out["features"][:, -1], goal_f)),
+            "initial_rigid_floor": np.asarray(_rigid_floors(out["features"][:, 0], goal_f)),
             "skeleton_bound": np.asarray(bounds),
             "loops": np.asarray(servo.regional_loops),
             "aligned": done & (stop == ALIGNED),

@@ -397,7 +397,7 @@ def image_observation(
     )
     seams = np.asarray(views.seams)
     found = [extract_seam_segments(s, num_categories, segments_per_view, hough) for s in seams]
-    uv, cat, ok = (jnp.asarray(np.stack([f[i] for f in found])) for i in range(3))
+    uv, cat, ok = (np.stack([f[i] for f in found]) for i in range(3))  # host arrays, to jit
     obs = observation_from_images_jit(
         k2,
         draw.believed,
