@@ -10,10 +10,9 @@ passes (``--passes``, the cloth's substeps) in a jitted loop:
 - ``vertex-major scatter``: the same layout, each colour adding its corrections to
   the two ends of its constraints only (one scatter of unique rows per colour), so a
   colour touches its own vertices instead of all V;
-- ``fused planes`` / ``fused xyzw`` (on a GPU, or ``--fused on``: interpreted, a
-  check rather than a timing): the pass as one Pallas kernel
-  (`s2g_jax.sim.cloth_fused`), a world's vertices as x, y, z blocks or as one
-  (x, y, z, inverse mass) vector each.
+- ``fused kernel`` (on a GPU, or ``--fused on``: interpreted, a check rather than a
+  timing): the pass as one Pallas kernel (`s2g_jax.sim.cloth_fused`), each vertex
+  one (x, y, z, inverse mass) vector.
 
 It prints vertex-substeps/s per form and the largest difference of each form's
 result from the library's (they differ by rounding only: a colour's constraints share
@@ -97,13 +96,9 @@ def pass_loops(topo, stopo, w, a, ab, passes: int, fused: str = "off") -> dict:
         "vertex-major": lambda y: cloth_mod._distance_pass(topo, y, w.T, a_b, ab_b),
         "vertex-major scatter": lambda y: scatter_pass(stopo, y, w.T, a_b, ab_b),
     }
-    for layout in ("planes", "xyzw") if fused != "off" else ():
-
-        def kernel(y, layout=layout):
-            run = functools.partial(fused_distance_pass, interpret=fused == "interpret")
-            return run(topo, y, w, a_b, ab_b, layout=layout)
-
-        one_pass[f"fused {layout}"] = kernel
+    if fused != "off":
+        run = functools.partial(fused_distance_pass, interpret=fused == "interpret")
+        one_pass["fused kernel"] = lambda y: run(topo, y, w, a_b, ab_b)
     return {
         k: jax.jit(lambda x, f=f: jax.lax.fori_loop(0, passes, lambda _, y: f(y), x))
         for k, f in one_pass.items()

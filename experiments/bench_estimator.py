@@ -53,6 +53,9 @@ class Config:
     # not a timing), off
     fused: str = "auto"
     train: str = "on"  # the training-step row (off: skip its compile)
+    # where a deployed call's time goes: the artifact's programs called with their
+    # inputs already on the device (no host-side checks, packing or transfers): on, off
+    breakdown: str = "off"
     # the shipped artifact re-exported with a bfloat16 network (`s2g export
     # --network-dtype bfloat16`), timed as a deployed row: on, off
     bf16_export: str = "on"
@@ -76,7 +79,7 @@ def main(cfg: Config) -> list[dict]:
     paths = [asset_path(ESTIMATOR), *filter(None, cfg.artifacts.split(","))]
     obs_by_budget = {}
     for j, path in enumerate(paths):
-        est = load_estimator(path)
+        est = load_estimator(path, refinement="exported")
         budget = int(est.header["num_segments"])  # each artifact at its own capacity
         if budget not in obs_by_budget:
             obs_by_budget[budget] = simulated_observations(cfg.batch, num_segments=budget)
@@ -91,6 +94,8 @@ def main(cfg: Config) -> list[dict]:
             rows += fused_rows(cfg, paths[0], obs_by_budget, interpret=dev.platform != "gpu")
         except Exception as e:
             rows.append({"what": "deployed, fused", "note": f"failed: {str(e)[:300]}"})
+    if cfg.breakdown == "on":
+        rows += breakdown_rows(cfg, paths[0], obs_by_budget, dev.platform == "gpu")
     if cfg.in_process == "on" or (cfg.in_process == "auto" and dev.platform == "gpu"):
         rows += in_process_rows(cfg, paths[0], obs_by_budget, dev.platform == "gpu")
     if cfg.train == "on":
@@ -125,7 +130,38 @@ def fused_rows(cfg: Config, path: str, obs_by_budget: dict, interpret: bool) -> 
     ``cfg.batch``, and its agreement with the exported program."""
     est = load_estimator(path, refinement="fused", interpret=interpret)
     obs = obs_by_budget[int(est.header["num_segments"])]
-    return [*_timed_rows("deployed, fused", est, obs, cfg), _agreement(path, est, obs)]
+    auto = load_estimator(path, interpret=interpret)  # the default
+    return [
+        *_timed_rows("deployed, fused", est, obs, cfg),
+        _agreement(path, est, obs),
+        *_timed_rows(f"deployed, auto {'/'.join(auto.programs)}", auto, obs, cfg),
+    ]
+
+
+def breakdown_rows(cfg: Config, path: str, obs_by_budget: dict, gpu: bool) -> list[dict]:
+    """The artifact's programs jitted and called on inputs already on the device: the
+    whole exported program, its network program alone and (GPU) the network followed
+    by the fused refinement. Set against the deployed rows, the difference is what
+    the call's host work and transfers cost."""
+    from s2g_jax.estimator import _fused_program
+
+    est = load_estimator(path, refinement="exported")
+    with np.load(path) as z:
+        network = jax.export.deserialize(bytearray(z["exported_network"].tobytes()))
+    programs = {"on device: exported": est._exported.call, "on device: network": network.call}
+    if gpu:
+        programs["on device: net+fused"] = _fused_program(est.header, network, False)
+    obs = obs_by_budget[int(est.header["num_segments"])]
+    w = est._weights
+    dtypes = list(zip(INPUTS, (np.float32, bool, np.float32, np.int32, bool), strict=True))
+    rows = []
+    for what, f in programs.items():
+        fj = jax.jit(f)
+        for n in (1, cfg.batch):
+            args = jax.device_put([np.asarray(obs[k][:n]).astype(dt) for k, dt in dtypes])
+            t = median_time(fj, w, *args, repeats=cfg.repeats)
+            rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    return rows
 
 
 def _timed_rows(what: str, est, obs: dict, cfg: Config) -> list[dict]:
@@ -151,7 +187,7 @@ def bf16_export_rows(cfg: Config, path: str, obs_by_budget: dict) -> list[dict]:
         tmp = os.path.join(d, "bf16.s2g")
         if s2g(["export", "--artifact", path, "--out", tmp, "--network-dtype", "bfloat16"]):
             raise RuntimeError(f"could not re-export {path}")
-        est = load_estimator(tmp)
+        est = load_estimator(tmp, refinement="exported")
     obs = obs_by_budget[int(est.header["num_segments"])]
     what = "deployed, bf16 net"
     return [*_timed_rows(what, est, obs, cfg), _agreement(path, est, obs, "bf16 net vs f32", what)]
@@ -162,7 +198,7 @@ def _agreement(path: str, other, obs: dict, label="fused vs exported", what="dep
     program on the benchmark's observations: refined and raw skeletons, mm (median
     and max over vertices) and the share of vertices more than 0.01 mm apart."""
     args = [np.asarray(obs[k]) for k in INPUTS]
-    a, b = other(*args), load_estimator(path)(*args)
+    a, b = other(*args), load_estimator(path, refinement="exported")(*args)
     parts = []
     for key in ("x", "x_raw"):
         d = 1e3 * np.linalg.norm(np.asarray(a[key], float) - np.asarray(b[key], float), axis=-1)

@@ -11,7 +11,10 @@ An artifact also carries the network alone as a second exported program (inputs 
 raw skeleton and cleaned inputs). On a GPU, ``load_estimator(path,
 refinement="fused")`` runs that program followed by the one-kernel refinement
 (`geometry.refine_fused`, traced from this package, not from the file: a Triton
-kernel has no stable serialized form), then the same diagnostics.
+kernel has no stable serialized form), then the same diagnostics. The default,
+``refinement="auto"``, does that for large batches on a GPU (on an H200: 20,230
+against 14,940 frames/s at batch 256) and runs the exported program otherwise (at
+batch 1 it was the faster: 3.41 against 4.26 ms).
 
 Observations are padded: points (Np, 3) + point_mask (Np,), segments (Ns, 2, 3) +
 segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
@@ -34,8 +37,9 @@ import numpy as np
 ARTIFACT_VERSION = 1
 INPUT_NAMES = ("points", "point_mask", "segments", "segment_category", "segment_mask")
 OUTPUT_NAMES = ("x", "x_raw", "valid", "seam_distance", "num_points", "num_segments")
-#: how a loaded artifact refines: its own exported program, or (GPU) the fused kernel
-REFINEMENTS = ("exported", "fused")
+#: how a loaded artifact refines: its own exported program, (GPU) the fused kernel, or
+#: auto: on a GPU the fused kernel for batches above ``pack_max_batch``, else exported
+REFINEMENTS = ("exported", "fused", "auto")
 #: compute dtypes an artifact's network may be exported with (its weights stay float32)
 NETWORK_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
@@ -353,7 +357,8 @@ class LoadedEstimator:
 
     Batches of at most ``pack_max_batch`` (default 16) cross to and from the device as
     one packed float32 buffer each way; larger ones as one transfer per array.
-    ``refinement`` says which program refines (`load_estimator`)."""
+    ``refinement`` says which program refines (`load_estimator`); ``programs`` what
+    it resolved to for small and large batches."""
 
     def __init__(
         self,
@@ -370,10 +375,12 @@ class LoadedEstimator:
         self.refinement = refinement
         self._exported = exported
         self._weights = jax.device_put(list(weights))  # a copy each, no eager programs
-        if refinement == "fused":
-            program = _fused_program(header, network, interpret)
-        else:
-            program = exported.call
+        fused_large = network is not None and refinement in ("fused", "auto")
+        #: what refines a batch of (at most ``pack_max_batch``, more): "exported"/"fused"
+        self.programs = ("fused" if refinement == "fused" else "exported",
+                         "fused" if fused_large else "exported")  # fmt: skip
+        fused = _fused_program(header, network, interpret) if network is not None else None
+        small, large = (fused if p == "fused" else exported.call for p in self.programs)
         # per-sample output shapes and dtypes (the exported batch axis comes first)
         self._out_specs = [(tuple(a.shape[1:]), a.dtype) for a in exported.out_avals]
         sizes = [int(np.prod(shape)) for shape, _ in self._out_specs]
@@ -382,11 +389,11 @@ class LoadedEstimator:
         n_pts, n_seg = header["num_points"], header["num_segments"]
 
         def packed(w, buf):  # one buffer in, one out (`_pack_inputs`)
-            outs = program(w, *_unpack_inputs(buf, n_pts, n_seg))
+            outs = small(w, *_unpack_inputs(buf, n_pts, n_seg))
             return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
 
         self._packed_call = jax.jit(packed)  # compiled once per batch size
-        self._call = jax.jit(program)
+        self._call = jax.jit(large)
         #: batches up to this size travel as one packed buffer each way. On an H100 that
         #: took batch 1 from 2.29 to 1.90 ms, but batch 256 from 12.9 to 14.8 ms (the
         #: host-side copy into one buffer costs more than it saves there).
@@ -414,7 +421,7 @@ class LoadedEstimator:
         batch = None
         out_args = []
         for name, a, dt in zip(INPUT_NAMES, args, dtypes, strict=True):
-            a = np.asarray(a)
+            a = np.asarray(a, dt)  # no copy when it already has that dtype
             if a.ndim != len(want[name]) + 1 or a.shape[1:] != want[name]:
                 raise ArtifactError(
                     f"{name}: expected shape (batch, {', '.join(map(str, want[name]))}), got "
@@ -424,7 +431,7 @@ class LoadedEstimator:
             if batch is not None and a.shape[0] != batch:
                 raise ArtifactError(f"{name}: batch {a.shape[0]} differs from {batch}")
             batch = a.shape[0]
-            out_args.append(a.astype(dt))
+            out_args.append(a)
         try:
             if batch > self.pack_max_batch:  # one transfer per array (large batches)
                 outs = self._call(self._weights, *jax.device_put(out_args))
@@ -453,7 +460,7 @@ class LoadedEstimator:
 
 
 def load_estimator(
-    path: str, refinement: str = "exported", interpret: bool = False
+    path: str, refinement: str = "auto", interpret: bool = False
 ) -> LoadedEstimator:
     """Load an artifact written by `export_estimator`, checking its integrity.
 
@@ -461,7 +468,9 @@ def load_estimator(
     ``"fused"`` runs its exported network, then `geometry.refine_fused`'s one-kernel
     refinement with the artifact's settings: GPUs only, or anywhere with
     ``interpret=True`` (Pallas's interpreter; slow, for tests). The two agree up to
-    the order of floating-point sums.
+    the order of floating-point sums. ``"auto"`` (default): ``"fused"`` for batches
+    above ``pack_max_batch`` (16) where it can run (a GPU, or ``interpret``, and an
+    artifact with its network program), ``"exported"`` for the rest.
 
     Example:
         >>> est = load_estimator("s2g_jax/assets/tshirt_short_full.s2g")
@@ -513,9 +522,11 @@ def load_estimator(
             f"{path} has no network program of its own (made before they were added); "
             "re-export it for refinement='fused': `s2g export --artifact OLD.s2g --out NEW.s2g`"
         )
+    can_fuse = bool(net_blob) and (interpret or jax.default_backend() == "gpu")
+    wants_network = refinement == "fused" or (refinement == "auto" and can_fuse)
     try:
         exported = jax.export.deserialize(bytearray(blob))
-        network = jax.export.deserialize(bytearray(net_blob)) if refinement == "fused" else None
+        network = jax.export.deserialize(bytearray(net_blob)) if wants_network else None
     except Exception as e:
         raise ArtifactError(f"{path}: the compiled function cannot be loaded ({e})") from e
     return LoadedEstimator(header, exported, weights, digest, network, refinement, interpret)

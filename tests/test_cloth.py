@@ -1,6 +1,5 @@
 """XPBD cloth: constraint set, contact, friction against Coulomb's law, pins, jit/vmap."""
 
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -232,17 +231,13 @@ def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
         fused_distance_pass(topo, xs, w[:, 1:], jnp.ones(3), jnp.ones(3), interpret=True)
     with pytest.raises(ValueError, match="alpha"):
         fused_distance_pass(topo, xs, w, jnp.ones(2), jnp.ones(3), interpret=True)
-    with pytest.raises(ValueError, match="layout"):
-        fused_distance_pass(topo, xs, w, jnp.ones(3), jnp.ones(3), interpret=True, layout="aos")
-    # both kernel layouts against the XLA pass (one pinned vertex, per-world compliances)
+    # the kernel against the XLA pass (one pinned vertex, per-world compliances)
     w = w.at[:, 7].set(0.0)
     args = (topo, xs, w, jnp.array([1e-2, 1.0, 30.0]), jnp.array([0.1, 10.0, 300.0]))
     want = jax.vmap(_distance_pass, (None, 0, 0, 0, 0))(*args)
     assert float(jnp.abs(want - xs).max()) > 1e-3
-    for layout in ("planes", "xyzw"):
-        got = fused_distance_pass(*args, interpret=True, layout=layout)
-        np.testing.assert_allclose(got, want, atol=1e-6, err_msg=layout)
-        np.testing.assert_array_equal(got[:, 7], xs[:, 7])  # pinned
-    run = functools.partial(fused_distance_pass, layout="xyzw")
-    text = jax.jit(run).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+    got = fused_distance_pass(*args, interpret=True)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    np.testing.assert_array_equal(got[:, 7], xs[:, 7])  # pinned
+    text = jax.jit(fused_distance_pass).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
     assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))

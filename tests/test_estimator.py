@@ -243,16 +243,23 @@ def test_loaded_fused_refinement_matches_the_exported_program(exported, tmp_path
 
     _, _, batch, path = exported
     args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
-    ref = load_estimator(path)(*args)
+    ref = load_estimator(path, refinement="exported")(*args)
     fused = load_estimator(path, refinement="fused", interpret=True)
-    assert fused.refinement == "fused"
-    out = fused(*args)
-    for k in OUTPUT_NAMES:
-        assert out[k].shape == ref[k].shape and out[k].dtype == ref[k].dtype, k
-    for k in ("x_raw", "valid", "num_points", "num_segments"):
-        np.testing.assert_allclose(np.asarray(out[k], float), np.asarray(ref[k], float),
-                                   atol=1e-5, err_msg=k)  # fmt: skip
-    _close_refined(out["x"], ref["x"])
+    assert fused.refinement == "fused" and fused.programs == ("fused", "fused")
+    # auto: the exported program here (no GPU); with the kernel available, the fused
+    # one for batches above pack_max_batch (0 here, so that batch 1 takes that path)
+    assert load_estimator(path).programs == ("exported", "exported")
+    auto = load_estimator(path, interpret=True)
+    assert auto.programs == ("exported", "fused")
+    auto.pack_max_batch = 0
+    ref1 = {k: v[:1] for k, v in ref.items()}
+    for out, want in ((fused(*args), ref), (auto(*[a[:1] for a in args]), ref1)):
+        for k in OUTPUT_NAMES:
+            assert out[k].shape == want[k].shape and out[k].dtype == want[k].dtype, k
+        for k in ("x_raw", "valid", "num_points", "num_segments"):
+            np.testing.assert_allclose(np.asarray(out[k], float), np.asarray(want[k], float),
+                                       atol=1e-5, err_msg=k)  # fmt: skip
+        _close_refined(out["x"], want["x"])
     with pytest.raises(ValueError, match="needs a GPU"):
         load_estimator(path, refinement="fused")  # this test runs on the CPU
     with pytest.raises(ValueError, match="refinement must be"):

@@ -8,7 +8,11 @@ one program per world runs every colour: it copies the world's positions once, t
 for each colour gathers the two ends of its constraints, and writes the two moved
 ends back by index (within a colour no vertex belongs to two constraints, so the
 writes never collide), with a barrier between colours. Positions stay in the L1/L2
-caches instead of making round trips to HBM.
+caches instead of making round trips to HBM. Each vertex is one 16-byte vector
+(x, y, z, inverse mass): scattered stores reach L2 a 32-byte sector at a time, and
+with separate x, y, z and mass arrays a constraint touched 14 sectors instead of 4
+(on an H200 that layout ran at 2.47e9 vertex-substeps/s at 1024 worlds, this one at
+4.07e9; docs/benchmarks.md).
 
 Same arithmetic as `cloth._distance_pass` (XPBD with the multiplier reset every
 substep); the results differ only in rounding. `fused_distance_pass` is the batched
@@ -30,46 +34,10 @@ from s2g_jax._checks import check_shape
 
 
 def _kernel(num_colours: int, mp: int, vp: int, interpret: bool):
-    """One world per program. Positions are laid out per world as x, y, z blocks of
-    ``vp`` (a power of 2 above V: the last slot is a dump that padded constraints
-    write to); constraints per colour as blocks of ``mp``."""
-    barrier = _pallas.barrier(interpret)
-
-    def kernel(x_in, w_ref, a_ref, ab_ref, i_ref, j_ref, rest_ref, bend_ref, x_ref):
-        b = pl.program_id(0)
-        xo, wo = b * 3 * vp, b * vp
-        for c in range(3):
-            x_ref[pl.ds(xo + c * vp, vp)] = x_in[pl.ds(xo + c * vp, vp)]
-        alpha, alpha_b = a_ref[b], ab_ref[b]
-
-        def colour(k, carry):
-            barrier()  # the previous colour's writes visible to every thread
-            co = k * mp
-            i, j = i_ref[pl.ds(co, mp)], j_ref[pl.ds(co, mp)]
-            rest, bend = rest_ref[pl.ds(co, mp)], bend_ref[pl.ds(co, mp)]
-            xi = [x_ref[xo + c * vp + i] for c in range(3)]
-            xj = [x_ref[xo + c * vp + j] for c in range(3)]
-            wi, wj = w_ref[wo + i], w_ref[wo + j]
-            d = [p - q for p, q in zip(xi, xj, strict=True)]
-            dist = jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + 1e-18)
-            a = jnp.where(bend > 0.5, alpha_b, alpha)
-            dl = -(dist - rest) / (wi + wj + a + 1e-12)  # padding: rest = dist = 0
-            for c in range(3):
-                step = dl * (d[c] / dist)
-                x_ref[xo + c * vp + i] = xi[c] + wi * step
-                x_ref[xo + c * vp + j] = xj[c] - wj * step
-            return carry
-
-        jax.lax.fori_loop(0, num_colours, colour, 0)
-
-    return kernel
-
-
-def _kernel_xyzw(num_colours: int, mp: int, vp: int, interpret: bool):
-    """`_kernel` with each vertex's x, y, z and inverse mass side by side (16 bytes):
-    a constraint end is one vector load and one vector store, not three scattered
-    words and a fourth for the mass. Scattered stores reach L2 a sector at a time,
-    so this moves a third of the bytes per colour."""
+    """One world per program. A world's vertices are ``vp`` slots (a power of 2 above
+    V; the last is a dump that padded constraints write to) of 16 bytes each: x, y, z
+    and the inverse mass side by side, so a constraint end is one vector load and one
+    vector store. Constraints lie per colour in blocks of ``mp``."""
     barrier = _pallas.barrier(interpret)
 
     def kernel(x_in, a_ref, ab_ref, i_ref, j_ref, rest_ref, bend_ref, x_ref):
@@ -122,7 +90,7 @@ def _layout_topology(topo, vp: int):
     return n_c, mp, (i, j, r, bd)
 
 
-@functools.partial(jax.jit, static_argnames=("interpret", "num_warps", "layout"))
+@functools.partial(jax.jit, static_argnames=("interpret", "num_warps"))
 def fused_distance_pass(
     topo: tuple,
     x: jax.Array,
@@ -131,7 +99,6 @@ def fused_distance_pass(
     alpha_b: jax.Array,
     interpret: bool = False,
     num_warps: int = 4,
-    layout: str = "planes",
 ) -> jax.Array:
     """One Gauss-Seidel pass over the colours for B worlds, as one kernel.
 
@@ -141,9 +108,6 @@ def fused_distance_pass(
         alpha, alpha_b: (B,) stretch and bending compliance over h^2.
         interpret: run in Pallas's interpreter (any backend) instead of Triton.
         num_warps: static, warps per world's program.
-        layout: static; how a world's vertices lie in the kernel: ``"planes"`` (x, y
-            and z blocks, masses apart) or ``"xyzw"`` (each vertex's coordinates and
-            inverse mass side by side). The same result up to rounding.
 
     Returns:
         (B, V, 3) positions after the pass.
@@ -158,26 +122,16 @@ def fused_distance_pass(
     check_shape("alpha_b", alpha_b, (n_b,))
     if topo[0].ndim != 3 or topo[0].shape[-1] != 2:
         raise ValueError(f"topo: constraint pairs (C, M, 2) expected, got {topo[0].shape}")
-    if layout not in ("planes", "xyzw"):
-        raise ValueError(f"layout must be 'planes' or 'xyzw', got {layout!r}")
     vp = _pallas.next_pow2(n_v + 1)  # at least one spare slot: the dump
     n_c, mp, (i, j, rest, bend) = _layout_topology(topo, vp)
     f32 = jnp.float32
     call = functools.partial(
         pl.pallas_call, grid=(n_b,), **_pallas.call_kwargs(interpret, num_warps)
     )
-    topo_args = (alpha.astype(f32), alpha_b.astype(f32), i, j, rest, bend)
-    if layout == "xyzw":
-        xw = jnp.concatenate([x.astype(f32), w.astype(f32)[..., None]], -1)
-        xw = jnp.pad(xw, ((0, 0), (0, vp - n_v), (0, 0)))  # (B, vp, 4)
-        out = call(
-            _kernel_xyzw(n_c, mp, vp, interpret),
-            out_shape=jax.ShapeDtypeStruct((n_b * vp * 4,), f32),
-        )(xw.reshape(-1), *topo_args)
-        return out.reshape(n_b, vp, 4)[:, :n_v, :3].astype(x.dtype)
-    xs = jnp.pad(jnp.swapaxes(x, 1, 2).astype(f32), ((0, 0), (0, 0), (0, vp - n_v)))
-    ws = jnp.pad(w.astype(f32), ((0, 0), (0, vp - n_v)))  # the dump weighs nothing
+    xw = jnp.concatenate([x.astype(f32), w.astype(f32)[..., None]], -1)
+    xw = jnp.pad(xw, ((0, 0), (0, vp - n_v), (0, 0)))  # (B, vp, 4); the dump weighs nothing
     out = call(
-        _kernel(n_c, mp, vp, interpret), out_shape=jax.ShapeDtypeStruct((n_b * 3 * vp,), f32)
-    )(xs.reshape(-1), ws.reshape(-1), *topo_args)
-    return jnp.swapaxes(out.reshape(n_b, 3, vp)[:, :, :n_v], 1, 2).astype(x.dtype)
+        _kernel(n_c, mp, vp, interpret),
+        out_shape=jax.ShapeDtypeStruct((n_b * vp * 4,), f32),
+    )(xw.reshape(-1), alpha.astype(f32), alpha_b.astype(f32), i, j, rest, bend)
+    return out.reshape(n_b, vp, 4)[:, :n_v, :3].astype(x.dtype)
