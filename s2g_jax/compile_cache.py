@@ -3,8 +3,11 @@
 The demo and `s2g` spend much of a first run compiling (the servo tick, dressing,
 rendering, the exported estimator). With the cache on, a second run on the same
 machine loads those programs from disk instead: on 2 CPU cores the demo went from
-50 s to 29 s. Library calls never touch the cache; only `enable_compilation_cache`,
-which the entry points call, does.
+50 s to 29 s. Every program is stored, the small ones too: a warm demo compiles
+about 85 programs that take under 0.5 s each, and storing them as well took it from
+22.1 / 19.5 s to 20.6 / 17.3 s (2 CPU cores, 2026-12-21, alternating runs). Library
+calls never touch the cache; only `enable_compilation_cache`, which the entry points
+call, does.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import os
 
 import jax
 
-_MIN_COMPILE_SECONDS = 0.5  # programs that compile faster than this are not stored
+_MIN_COMPILE_SECONDS = 0.0  # every program is stored
 
 
 def enable_compilation_cache(path: str | None = None) -> str | None:
