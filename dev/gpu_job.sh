@@ -45,7 +45,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   estd) run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   pass) run pass python3 experiments/bench_cloth_pass.py --envs 1 1024 4096 ;;
   sim_fused) run sim_fused python3 experiments/bench_sim.py --envs ${SIM_ENVS:-1 1024 4096} \
-        --parts ${SIM_PARTS:-cloth coupled} --distance-passes xla fused ;;
+        --parts ${SIM_PARTS:-cloth coupled} --distance-passes ${SIM_PASSES:-xla fused fused-step} ;;
   sim) run sim python3 experiments/bench_sim.py --envs ${SIM_ENVS:-1 1024} --parts ${SIM_PARTS:-cloth coupled} ;;
   geo|est|bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          if [ $step != est ]; then

@@ -43,7 +43,8 @@ class Config:
     parts: tuple[str, ...] = ("cloth", "arms", "coupled")
     out: str = ""
     # the cloth's distance pass, each timed in this run: xla, fused (one Pallas kernel;
-    # GPUs), fused-interpret (that kernel interpreted: a check, not a timing)
+    # GPUs), fused-step (the whole step as one kernel; GPUs), and either with
+    # -interpret (the kernel interpreted: a check, not a timing)
     distance_passes: tuple[str, ...] = ("xla",)
 
 

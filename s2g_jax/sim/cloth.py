@@ -45,9 +45,10 @@ class ClothModel:
         faces: (F, 3) int32, triangles (for rendering and area).
         distance_pass: static, how the distance constraints are solved: ``"xla"``
             (any backend), ``"fused"`` (one Pallas kernel per pass, `cloth_fused`;
-            GPUs only) or ``"fused-interpret"`` (that kernel in Pallas's
-            interpreter, any backend; slow, for tests). Set with
-            ``model.replace(distance_pass="fused")``.
+            GPUs only), ``"fused-step"`` (the whole step, every substep, as one
+            kernel, `cloth_step_fused`; GPUs only), or either of those with
+            ``"-interpret"`` (the kernel in Pallas's interpreter, any backend; slow,
+            for tests). Set with ``model.replace(distance_pass="fused")``.
     """
 
     inv_mass: jax.Array
@@ -200,6 +201,9 @@ def build_cloth(
         sign[k, pairs[sel, 0]] = 1.0
         sign[k, pairs[sel, 1]] = -1.0
     lp = np.zeros((0, 2), np.int32) if layer_pairs is None else np.asarray(layer_pairs, np.int32)
+    # each vertex in at most one pair: the separation's updates must not collide
+    if lp.size and (lp.min() < 0 or lp.max() >= nv or len(np.unique(lp)) != lp.size):
+        raise ValueError("layer_pairs must be (P, 2) vertex ids in range, no vertex twice")
     return ClothModel(
         # device_put, not jnp.asarray: the latter compiles a program per shape
         inv_mass=jax.device_put(np.asarray(1.0 / mass, np.float32)),
@@ -351,7 +355,41 @@ def _fused_pass_one(interpret: bool):
     return one
 
 
-DISTANCE_PASSES = ("xla", "fused", "fused-interpret")
+@functools.lru_cache(maxsize=8)
+def _fused_step_one(interpret: bool, num_substeps: int):
+    """One world's `cloth_step` as the kernel of `cloth_step_fused` (B = 1); a vmap
+    over worlds that share the model runs all of them in one kernel."""
+    from s2g_jax.sim.cloth_step_fused import fused_cloth_step
+
+    run = functools.partial(fused_cloth_step, num_substeps=num_substeps, interpret=interpret)
+
+    def lead(tree):
+        return jax.tree.map(lambda a: jnp.asarray(a)[None], tree)
+
+    @jax.custom_batching.custom_vmap
+    def one(model, params, x, v, pins, dt):
+        xs, vs = run(model, lead(params), x[None], v[None], lead(pins), jnp.asarray(dt)[None])
+        return xs[0], vs[0]
+
+    @one.def_vmap
+    def rule(axis_size, in_batched, model, params, x, v, pins, dt):
+        if any(jax.tree.leaves(in_batched[0])):
+            raise ValueError("distance_pass='fused-step' needs one ClothModel for all worlds")
+
+        def worlds(tree, batched):  # params and dt may stay shared; the rest gets B
+            return jax.tree.map(
+                lambda a, bt: a if bt else jnp.broadcast_to(a, (axis_size, *jnp.shape(a))),
+                tree, batched,
+            )  # fmt: skip
+
+        x, v, pins = (worlds(t, bt) for t, bt in zip((x, v, pins), in_batched[2:5], strict=True))
+        return run(model, params, x, v, pins, dt), (True, True)
+
+    return one
+
+
+#: ``ClothModel.distance_pass`` values; the "fused-step" ones replace the whole step
+DISTANCE_PASSES = ("xla", "fused", "fused-interpret", "fused-step", "fused-step-interpret")
 
 
 def check_distance_pass(name: str) -> None:
@@ -481,6 +519,10 @@ def cloth_step(
     check_shape("state.x", state.x, (nv, 3))
     k = check_shape("pins.index", pins.index, ("K",))["K"]
     check_shape("pins.target", pins.target, (k, 3))
+    if model.distance_pass.startswith("fused-step"):
+        run = _fused_step_one(model.distance_pass.endswith("-interpret"), num_substeps)
+        x, v = run(model, params, state.x, state.v, pins, dt)
+        return ClothState(x=x, v=v)
     h = jnp.asarray(dt) / num_substeps
     pinned = jnp.zeros((nv,), bool).at[pins.index].max(pins.active)
     w = jnp.where(pinned, 0.0, model.inv_mass)
