@@ -459,9 +459,7 @@ class LoadedEstimator:
         return [np.asarray(w) for w in self._weights]
 
 
-def load_estimator(
-    path: str, refinement: str = "auto", interpret: bool = False
-) -> LoadedEstimator:
+def load_estimator(path: str, refinement: str = "auto", interpret: bool = False) -> LoadedEstimator:
     """Load an artifact written by `export_estimator`, checking its integrity.
 
     ``refinement``: ``"exported"`` runs the artifact's own program (any platform);

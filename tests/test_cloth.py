@@ -1,6 +1,5 @@
 """XPBD cloth: constraint set, contact, friction against Coulomb's law, pins, jit/vmap."""
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -241,3 +240,55 @@ def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
     np.testing.assert_array_equal(got[:, 7], xs[:, 7])  # pinned
     text = jax.jit(fused_distance_pass).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
     assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))
+
+
+def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
+    """The whole step as one kernel (interpreted) against `cloth_step` in XLA, on a
+    shirt placed so that every part of a substep acts: vertices inside the board and
+    below the table, layers to separate, speeds over the clamp, friction, pins."""
+    import re
+
+    from s2g_jax.sim import tshirt_mesh
+
+    mesh = tshirt_mesh("M", spacing=0.08)
+    model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
+    fused = model.replace(distance_pass="fused-step-interpret")
+    nv = mesh.num_vertices
+    x0 = np.concatenate([mesh.flat[:, :2], rng.uniform(-0.03, 0.01, (nv, 1))], 1)
+    xs = jnp.asarray(x0[None] + rng.normal(0, 0.003, (3, nv, 3)), jnp.float32)
+    vs = jnp.asarray(rng.normal(0, 0.3, (3, nv, 3)), jnp.float32)
+    ids = jnp.array([0, 5, 9])
+    targets = jnp.asarray(x0[[0, 5, 9]][None] + rng.normal(0, 0.01, (3, 3, 3)), jnp.float32)
+    h = 1 / 240 / 3
+
+    def step(m, **kw):
+        def f(x, v, target, c, mu):
+            base = {"table_z": -0.025, "max_speed": 0.6} | kw
+            p = ClothParams(stretch_compliance=c, bend_compliance=10 * c, friction=mu, **base)
+            pins = Pins(ids, target, jnp.array([True, False, True]))
+            s = cloth_step(m, p, ClothState(x, v), pins, num_substeps=3)
+            return s.x, s.v * h  # v (x - x_prev) / h: compared as a displacement
+
+        return f
+
+    c, mu = jnp.array([1e-7, 1e-4, 1e-2]), jnp.array([0.4, 0.1, 1.0])
+    want = jax.jit(jax.vmap(step(model)))(xs, vs, targets, c, mu)
+    # each part of the substep changes this result (so the comparison covers it)
+    for kw in ({"layer_push_speed": 0.0}, {"max_speed": 100.0}, {"table_z": -1.0}):
+        other = jax.jit(jax.vmap(step(model, **kw)))(xs, vs, targets, c, mu)
+        assert float(jnp.abs(other[0] - want[0]).max()) > 1e-4, kw
+    assert float(jnp.abs(want[0][:, 5] - targets[:, 1]).max()) > 1e-3  # pin 5 is free
+    got = jax.jit(jax.vmap(step(fused)))(xs, vs, targets, c, mu)  # per-world pins, params
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w, atol=1e-6)
+    one = jax.jit(step(fused))(xs[0], vs[0], targets[0], c[0], mu[0])  # one world
+    for g, w in zip(one, want, strict=True):
+        np.testing.assert_allclose(g, w[0], atol=1e-6)
+    np.testing.assert_allclose(got[0][:, [0, 9]], targets[:, [0, 2]], atol=1e-6)  # pinned
+
+    # Without a GPU this still runs Pallas's Triton lowering of the kernel.
+    gpu = jax.vmap(step(model.replace(distance_pass="fused-step")), (0, 0, 0, None, None))
+    text = jax.jit(gpu).trace(xs, vs, targets, c[0], mu[0]).lower(lowering_platforms=("cuda",))
+    assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text.as_text()))
+    with pytest.raises(ValueError, match="vertex ids in range, no vertex twice"):
+        build_cloth(mesh.flat, mesh.faces, layer_pairs=np.array([[1, 2], [3, 1]]))
