@@ -12,9 +12,9 @@ raw skeleton and cleaned inputs). On a GPU, ``load_estimator(path,
 refinement="fused")`` runs that program followed by the one-kernel refinement
 (`geometry.refine_fused`, traced from this package, not from the file: a Triton
 kernel has no stable serialized form), then the same diagnostics. The default,
-``refinement="auto"``, does that for large batches on a GPU (on an H200: 20,230
-against 14,940 frames/s at batch 256) and runs the exported program otherwise (at
-batch 1 it was the faster: 3.41 against 4.26 ms).
+``refinement="auto"``, does that for large batches on a GPU (on an H100: 23,710
+against 18,030 frames/s at batch 256) and runs the exported program otherwise (at
+batch 1 it was the faster: 2.73 against 3.31 ms).
 
 Observations are padded: points (Np, 3) + point_mask (Np,), segments (Ns, 2, 3) +
 segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.

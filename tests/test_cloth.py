@@ -285,6 +285,12 @@ def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
     for g, w in zip(one, want, strict=True):
         np.testing.assert_allclose(g, w[0], atol=1e-6)
     np.testing.assert_allclose(got[0][:, [0, 9]], targets[:, [0, 2]], atol=1e-6)  # pinned
+    # a vmap over compliances of a vmap over worlds: world k at compliance k
+    nested = jax.vmap(jax.vmap(step(fused), (0, 0, 0, None, None)), (None, None, None, 0, None))
+    got2 = jax.jit(nested)(xs[:2], vs[:2], targets[:2], c[1:], mu[0])
+    per_world = jax.jit(jax.vmap(step(model), (0, 0, 0, 0, None)))
+    for g, w in zip(got2, per_world(xs[:2], vs[:2], targets[:2], c[1:], mu[0]), strict=True):
+        np.testing.assert_allclose(g[[0, 1], [0, 1]], w, atol=1e-6)
 
     # Without a GPU this still runs Pallas's Triton lowering of the kernel.
     gpu = jax.vmap(step(model.replace(distance_pass="fused-step")), (0, 0, 0, None, None))

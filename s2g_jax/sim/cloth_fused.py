@@ -33,6 +33,28 @@ from s2g_jax import _pallas
 from s2g_jax._checks import check_shape
 
 
+def solve_colour(x_ref, xo, k, mp: int, topo_refs, alpha, alpha_b) -> None:
+    """Inside a kernel: the XPBD distance constraints of colour ``k`` on one world's
+    vertices in ``x_ref`` from offset ``xo`` (16-byte (x, y, z, inverse mass) vectors).
+    ``topo_refs``: the constraint arrays of `_layout_topology` (``mp`` per colour)."""
+    i_ref, j_ref, rest_ref, bend_ref = topo_refs
+    lane = jnp.arange(4, dtype=jnp.int32)[None, :]
+    co = k * mp
+    i, j = i_ref[pl.ds(co, mp)], j_ref[pl.ds(co, mp)]
+    rest, bend = rest_ref[pl.ds(co, mp)], bend_ref[pl.ds(co, mp)]
+    at_i, at_j = xo + i[:, None] * 4 + lane, xo + j[:, None] * 4 + lane
+    xi, xj = x_ref[at_i], x_ref[at_j]  # (mp, 4): x, y, z, inverse mass
+    wi = jnp.sum(jnp.where(lane == 3, xi, 0.0), axis=1)
+    wj = jnp.sum(jnp.where(lane == 3, xj, 0.0), axis=1)
+    d = jnp.where(lane < 3, xi - xj, 0.0)
+    dist = jnp.sqrt(jnp.sum(d * d, axis=1) + 1e-18)
+    a = jnp.where(bend > 0.5, alpha_b, alpha)
+    dl = -(dist - rest) / (wi + wj + a + 1e-12)  # padding: rest = dist = 0
+    step = dl[:, None] * (d / dist[:, None])  # 0 in the mass lane
+    x_ref[at_i] = xi + wi[:, None] * step
+    x_ref[at_j] = xj - wj[:, None] * step
+
+
 def _kernel(num_colours: int, mp: int, vp: int, interpret: bool):
     """One world per program. A world's vertices are ``vp`` slots (a power of 2 above
     V; the last is a dump that padded constraints write to) of 16 bytes each: x, y, z
@@ -46,24 +68,11 @@ def _kernel(num_colours: int, mp: int, vp: int, interpret: bool):
         for c in range(4):
             x_ref[pl.ds(xo + c * vp, vp)] = x_in[pl.ds(xo + c * vp, vp)]
         alpha, alpha_b = a_ref[b], ab_ref[b]
-        lane = jnp.arange(4, dtype=jnp.int32)[None, :]
+        topo_refs = (i_ref, j_ref, rest_ref, bend_ref)
 
         def colour(k, carry):
             barrier()  # the previous colour's writes visible to every thread
-            co = k * mp
-            i, j = i_ref[pl.ds(co, mp)], j_ref[pl.ds(co, mp)]
-            rest, bend = rest_ref[pl.ds(co, mp)], bend_ref[pl.ds(co, mp)]
-            at_i, at_j = xo + i[:, None] * 4 + lane, xo + j[:, None] * 4 + lane
-            xi, xj = x_ref[at_i], x_ref[at_j]  # (mp, 4): x, y, z, inverse mass
-            wi = jnp.sum(jnp.where(lane == 3, xi, 0.0), axis=1)
-            wj = jnp.sum(jnp.where(lane == 3, xj, 0.0), axis=1)
-            d = jnp.where(lane < 3, xi - xj, 0.0)
-            dist = jnp.sqrt(jnp.sum(d * d, axis=1) + 1e-18)
-            a = jnp.where(bend > 0.5, alpha_b, alpha)
-            dl = -(dist - rest) / (wi + wj + a + 1e-12)  # padding: rest = dist = 0
-            step = dl[:, None] * (d / dist[:, None])  # 0 in the mass lane
-            x_ref[at_i] = xi + wi[:, None] * step
-            x_ref[at_j] = xj - wj[:, None] * step
+            solve_colour(x_ref, xo, k, mp, topo_refs, alpha, alpha_b)
             return carry
 
         jax.lax.fori_loop(0, num_colours, colour, 0)

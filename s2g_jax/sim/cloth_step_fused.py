@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
 from s2g_jax import _pallas
-from s2g_jax.sim.cloth_fused import _layout_topology
+from s2g_jax.sim.cloth_fused import _layout_topology, solve_colour
 
 #: per-world scalars, one row of `_NS` floats per world (see `_world_scalars`)
 _NS = 32
@@ -80,20 +80,7 @@ def _kernel(n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpre
 
         def colour(k, carry):
             barrier()  # the previous phase's writes visible to every thread
-            co = k * mp
-            i, j = ci[pl.ds(co, mp)], cj[pl.ds(co, mp)]
-            rest, bend = crest[pl.ds(co, mp)], cbend[pl.ds(co, mp)]
-            at_i, at_j = xo + i[:, None] * 4 + lane, xo + j[:, None] * 4 + lane
-            xi, xj = x_ref[at_i], x_ref[at_j]  # (mp, 4): x, y, z, inverse mass
-            wi = jnp.sum(jnp.where(lane == 3, xi, 0.0), axis=1)
-            wj = jnp.sum(jnp.where(lane == 3, xj, 0.0), axis=1)
-            d = jnp.where(lane < 3, xi - xj, 0.0)
-            dist = jnp.sqrt(jnp.sum(d * d, axis=1) + 1e-18)
-            a = jnp.where(bend > 0.5, s(_ALPHA_B), s(_ALPHA))
-            dl = -(dist - rest) / (wi + wj + a + 1e-12)  # padding: rest = dist = 0
-            step = dl[:, None] * (d / dist[:, None])  # 0 in the mass lane
-            x_ref[at_i] = xi + wi[:, None] * step
-            x_ref[at_j] = xj - wj[:, None] * step
+            solve_colour(x_ref, xo, k, mp, (ci, cj, crest, cbend), s(_ALPHA), s(_ALPHA_B))
             return carry
 
         def layers(k, carry):
