@@ -82,8 +82,12 @@ def main(cfg: Config) -> list[dict]:
         def coupled_one(st):
             return scan(lambda s: scene_step(sc, params, s, cfg.substeps), st)
 
+        def cloth_step1(c):  # one step: for agreement (over many, the cloth is chaotic)
+            return cloth_step(sc.cloth, params, c, pins, 1 / 240, cfg.substeps).x
+
         return (jax.jit(lambda c: jax.vmap(cloth_one)(c).x),
-                jax.jit(lambda st: jax.vmap(coupled_one)(st).cloth.x))  # fmt: skip
+                jax.jit(lambda st: jax.vmap(coupled_one)(st).cloth.x),
+                jax.jit(jax.vmap(cloth_step1)))  # fmt: skip
 
     def arms_one(d):
         return scan(lambda s: mjx.step(scene.mjx_model, s), d)
@@ -101,7 +105,7 @@ def main(cfg: Config) -> list[dict]:
             shard = jax.sharding.NamedSharding(mesh_env, jax.sharding.PartitionSpec("env"))
             batch = jax.device_put(batch, shard)
         failed = {}  # pass -> error: a kernel that fails to compile must not cost the rest
-        for dp, (cloth_run, _) in passes.items():
+        for dp, (cloth_run, _, _) in passes.items():
             if "cloth" in cfg.parts:
                 try:
                     rate = n * cfg.steps / _time(cloth_run, batch.cloth, repeats=cfg.repeats)
@@ -114,7 +118,7 @@ def main(cfg: Config) -> list[dict]:
             data = batch.data.replace(ctrl=batch.data.ctrl + 0.05)
             rate = n * cfg.steps / _time(arms_run, data, repeats=cfg.repeats)
             rows.append({"part": "arms", "pass": "-", "envs": n, "env_steps_s": rate})
-        for dp, (_, coupled_run) in passes.items():
+        for dp, (_, coupled_run, _) in passes.items():
             if "coupled" in cfg.parts and dp not in failed:
                 rate = n * cfg.steps / _time(coupled_run, batch, repeats=cfg.repeats)
                 rows.append(
@@ -129,10 +133,10 @@ def main(cfg: Config) -> list[dict]:
                     }
                 )
         ok = [r for dp, r in passes.items() if dp not in failed]
-        if len(ok) > 1 and "cloth" in cfg.parts:  # do the passes agree?
-            runs_x = [np.asarray(r[0](batch.cloth)) for r in ok]
+        if len(ok) > 1 and "cloth" in cfg.parts:  # do the passes agree after one step?
+            runs_x = [np.asarray(r[2](batch.cloth)) for r in ok]
             d = max(float(np.abs(x - runs_x[0]).max()) for x in runs_x[1:])
-            rows.append({"part": "agree", "pass": "max |dx| (m)", "envs": n, "env_steps_s": d})
+            rows.append({"part": "agree", "pass": "1 step, |dx| m", "envs": n, "env_steps_s": d})
         for dp, err in failed.items():
             print(f"{dp} pass failed at {n} worlds: {err}")
     dev = jax.devices()[0]
