@@ -42,6 +42,9 @@ _CHUNK = 256  # vertices (or layer pairs) per vector in the per-vertex phases
 
 
 def _kernel(n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpret: bool):
+    """One world per program: ``n_sub`` substeps over ``vp`` vertex slots (the last a
+    dump for padding), ``n_col`` colours of ``mp`` constraints, ``pp`` layer pairs and
+    ``kp`` pins (both padded with the dump). ``_CHUNK`` was not tuned."""
     barrier = _pallas.barrier(interpret)
     ch = min(_CHUNK, vp)
     cp = min(_CHUNK, pp)
