@@ -52,7 +52,9 @@ class Config:
     substeps: int = 8  # XPBD substeps per cell step, in dressing and servo
     estimate_noise: float = 0.001
     friction: float = 0.4  # cloth on board and table (ClothParams.friction)
-    distance_pass: str = "xla"  # or "fused": the cloth's one-kernel pass (GPUs)
+    # or "fused" (the cloth's distance pass as one kernel) or "fused-step" (its whole
+    # step as one kernel); both GPUs only
+    distance_pass: str = "xla"
     gains: str = ""
     # Comma list of estimators in the loop: "truth" (ground truth + estimate_noise)
     # and/or exported artifacts (.s2g), named by --labels (default: file stems).

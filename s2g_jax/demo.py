@@ -69,10 +69,12 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     ap.add_argument(
         "--distance-pass",
         default="auto",
-        choices=["auto", "xla", "fused"],
+        choices=["auto", "xla", "fused", "fused-step"],
         help="the servoed cloth's distance pass: auto (default) is fused (one Pallas "
-        "kernel, GPUs only) when the simulated cell runs on a GPU and xla otherwise; "
-        "one world of cloth ran 4.2x faster fused on an H100",
+        "kernel per pass, GPUs only) when the simulated cell runs on a GPU and xla "
+        "otherwise; one world of cloth ran 4.2x faster fused on an H100. fused-step "
+        "runs the whole cloth step as one kernel (GPUs only; faster for many worlds, "
+        "not yet timed for one)",
     )
     ap.add_argument(
         "--no-compile-cache",
@@ -83,11 +85,11 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     cell = (_sim_device(args.sim_device) or jax.devices()[0]).platform
     if args.distance_pass == "auto":
         args.distance_pass = "fused" if cell == "gpu" else "xla"
-    if args.distance_pass == "fused" and not args.no_sim:
+    if args.distance_pass.startswith("fused") and not args.no_sim:
         if cell != "gpu":
             ap.error(
-                f"--distance-pass fused runs a GPU kernel, but the simulated cell would run "
-                f"on {cell}; on a GPU machine add --sim-device default"
+                f"--distance-pass {args.distance_pass} runs a GPU kernel, but the simulated "
+                f"cell would run on {cell}; on a GPU machine add --sim-device default"
             )
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_compile_cache:

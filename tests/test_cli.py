@@ -18,11 +18,13 @@ def test_eval_without_a_run_says_what_to_do(tmp_path, capsys):
     assert "train first" in capsys.readouterr().err
 
 
-def test_demo_refuses_the_fused_cloth_off_a_gpu(tmp_path, capsys):
+@pytest.mark.parametrize("kernel", ["fused", "fused-step"])
+def test_demo_refuses_the_fused_cloth_off_a_gpu(tmp_path, capsys, kernel):
     with pytest.raises(SystemExit) as e:
-        main(["demo", "--out", str(tmp_path), "--distance-pass", "fused"])
+        main(["demo", "--out", str(tmp_path), "--distance-pass", kernel])
     assert e.value.code == 2
-    assert "--sim-device default" in capsys.readouterr().err  # the tests run on the CPU
+    err = capsys.readouterr().err
+    assert "--sim-device default" in err and kernel in err  # the tests run on the CPU
     assert not any(tmp_path.iterdir())  # refused before anything ran
 
 
