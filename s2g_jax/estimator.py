@@ -439,6 +439,12 @@ class LoadedEstimator:
             # one transfer each way: each array's own cost ~0.04 ms on an H100
             flat = self._packed_call(self._weights, jax.device_put(_pack_inputs(out_args)))
         except jax.errors.JaxRuntimeError as e:
+            if self.programs[int(batch > self.pack_max_batch)] == "fused":
+                raise ArtifactError(
+                    f"the fused refinement kernel failed on this device "
+                    f"({str(e).splitlines()[0]}); load the artifact with "
+                    "refinement='exported' (s2g estimate --refinement exported)"
+                ) from e
             made = h.get("jax_version", "?")
             raise ArtifactError(
                 f"this artifact's compiled function (exported with jax {made}) cannot be "

@@ -216,6 +216,25 @@ def test_fewer_slots_are_padded_and_more_are_refused(exported):
         est(*[more[k] for k in INPUT_NAMES])
 
 
+def test_a_program_that_fails_on_the_device_says_what_to_do(exported):
+    """A runtime failure of the exported program points at re-exporting; one of the
+    fused kernel (large batches under auto) points at refinement='exported'."""
+    _, _, batch, path = exported
+    args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
+
+    def fail(*_):
+        raise jax.errors.JaxRuntimeError("INTERNAL: no kernel image for this device")
+
+    est = load_estimator(path)
+    est._packed_call = fail
+    with pytest.raises(ArtifactError, match="s2g export --artifact"):
+        est(*args)
+    auto = load_estimator(path, interpret=True)  # fused for batches above pack_max_batch
+    auto.pack_max_batch, auto._call = 1, fail
+    with pytest.raises(ArtifactError, match="refinement='exported'"):
+        auto(*args)
+
+
 @pytest.mark.parametrize("fused", [False, True])
 def test_batched_estimate_fn_matches_the_per_observation_one(exported, fused):
     from s2g_jax.estimator import make_batched_estimate_fn
