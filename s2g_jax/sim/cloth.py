@@ -415,7 +415,7 @@ def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
         return x
     o, i = model.layer_pairs[:, 0], model.layer_pairs[:, 1]
     mid = 0.5 * (x[o] + x[i])
-    lo, hi = _box(params)
+    lo, hi = _box(params.platen)
     away = mid - jnp.clip(mid, lo, hi)
     dist = jnp.sqrt(dot3(away, away))
     n = away / jnp.maximum(dist, 1e-9)[:, None]
@@ -434,19 +434,25 @@ def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
     return x.at[i].add(-(w[i] * corr)[:, None] * n)
 
 
-def _box(params: ClothParams) -> tuple[jax.Array, jax.Array]:
-    pl = params.platen
-    hx, hy, th = jnp.asarray(pl.length) / 2, jnp.asarray(pl.width) / 2, jnp.asarray(pl.thickness)
+def _box(platen: Platen) -> tuple[jax.Array, jax.Array]:
+    """(3,) lower and upper corners of the board (top at z = 0)."""
+    hx, hy = jnp.asarray(platen.length) / 2, jnp.asarray(platen.width) / 2
+    th = jnp.asarray(platen.thickness)
     zero = jnp.zeros_like(hx)
     return jnp.stack([-hx, -hy, -th]), jnp.stack([hx, hy, zero])
+
+
+def _edge_rounding(edge_radius, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """The board's edge radius, kept below 0.9 of its smallest half-extent."""
+    return jnp.minimum(jnp.asarray(edge_radius), 0.9 * jnp.min(0.5 * (hi - lo), axis=-1))
 
 
 def board_distance(params: ClothParams, p: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Signed distance (N,) to the board, a box with edges rounded by edge_radius,
     and the outward unit normal (N, 3) of its nearest surface point."""
-    lo, hi = _box(params)
+    lo, hi = _box(params.platen)
     c, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    rho = jnp.minimum(jnp.asarray(params.edge_radius), 0.9 * jnp.min(half))
+    rho = _edge_rounding(params.edge_radius, lo, hi)
     rel = p - c
     sgn = jnp.where(rel >= 0, 1.0, -1.0)
     d = jnp.abs(rel) - (half - rho)
@@ -519,8 +525,8 @@ def cloth_step(
     check_shape("state.x", state.x, (nv, 3))
     k = check_shape("pins.index", pins.index, ("K",))["K"]
     check_shape("pins.target", pins.target, (k, 3))
-    if model.distance_pass.startswith("fused-step"):
-        run = _fused_step_one(model.distance_pass.endswith("-interpret"), num_substeps)
+    if model.distance_pass in ("fused-step", "fused-step-interpret"):
+        run = _fused_step_one(model.distance_pass == "fused-step-interpret", num_substeps)
         x, v = run(model, params, state.x, state.v, pins, dt)
         return ClothState(x=x, v=v)
     h = jnp.asarray(dt) / num_substeps

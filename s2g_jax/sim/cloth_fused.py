@@ -134,13 +134,23 @@ def fused_distance_pass(
     vp = _pallas.next_pow2(n_v + 1)  # at least one spare slot: the dump
     n_c, mp, (i, j, rest, bend) = _layout_topology(topo, vp)
     f32 = jnp.float32
-    call = functools.partial(
-        pl.pallas_call, grid=(n_b,), **_pallas.call_kwargs(interpret, num_warps)
-    )
-    xw = jnp.concatenate([x.astype(f32), w.astype(f32)[..., None]], -1)
-    xw = jnp.pad(xw, ((0, 0), (0, vp - n_v), (0, 0)))  # (B, vp, 4); the dump weighs nothing
-    out = call(
+    out = pl.pallas_call(
         _kernel(n_c, mp, vp, interpret),
         out_shape=jax.ShapeDtypeStruct((n_b * vp * 4,), f32),
-    )(xw.reshape(-1), alpha.astype(f32), alpha_b.astype(f32), i, j, rest, bend)
-    return out.reshape(n_b, vp, 4)[:, :n_v, :3].astype(x.dtype)
+        grid=(n_b,),
+        **_pallas.call_kwargs(interpret, num_warps),
+    )(to_vectors(x, w, vp), alpha.astype(f32), alpha_b.astype(f32), i, j, rest, bend)
+    return from_vectors(out, vp, n_v, x.dtype)
+
+
+def to_vectors(x: jax.Array, fourth: jax.Array, vp: int) -> jax.Array:
+    """(B, V, 3) and (B, V) -> the kernels' flat (B * vp * 4,) float32 layout: one
+    16-byte vector per vertex, zero-padded to ``vp`` slots."""
+    f32 = jnp.float32
+    xw = jnp.concatenate([x.astype(f32), fourth.astype(f32)[..., None]], -1)
+    return jnp.pad(xw, ((0, 0), (0, vp - x.shape[1]), (0, 0))).reshape(-1)
+
+
+def from_vectors(flat: jax.Array, vp: int, n_v: int, dtype) -> jax.Array:
+    """Inverse of `to_vectors` for the first three components: (B, V, 3)."""
+    return flat.reshape(-1, vp, 4)[:, :n_v, :3].astype(dtype)

@@ -32,7 +32,9 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
 from s2g_jax import _pallas
-from s2g_jax.sim.cloth_fused import _layout_topology, solve_colour
+from s2g_jax._checks import check_shape
+from s2g_jax.sim.cloth import _TOPOLOGY, _box, _edge_rounding
+from s2g_jax.sim.cloth_fused import _layout_topology, from_vectors, solve_colour, to_vectors
 
 #: per-world scalars, one row of `_NS` floats per world (see `_world_scalars`)
 _NS = 32
@@ -175,11 +177,8 @@ def _world_scalars(params, dt, n_sub: int, n_b: int) -> jax.Array:
         return jnp.broadcast_to(jnp.asarray(a, f32).reshape(-1, n), (n_b, n))
 
     h = col(dt) / n_sub
-    pl_ = params.platen
-    hx, hy, th = col(pl_.length) / 2, col(pl_.width) / 2, col(pl_.thickness)
-    lo = jnp.concatenate([-hx, -hy, -th], 1)  # the board (`cloth._box`)
-    hi = jnp.concatenate([hx, hy, jnp.zeros_like(hx)], 1)
-    rho = jnp.minimum(col(params.edge_radius), 0.9 * jnp.min(0.5 * (hi - lo), 1, keepdims=True))
+    lo, hi = jax.vmap(_box)(jax.tree.map(lambda a: col(a)[:, 0], params.platen))  # (B, 3)
+    rho = _edge_rounding(col(params.edge_radius)[:, 0], lo, hi)[:, None]
     out = jnp.concatenate(
         [
             h,
@@ -232,9 +231,6 @@ def fused_cloth_step(
     Example:
         >>> x, v = fused_cloth_step(model, params, x, v, pins, dt)  # doctest: +SKIP
     """
-    from s2g_jax._checks import check_shape
-    from s2g_jax.sim.cloth import _TOPOLOGY
-
     sizes = check_shape("x", x, ("B", "V", 3))
     n_b, n_v = sizes["B"], sizes["V"]
     if n_v != model.num_vertices:
@@ -253,9 +249,7 @@ def fused_cloth_step(
     rows = jnp.arange(n_b)[:, None]
     pinned = jnp.zeros((n_b, n_v), bool).at[rows, pins.index].max(pins.active)
     w = jnp.where(pinned, 0.0, model.inv_mass[None].astype(f32))
-    xw = jnp.concatenate([x.astype(f32), w[..., None]], -1)
-    vw = jnp.concatenate([v.astype(f32), pinned[..., None].astype(f32)], -1)
-    xw, vw = (jnp.pad(a, ((0, 0), (0, vp - n_v), (0, 0))) for a in (xw, vw))
+    xw, vw = to_vectors(x, w, vp), to_vectors(v, pinned, vp)
 
     kp = _pallas.next_pow2(k)
     pad_k = ((0, 0), (0, kp - k))
@@ -278,7 +272,6 @@ def fused_cloth_step(
         out_shape=(out, out, out),
         grid=(n_b,),
         **_pallas.call_kwargs(interpret, num_warps),
-    )(xw.reshape(-1), vw.reshape(-1), scal.reshape(-1), pin_i.reshape(-1), pin_a.reshape(-1),
+    )(xw, vw, scal.reshape(-1), pin_i.reshape(-1), pin_a.reshape(-1),
       pin_b.reshape(-1), pin_on.reshape(-1), ci, cj, crest, cbend, lo_i, li_i)  # fmt: skip
-    xs, vs = (a.reshape(n_b, vp, 4)[:, :n_v, :3].astype(x.dtype) for a in (xs, vs))
-    return xs, vs
+    return from_vectors(xs, vp, n_v, x.dtype), from_vectors(vs, vp, n_v, v.dtype)
