@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: pass sim_fused est_break demo_step demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: pass geo_iters sim_fused est_break demo_step demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -31,6 +31,10 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   align128) run align128 bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g,models/tshirt_short_full_seg64.s2g --labels truth,Full,WoS,Full64 --trials 100 --batch-size 100 --gains ../s2g_jax/assets/servo_gains.json --out $R/align128" ;;
   fused) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1
         run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
+  geo_iters) for n in ${GEO_ITERS:-1 10}; do
+          run geo_iters$n python3 experiments/bench_geometry.py --batch 256 --repeats 10 --unrolls 1 \
+            --fused on --fused-settings ${FUSED_SETTINGS:-8/128,4/128} --num-iters $n
+        done ;;
   fused_geo) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1 ;;
   fused_tune) run fused_tune python3 experiments/bench_geometry.py --batch 256 --repeats 10 --unrolls 1 \
         --fused on --fused-settings ${FUSED_SETTINGS:-4/128,8/128,16/128,4/64,8/64,2/32,4/32,8/32} ;;
