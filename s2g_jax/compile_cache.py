@@ -7,7 +7,8 @@ machine loads those programs from disk instead: on 2 CPU cores the demo went fro
 about 85 programs that take under 0.5 s each, and storing them as well took it from
 22.1 / 19.5 s to 20.6 / 17.3 s (2 CPU cores, 2026-12-21, alternating runs). Library
 calls never touch the cache; only `enable_compilation_cache`, which the entry points
-call, does.
+call, does. It also turns on the store of traced programs (`program_store`, in the
+cache's ``s2g_programs`` folder), which saves a warm run the tracing as well.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from __future__ import annotations
 import os
 
 import jax
+
+from s2g_jax.program_store import enable_program_store
 
 _MIN_COMPILE_SECONDS = 0.0  # every program is stored
 
@@ -35,6 +38,7 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
         return None
     current = jax.config.jax_compilation_cache_dir
     if current and path is None:
+        enable_program_store(os.path.join(current, "s2g_programs"))
         return current
     if path is None:
         path = os.environ.get("S2G_CACHE_DIR") or os.path.join(
@@ -46,4 +50,5 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_COMPILE_SECONDS)
+    enable_program_store(os.path.join(path, "s2g_programs"))
     return path

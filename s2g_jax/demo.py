@@ -36,6 +36,7 @@ from s2g_jax.geometry import (
     unfold_to_platen,
 )
 from s2g_jax.geometry.synthetic import refinement_problem
+from s2g_jax.program_store import stored_jit
 from s2g_jax.servo import regional_errors
 
 
@@ -185,9 +186,10 @@ def simulated_cell(args, sk) -> dict:
     key = jax.random.PRNGKey(args.seed + 1)
     offset = random_offset(key)
     with on_device(args.sim_dev):
-        state, _, tool = jax.jit(
-            lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o)
-        )(offset)
+        state, _, tool = stored_jit(
+            lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o),
+            "demo.dress", f"{args.size};{args.long_sleeve}",
+        )(offset)  # fmt: skip
         t_dress = time.perf_counter() - t0
         geo, rig = garment_geometry(mesh), make_rig()
         est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))

@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 
 from s2g_jax.estimator import INPUT_NAMES, LoadedEstimator
 from s2g_jax.geometry.platen import unfold_to_platen
+from s2g_jax.program_store import stored_jit
 from s2g_jax.servo.controller import (
     ALIGNED,
     MOVING,
@@ -115,13 +116,18 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     skeleton = servo_skeleton(setup)
     mesh, scene, params, one_start = setup_cell(setup)
     platen = params.platen
-    start = jax.jit(lambda offsets, ids: _over_worlds(lambda o: one_start(o, ids), offsets))
+    # stored programs: a warm process reads them back instead of tracing (`program_store`)
+    context = f"{setup!r};{num_points};{num_segments}"
+    start = stored_jit(
+        lambda offsets, ids: _over_worlds(lambda o: one_start(o, ids), offsets),
+        "estimator_loop.start", context,
+    )  # fmt: skip
     geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
     # Per-frame sensor and detector noise; no crops or occluders in this loop.
     rand = Randomization(clip_prob=0.0, occluder_prob=0.0,
                          sensor=SensorModel(5e-4, 0.004, 0.01, 0.0, 0.0))  # fmt: skip
 
-    @jax.jit
+    @functools.partial(stored_jit, name="estimator_loop.sense", context=context)
     def sense(keys, st):
         def one(key, s):
             tools = s.tool_points(scene)
@@ -131,7 +137,7 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
 
         return _over_worlds(one, keys, st)
 
-    @jax.jit
+    @functools.partial(stored_jit, name="estimator_loop.tick", context=context)
     def tick(servo, st, x_hat, valid, desired, servo_params, config):
         def one(sv, s, x, ok_est):
             errors, ok = regional_errors(

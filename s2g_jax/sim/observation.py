@@ -32,6 +32,7 @@ from s2g_jax.geometry.camera import (
     sample_depth,
 )
 from s2g_jax.geometry.seam_lines import HoughConfig, extract_seam_segments
+from s2g_jax.program_store import stored_jit
 from s2g_jax.sim.cameras import CameraRig, SensorModel, noisy_depth, perturb_cameras
 from s2g_jax.sim.render import GarmentGeometry, Solids, Views, render_views
 
@@ -360,7 +361,9 @@ def fast_observation(
     return randomize_segments(kr, obs, rand, num_categories)
 
 
-_render_images = jax.jit(_sensed_views, static_argnames=("num_occluders", "tile"))
+_render_images = stored_jit(
+    jax.jit(_sensed_views, static_argnames=("num_occluders", "tile")), "observation.render"
+)
 
 
 #: `observation_from_images` as one compiled program (op by op, each of its small ops
@@ -393,7 +396,7 @@ def image_observation(
     """
     k1, k2, k3 = jax.random.split(key, 3)
     draw, views, depth, mask = _render_images(
-        k1, rig, x, geometry, solids, rand, num_occluders, tile
+        k1, rig, x, geometry, solids, rand, num_occluders=num_occluders, tile=tile
     )
     seams = np.asarray(views.seams)
     found = [extract_seam_segments(s, num_categories, segments_per_view, hough) for s in seams]
