@@ -163,6 +163,14 @@ def _platform(leaves) -> str:
     return jax.default_backend()
 
 
+def _export_platforms(platform: str) -> list[str] | None:
+    """`jax.export`'s name for a device platform (it says "cuda" or "rocm" where
+    devices say "gpu"); None (its default) for the default backend."""
+    if platform == jax.default_backend():
+        return None
+    return ["cuda" if platform == "gpu" else platform]
+
+
 def _write_atomic(path: pathlib.Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=_SUFFIX)
     try:
@@ -251,7 +259,7 @@ class StoredProgram:
             return out_leaves
 
         try:
-            exported = export.export(jax.jit(flat), platforms=[platform])(*specs)
+            exported = export.export(jax.jit(flat), platforms=_export_platforms(platform))(*specs)
         except Exception as e:
             self._refuse(e)
             return None
