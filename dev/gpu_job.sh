@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: pass geo_iters sim_fused est_break demo_step demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -49,7 +49,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   estd) run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   pass) run pass python3 experiments/bench_cloth_pass.py --envs 1 1024 4096 ;;
   sim_fused) run sim_fused python3 experiments/bench_sim.py --envs ${SIM_ENVS:-1 1024 4096} \
-        --parts ${SIM_PARTS:-cloth coupled} --distance-passes ${SIM_PASSES:-xla fused fused-step} ;;
+        --parts ${SIM_PARTS:-cloth coupled} --distance-passes ${SIM_PASSES:-xla fused} ;;
   sim) run sim python3 experiments/bench_sim.py --envs ${SIM_ENVS:-1 1024} --parts ${SIM_PARTS:-cloth coupled} ;;
   geo|est|bench) CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"
          if [ $step != est ]; then
@@ -66,8 +66,6 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   demo_fused) run demo_fused_cold python3 -m s2g_jax.cli demo --out $R/demo_fused_c1 --no-plot --sim-device default --distance-pass fused
         run demo_fused_warm python3 -m s2g_jax.cli demo --out $R/demo_fused_c2 --no-plot --sim-device default --distance-pass fused
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;
-  demo_step) run demo_step_cold python3 -m s2g_jax.cli demo --out $R/demo_step_c1 --no-plot --sim-device default --distance-pass fused-step
-        run demo_step_warm python3 -m s2g_jax.cli demo --out $R/demo_step_c2 --no-plot --sim-device default --distance-pass fused-step ;;
   demo_cmp) run demo_gpu_cold python3 -m s2g_jax.cli demo --out $R/demo_gpu_c1 --no-plot --sim-device default
         run demo_gpu_warm python3 -m s2g_jax.cli demo --out $R/demo_gpu_c2 --no-plot --sim-device default
         run demo_cpucell_cold python3 -m s2g_jax.cli demo --out $R/demo_cpucell_c1 --no-plot --sim-device cpu

@@ -52,8 +52,7 @@ class Config:
     substeps: int = 8  # XPBD substeps per cell step, in dressing and servo
     estimate_noise: float = 0.001
     friction: float = 0.4  # cloth on board and table (ClothParams.friction)
-    # or "fused" (the cloth's distance pass as one kernel) or "fused-step" (its whole
-    # step as one kernel); both GPUs only
+    # or "fused" (the whole cloth step as one kernel; GPUs only)
     distance_pass: str = "xla"
     gains: str = ""
     # Comma list of estimators in the loop: "truth" (ground truth + estimate_noise)

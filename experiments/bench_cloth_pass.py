@@ -9,10 +9,11 @@ passes (``--passes``, the cloth's substeps) in a jitted loop:
   updating all V rows through a gather of the colour's corrections;
 - ``vertex-major scatter``: the same layout, each colour adding its corrections to
   the two ends of its constraints only (one scatter of unique rows per colour), so a
-  colour touches its own vertices instead of all V;
-- ``fused kernel`` (on a GPU, or ``--fused on``: interpreted, a check rather than a
-  timing): the pass as one Pallas kernel (`s2g_jax.sim.cloth_fused`), each vertex
-  one (x, y, z, inverse mass) vector.
+  colour touches its own vertices instead of all V.
+
+(A Pallas kernel of the pass alone was timed here too; the whole step as one kernel,
+`s2g_jax.sim.cloth_fused`, beat it and replaced it. `experiments/bench_sim.py` times
+that one.)
 
 It prints vertex-substeps/s per form and the largest difference of each form's
 result from the library's (they differ by rounding only: a colour's constraints share
@@ -24,7 +25,6 @@ no vertex).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 
 import jax
@@ -35,7 +35,6 @@ from _timing import median_time, parse_config
 from s2g_jax._xyz import dot3
 from s2g_jax.sim import ClothParams, build_cloth, tshirt_mesh
 from s2g_jax.sim import cloth as cloth_mod
-from s2g_jax.sim.cloth_fused import fused_distance_pass
 
 
 @dataclasses.dataclass
@@ -45,7 +44,6 @@ class Config:
     repeats: int = 5
     size: str = "M"
     out: str = ""
-    fused: str = "auto"  # the one-kernel forms: auto (on a GPU), on, off
 
 
 def scatter_topology(model) -> tuple:
@@ -86,9 +84,8 @@ def scatter_pass(topo, x, w, alpha, alpha_b):
     return jax.lax.scan(colour, x, topo)[0]
 
 
-def pass_loops(topo, stopo, w, a, ab, passes: int, fused: str = "off") -> dict:
-    """Jitted ``x -> x`` running ``passes`` distance passes, per form, for w (B, V);
-    ``fused``: "off", "triton" or "interpret" (the kernel forms)."""
+def pass_loops(topo, stopo, w, a, ab, passes: int) -> dict:
+    """Jitted ``x -> x`` running ``passes`` distance passes, per form, for w (B, V)."""
     a_b, ab_b = jnp.full(w.shape[:1], a), jnp.full(w.shape[:1], ab)
     world_major = jax.vmap(cloth_mod._distance_pass, (None, 0, 0, None, None))
     one_pass = {
@@ -96,9 +93,6 @@ def pass_loops(topo, stopo, w, a, ab, passes: int, fused: str = "off") -> dict:
         "vertex-major": lambda y: cloth_mod._distance_pass(topo, y, w.T, a_b, ab_b),
         "vertex-major scatter": lambda y: scatter_pass(stopo, y, w.T, a_b, ab_b),
     }
-    if fused != "off":
-        run = functools.partial(fused_distance_pass, interpret=fused == "interpret")
-        one_pass["fused kernel"] = lambda y: run(topo, y, w, a_b, ab_b)
     return {
         k: jax.jit(lambda x, f=f: jax.lax.fori_loop(0, passes, lambda _, y: f(y), x))
         for k, f in one_pass.items()
@@ -118,9 +112,6 @@ def main(cfg: Config) -> list[dict]:
     w1 = model.inv_mass
     flat = np.concatenate([np.asarray(mesh.flat), np.zeros((nv, 1))], 1)
     rows = []
-    on_gpu = jax.devices()[0].platform == "gpu"
-    fused = "off" if cfg.fused == "off" or (cfg.fused == "auto" and not on_gpu) else (
-        "triton" if on_gpu else "interpret")  # fmt: skip
     print(f"M shirt, {nv} vertices, {topo[0].shape[0]} colours, {cfg.passes} passes per call")
     print(f"{'worlds':>6} | {'form':<22} | {'vertex-substeps/s':>17} | {'max diff (m)':>12}")
     for b in cfg.envs:
@@ -128,15 +119,14 @@ def main(cfg: Config) -> list[dict]:
         x = jnp.asarray(flat, jnp.float32)[None] + 0.01 * jax.random.normal(key, (b, nv, 3))
         w = jnp.broadcast_to(w1, (b, nv))
 
-        forms = pass_loops(topo, stopo, w, a, ab, cfg.passes, fused)
+        forms = pass_loops(topo, stopo, w, a, ab, cfg.passes)
         inputs = {"world-major": x, "vertex-major": jnp.swapaxes(x, 0, 1)}
         inputs["vertex-major scatter"] = inputs["vertex-major"]
-        inputs["fused planes"] = inputs["fused xyzw"] = x
         ref = np.asarray(forms["vertex-major"](inputs["vertex-major"]))
         for name, f in forms.items():
             t = median_time(f, inputs[name], repeats=cfg.repeats)
             out = np.asarray(f(inputs[name]))
-            if name == "world-major" or name.startswith("fused"):
+            if name == "world-major":
                 out = np.swapaxes(out, 0, 1)
             diff = float(np.max(np.abs(out - ref)))
             rate = b * nv * cfg.passes / t

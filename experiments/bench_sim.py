@@ -42,9 +42,9 @@ class Config:
     size: str = "M"
     parts: tuple[str, ...] = ("cloth", "arms", "coupled")
     out: str = ""
-    # the cloth's distance pass, each timed in this run: xla, fused (one Pallas kernel;
-    # GPUs), fused-step (the whole step as one kernel; GPUs), and either with
-    # -interpret (the kernel interpreted: a check, not a timing)
+    # how the cloth is stepped, each timed in this run: xla, fused (the whole step as
+    # one Pallas kernel; GPUs), fused-interpret (the kernel interpreted: a check, not
+    # a timing)
     distance_passes: tuple[str, ...] = ("xla",)
 
 

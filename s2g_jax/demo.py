@@ -70,12 +70,10 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     ap.add_argument(
         "--distance-pass",
         default="auto",
-        choices=["auto", "xla", "fused", "fused-step"],
-        help="the servoed cloth's distance pass: auto (default) is fused (one Pallas "
-        "kernel per pass, GPUs only) when the simulated cell runs on a GPU and xla "
-        "otherwise; one world of cloth ran 4.2x faster fused on an H100. fused-step "
-        "runs the whole cloth step as one kernel (GPUs only; faster for many worlds, "
-        "not yet timed for one)",
+        choices=["auto", "xla", "fused"],
+        help="how the servoed cloth is stepped: auto (default) is fused (the whole "
+        "cloth step as one Pallas kernel, GPUs only) when the simulated cell runs on a "
+        "GPU and xla otherwise; one world of cloth stepped 5.1x faster fused on an H100",
     )
     ap.add_argument(
         "--no-compile-cache",

@@ -18,7 +18,7 @@ def test_eval_without_a_run_says_what_to_do(tmp_path, capsys):
     assert "train first" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("kernel", ["fused", "fused-step"])
+@pytest.mark.parametrize("kernel", ["fused"])
 def test_demo_refuses_the_fused_cloth_off_a_gpu(tmp_path, capsys, kernel):
     with pytest.raises(SystemExit) as e:
         main(["demo", "--out", str(tmp_path), "--distance-pass", kernel])

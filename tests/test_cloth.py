@@ -179,69 +179,6 @@ def test_bad_input():
         cloth_step(model, ClothParams(), ClothState(jnp.zeros((4, 3)), jnp.zeros((4, 3))), pins)
 
 
-def test_fused_distance_pass_matches_the_xla_pass_and_lowers_to_triton(rng):
-    import re
-
-    from s2g_jax.sim import tshirt_mesh
-
-    mesh = tshirt_mesh("M", spacing=0.08)  # 342 vertices, 25 colours, two layers
-    model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
-    fused = model.replace(distance_pass="fused-interpret")
-    x0 = np.concatenate([mesh.flat[:, :2], np.full((mesh.num_vertices, 1), 0.05)], 1)
-    xs = jnp.asarray(x0[None] + rng.normal(0, 0.003, (3, *x0.shape)), jnp.float32)
-    pins = Pins(
-        jnp.array([0, 5]), jnp.asarray(x0[[0, 5]] + 0.01, jnp.float32), jnp.array([True, False])
-    )
-
-    def step(m):
-        def f(xi, c):
-            p = ClothParams(stretch_compliance=c, bend_compliance=10 * c)
-            return cloth_step(m, p, ClothState(xi, jnp.zeros_like(xi)), pins, num_substeps=2).x
-
-        return f
-
-    c0 = jnp.float32(1e-7)
-    want = jax.jit(step(model))(xs[0], c0)
-    assert float(jnp.abs(want - xs[0]).max()) > 1e-3  # the pass does move the cloth
-    np.testing.assert_allclose(jax.jit(step(fused))(xs[0], c0), want, atol=1e-6)  # one world
-    np.testing.assert_allclose(  # many, with per-world compliances (vertex-major in XLA)
-        jax.jit(jax.vmap(step(fused)))(xs, jnp.array([1e-7, 1e-4, 1e-2])),
-        jax.jit(jax.vmap(step(model)))(xs, jnp.array([1e-7, 1e-4, 1e-2])),
-        atol=1e-6,
-    )
-    nested = jax.vmap(jax.vmap(step(fused), (0, None)), (None, 0))
-    np.testing.assert_allclose(
-        jax.jit(nested)(xs, jnp.array([1e-7, 1e-4])),
-        jax.jit(jax.vmap(jax.vmap(step(model), (0, None)), (None, 0)))(xs, jnp.array([1e-7, 1e-4])),
-        atol=1e-6,
-    )
-    # Without a GPU this still runs Pallas's Triton lowering of the kernel.
-    gpu = jax.vmap(step(model.replace(distance_pass="fused")), (0, None))
-    text = jax.jit(gpu).trace(xs, c0).lower(lowering_platforms=("cuda",)).as_text()
-    assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))
-    with pytest.raises(ValueError, match="distance_pass"):
-        step(model.replace(distance_pass="magic"))(xs[0], c0)
-    from s2g_jax.sim import fused_distance_pass
-    from s2g_jax.sim.cloth import _TOPOLOGY, _distance_pass
-
-    topo = tuple(getattr(model, n) for n in _TOPOLOGY)
-    w = jnp.ones(xs.shape[:2])
-    with pytest.raises(ValueError, match="w: expected"):
-        fused_distance_pass(topo, xs, w[:, 1:], jnp.ones(3), jnp.ones(3), interpret=True)
-    with pytest.raises(ValueError, match="alpha"):
-        fused_distance_pass(topo, xs, w, jnp.ones(2), jnp.ones(3), interpret=True)
-    # the kernel against the XLA pass (one pinned vertex, per-world compliances)
-    w = w.at[:, 7].set(0.0)
-    args = (topo, xs, w, jnp.array([1e-2, 1.0, 30.0]), jnp.array([0.1, 10.0, 300.0]))
-    want = jax.vmap(_distance_pass, (None, 0, 0, 0, 0))(*args)
-    assert float(jnp.abs(want - xs).max()) > 1e-3
-    got = fused_distance_pass(*args, interpret=True)
-    np.testing.assert_allclose(got, want, atol=1e-6)
-    np.testing.assert_array_equal(got[:, 7], xs[:, 7])  # pinned
-    text = jax.jit(fused_distance_pass).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
-    assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text))
-
-
 def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
     """The whole step as one kernel (interpreted) against `cloth_step` in XLA, on a
     shirt placed so that every part of a substep acts: vertices inside the board and
@@ -252,7 +189,7 @@ def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
 
     mesh = tshirt_mesh("M", spacing=0.08)
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
-    fused = model.replace(distance_pass="fused-step-interpret")
+    fused = model.replace(distance_pass="fused-interpret")
     nv = mesh.num_vertices
     x0 = np.concatenate([mesh.flat[:, :2], rng.uniform(-0.03, 0.01, (nv, 1))], 1)
     xs = jnp.asarray(x0[None] + rng.normal(0, 0.003, (3, nv, 3)), jnp.float32)
@@ -293,8 +230,18 @@ def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
         np.testing.assert_allclose(g[[0, 1], [0, 1]], w, atol=1e-6)
 
     # Without a GPU this still runs Pallas's Triton lowering of the kernel.
-    gpu = jax.vmap(step(model.replace(distance_pass="fused-step")), (0, 0, 0, None, None))
+    gpu = jax.vmap(step(model.replace(distance_pass="fused")), (0, 0, 0, None, None))
     text = jax.jit(gpu).trace(xs, vs, targets, c[0], mu[0]).lower(lowering_platforms=("cuda",))
     assert any("triton" in c for c in re.findall(r"custom_call @([^(\s]+)", text.as_text()))
     with pytest.raises(ValueError, match="vertex ids in range, no vertex twice"):
         build_cloth(mesh.flat, mesh.faces, layer_pairs=np.array([[1, 2], [3, 1]]))
+    from s2g_jax.sim import fused_cloth_step
+
+    batch_pins = Pins(jnp.broadcast_to(ids, (3, 3)), targets, jnp.ones((3, 3), bool))
+    with pytest.raises(ValueError, match="v: expected"):
+        fused_cloth_step(model, ClothParams(), xs, vs[:, 1:], batch_pins, h, interpret=True)
+    with pytest.raises(ValueError, match="the model has"):
+        fused_cloth_step(model, ClothParams(), xs[:, 1:], vs[:, 1:], batch_pins, h, interpret=True)
+    for name in ("magic", "fused-step"):  # unknown names are refused, not run as XLA
+        with pytest.raises(ValueError, match="distance_pass must be one of"):
+            step(model.replace(distance_pass=name))(xs[0], vs[0], targets[0], c[0], mu[0])

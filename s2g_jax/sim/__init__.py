@@ -36,7 +36,7 @@ _LAZY = {
     "edge_stretch": "s2g_jax.sim.cloth",
     "kinetic_energy": "s2g_jax.sim.cloth",
     "stretch_ratio": "s2g_jax.sim.cloth",
-    "fused_distance_pass": "s2g_jax.sim.cloth_fused",
+    "fused_cloth_step": "s2g_jax.sim.cloth_fused",
     "CorruptShardError": "s2g_jax.sim.dataset",
     "Dataset": "s2g_jax.sim.dataset",
     "GenerateConfig": "s2g_jax.sim.dataset",

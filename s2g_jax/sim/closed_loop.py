@@ -243,9 +243,10 @@ class AlignmentSetup:
         pull: how far past the laid-flat hem the grippers hold it (m).
         friction: Coulomb coefficient of the cloth on the board and table
             (`ClothParams.friction`).
-        distance_pass: the cloth's distance pass (`ClothModel.distance_pass`):
-            ``"xla"``, or ``"fused"`` (one Pallas kernel; GPUs; 4.2x faster for one
-            world on an H100, slower for 1024).
+        distance_pass: how the cloth is stepped (`ClothModel.distance_pass`):
+            ``"xla"``, or ``"fused"`` (the whole step as one Pallas kernel; GPUs; on
+            an H100 the coupled scene stepped 2.8x faster for one world and 1.4x for
+            1024).
     """
 
     garment: str = "M-short"

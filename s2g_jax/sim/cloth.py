@@ -43,12 +43,11 @@ class ClothModel:
         layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
             outside the board the outer one is kept ``layer_gap`` farther from it.
         faces: (F, 3) int32, triangles (for rendering and area).
-        distance_pass: static, how the distance constraints are solved: ``"xla"``
-            (any backend), ``"fused"`` (one Pallas kernel per pass, `cloth_fused`;
-            GPUs only), ``"fused-step"`` (the whole step, every substep, as one
-            kernel, `cloth_step_fused`; GPUs only), or either of those with
-            ``"-interpret"`` (the kernel in Pallas's interpreter, any backend; slow,
-            for tests). Set with ``model.replace(distance_pass="fused")``.
+        distance_pass: static, how a step is computed: ``"xla"`` (any backend),
+            ``"fused"`` (the whole step, every substep, as one Pallas kernel per
+            world, `cloth_fused`; GPUs only), or ``"fused-interpret"`` (that kernel
+            in Pallas's interpreter, any backend; slow, for tests). Set with
+            ``model.replace(distance_pass="fused")``.
     """
 
     inv_mass: jax.Array
@@ -339,27 +338,11 @@ def _distance_pass_worlds(topo, x, w, alpha, alpha_b):
 _distance_pass_one.def_vmap(_worlds_rule(_distance_pass_worlds))
 
 
-@functools.lru_cache(maxsize=2)
-def _fused_pass_one(interpret: bool):
-    """`_distance_pass_one` with the kernel of `cloth_fused`: one world calls it
-    with B = 1, a vmap over worlds with B = the worlds."""
-    from s2g_jax.sim.cloth_fused import fused_distance_pass
-
-    run = functools.partial(fused_distance_pass, interpret=interpret)
-
-    @jax.custom_batching.custom_vmap
-    def one(topo, x, w, alpha, alpha_b):
-        return run(topo, x[None], w[None], jnp.asarray(alpha)[None], jnp.asarray(alpha_b)[None])[0]
-
-    one.def_vmap(_worlds_rule(run))
-    return one
-
-
 @functools.lru_cache(maxsize=8)
 def _fused_step_one(interpret: bool, num_substeps: int):
-    """One world's `cloth_step` as the kernel of `cloth_step_fused` (B = 1); a vmap
-    over worlds that share the model runs all of them in one kernel."""
-    from s2g_jax.sim.cloth_step_fused import fused_cloth_step
+    """One world's `cloth_step` as the kernel of `cloth_fused` (B = 1); a vmap over
+    worlds that share the model runs all of them in one kernel."""
+    from s2g_jax.sim.cloth_fused import fused_cloth_step
 
     run = functools.partial(fused_cloth_step, num_substeps=num_substeps, interpret=interpret)
 
@@ -374,7 +357,7 @@ def _fused_step_one(interpret: bool, num_substeps: int):
     @one.def_vmap
     def rule(axis_size, in_batched, model, params, x, v, pins, dt):
         if any(jax.tree.leaves(in_batched[0])):
-            raise ValueError("distance_pass='fused-step' needs one ClothModel for all worlds")
+            raise ValueError("distance_pass='fused' needs one ClothModel for all worlds")
 
         def worlds(tree, batched):  # params and dt may stay shared; the rest gets B
             return jax.tree.map(
@@ -388,8 +371,8 @@ def _fused_step_one(interpret: bool, num_substeps: int):
     return one
 
 
-#: ``ClothModel.distance_pass`` values; the "fused-step" ones replace the whole step
-DISTANCE_PASSES = ("xla", "fused", "fused-interpret", "fused-step", "fused-step-interpret")
+#: ``ClothModel.distance_pass`` values; the "fused" ones run the whole step as a kernel
+DISTANCE_PASSES = ("xla", "fused", "fused-interpret")
 
 
 def check_distance_pass(name: str) -> None:
@@ -403,10 +386,7 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
     alpha = jnp.asarray(params.stretch_compliance, x.dtype) / h**2
     alpha_b = jnp.asarray(params.bend_compliance, x.dtype) / h**2
     topo = tuple(getattr(model, name) for name in _TOPOLOGY)
-    if model.distance_pass == "xla":
-        return _distance_pass_one(topo, x, w, alpha, alpha_b)
-    check_distance_pass(model.distance_pass)
-    return _fused_pass_one(model.distance_pass == "fused-interpret")(topo, x, w, alpha, alpha_b)
+    return _distance_pass_one(topo, x, w, alpha, alpha_b)
 
 
 def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
@@ -525,8 +505,9 @@ def cloth_step(
     check_shape("state.x", state.x, (nv, 3))
     k = check_shape("pins.index", pins.index, ("K",))["K"]
     check_shape("pins.target", pins.target, (k, 3))
-    if model.distance_pass in ("fused-step", "fused-step-interpret"):
-        run = _fused_step_one(model.distance_pass == "fused-step-interpret", num_substeps)
+    check_distance_pass(model.distance_pass)
+    if model.distance_pass != "xla":  # the whole step as one kernel (`cloth_fused`)
+        run = _fused_step_one(model.distance_pass == "fused-interpret", num_substeps)
         x, v = run(model, params, state.x, state.v, pins, dt)
         return ClothState(x=x, v=v)
     h = jnp.asarray(dt) / num_substeps
