@@ -152,10 +152,11 @@ def _spec(leaf) -> jax.ShapeDtypeStruct:
 
 
 def _platform(leaves) -> str:
-    """Where a jit of these arguments runs: the device of the first jax array argument,
-    else the `jax.default_device` in force, else the default backend."""
+    """Where a jit of these arguments runs: the device of the first argument committed
+    to one (`jax.device_put` with a device), else the `jax.default_device` in force
+    (uncommitted arrays follow it), else the default backend."""
     for leaf in leaves:
-        if isinstance(leaf, jax.Array):
+        if isinstance(leaf, jax.Array) and leaf.committed:
             return next(iter(leaf.devices())).platform
     default = jax.config.jax_default_device
     if default is not None:
