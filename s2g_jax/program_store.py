@@ -156,7 +156,7 @@ def _platform(leaves) -> str:
     to one (`jax.device_put` with a device), else the `jax.default_device` in force
     (uncommitted arrays follow it), else the default backend."""
     for leaf in leaves:
-        if isinstance(leaf, jax.Array) and leaf.committed:
+        if isinstance(leaf, jax.Array) and getattr(leaf, "committed", True):
             return next(iter(leaf.devices())).platform
     default = jax.config.jax_default_device
     if default is not None:
