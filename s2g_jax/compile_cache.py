@@ -28,7 +28,8 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     The folder is ``path``, else ``$S2G_CACHE_DIR``, else
     ``~/.cache/s2g_jax/jax-<jax version>``. A folder already set by the user (the
     ``JAX_COMPILATION_CACHE_DIR`` variable) is kept. ``S2G_NO_COMPILE_CACHE=1``
-    turns the cache off.
+    turns the cache off (and the program store with it); ``S2G_NO_PROGRAM_STORE=1``
+    only the store.
 
     Example:
         >>> enable_compilation_cache("/tmp/s2g-cache")  # doctest: +SKIP
@@ -38,7 +39,7 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
         return None
     current = jax.config.jax_compilation_cache_dir
     if current and path is None:
-        enable_program_store(os.path.join(current, "s2g_programs"))
+        _enable_store(current)
         return current
     if path is None:
         path = os.environ.get("S2G_CACHE_DIR") or os.path.join(
@@ -50,5 +51,12 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_COMPILE_SECONDS)
-    enable_program_store(os.path.join(path, "s2g_programs"))
+    _enable_store(path)
     return path
+
+
+def _enable_store(cache: str) -> None:
+    """The program store in the cache's ``s2g_programs`` folder, unless
+    ``S2G_NO_PROGRAM_STORE=1``."""
+    if os.environ.get("S2G_NO_PROGRAM_STORE", "") in ("", "0"):
+        enable_program_store(os.path.join(cache, "s2g_programs"))
