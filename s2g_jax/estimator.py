@@ -375,10 +375,9 @@ class LoadedEstimator:
         self.refinement = refinement
         self._exported = exported
         self._weights = jax.device_put(list(weights))  # a copy each, no eager programs
-        fused_large = network is not None and refinement in ("fused", "auto")
+        fused = "fused" if network is not None and refinement in ("fused", "auto") else None
         #: what refines a batch of (at most ``pack_max_batch``, more): "exported"/"fused"
-        self.programs = ("fused" if refinement == "fused" else "exported",
-                         "fused" if fused_large else "exported")  # fmt: skip
+        self.programs = (fused or "exported",) * 2
         fused = _fused_program(header, network, interpret) if network is not None else None
         small, large = (fused if p == "fused" else exported.call for p in self.programs)
         # per-sample output shapes and dtypes (the exported batch axis comes first)
@@ -472,9 +471,11 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
     ``"fused"`` runs its exported network, then `geometry.refine_fused`'s one-kernel
     refinement with the artifact's settings: GPUs only, or anywhere with
     ``interpret=True`` (Pallas's interpreter; slow, for tests). The two agree up to
-    the order of floating-point sums. ``"auto"`` (default): ``"fused"`` for batches
-    above ``pack_max_batch`` (16) where it can run (a GPU, or ``interpret``, and an
-    artifact with its network program), ``"exported"`` for the rest.
+    the order of floating-point sums. ``"auto"`` (default): ``"fused"`` where it can
+    run (a GPU, or ``interpret``, and an artifact with its network program), else
+    ``"exported"``. Until 2026-12-21 auto kept the exported program for batches up
+    to 16, where the kernel at 4 warps was slower; at 8 warps (now the kernel's
+    default for small batches) it is faster at batch 1 too (docs/benchmarks.md).
 
     Example:
         >>> est = load_estimator("s2g_jax/assets/tshirt_short_full.s2g")

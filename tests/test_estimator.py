@@ -229,8 +229,12 @@ def test_a_program_that_fails_on_the_device_says_what_to_do(exported):
     est._packed_call = fail
     with pytest.raises(ArtifactError, match="s2g export --artifact"):
         est(*args)
-    auto = load_estimator(path, interpret=True)  # fused for batches above pack_max_batch
-    auto.pack_max_batch, auto._call = 1, fail
+    auto = load_estimator(path, interpret=True)  # the fused kernel, for every batch
+    auto._packed_call = fail
+    with pytest.raises(ArtifactError, match="refinement='exported'"):
+        auto(*args)
+    auto = load_estimator(path, interpret=True)
+    auto.pack_max_batch, auto._call = 1, fail  # the large-batch path
     with pytest.raises(ArtifactError, match="refinement='exported'"):
         auto(*args)
 
@@ -266,10 +270,10 @@ def test_loaded_fused_refinement_matches_the_exported_program(exported, tmp_path
     fused = load_estimator(path, refinement="fused", interpret=True)
     assert fused.refinement == "fused" and fused.programs == ("fused", "fused")
     # auto: the exported program here (no GPU); with the kernel available, the fused
-    # one for batches above pack_max_batch (0 here, so that batch 1 takes that path)
+    # one for every batch (the large-batch path here: pack_max_batch 0)
     assert load_estimator(path).programs == ("exported", "exported")
     auto = load_estimator(path, interpret=True)
-    assert auto.programs == ("exported", "fused")
+    assert auto.programs == ("fused", "fused")
     auto.pack_max_batch = 0
     ref1 = {k: v[:1] for k, v in ref.items()}
     for out, want in ((fused(*args), ref), (auto(*[a[:1] for a in args]), ref1)):

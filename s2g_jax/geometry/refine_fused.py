@@ -32,6 +32,11 @@ from s2g_jax.geometry.refine import RefineParams, RefineResult
 
 _B1, _B2, _EPS = 0.9, 0.999, 1e-8  # optax.adam's defaults, as `refine` uses them
 CHUNK = 128  # points per one-hot reduction (a (V, CHUNK) tile per coordinate)
+#: batches up to this size run 8 warps per program by default, larger ones 4. At
+#: batch 1 a skeleton is one program on one SM and 8 warps cut its time (H200,
+#: 50 iterations: 0.864 against 1.368 ms; the XLA loop 1.113 ms); at batch 256 the
+#: two were within 2-9 % in two runs, 4 ahead (docs/benchmarks.md).
+SMALL_BATCH = 16
 
 
 def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
@@ -208,7 +213,7 @@ def refine_skeletons_fused(
     num_candidates: int = 8,
     max_omega: int | None = 512,
     interpret: bool = False,
-    num_warps: int = 4,
+    num_warps: int | None = None,
     chunk: int = CHUNK,
 ) -> RefineResult:
     """`refine_skeleton` (candidates method) for a batch, as one GPU kernel.
@@ -217,8 +222,9 @@ def refine_skeletons_fused(
     points (B, Np, 3), point_mask (B, Np), segments (B, Ns, 2, 3) and segment_mask
     (B, Ns); ``edges`` (E, 2) and the traced ``params`` are shared by the batch.
     ``interpret``: run the kernel in Pallas's interpreter (any backend; slow).
-    ``num_warps`` (Triton warps per program) and ``chunk`` (points per one-hot
-    reduction, a power of 2) change the speed only, not the result.
+    ``num_warps`` (Triton warps per program; None: 8 up to `SMALL_BATCH` skeletons,
+    else 4) and ``chunk`` (points per one-hot reduction, a power of 2) change the
+    speed only, not the result.
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
@@ -237,6 +243,8 @@ def refine_skeletons_fused(
     _refine._check_inputs(x_raw[0], edges, points[0], point_mask[0], segments[0],
                           segment_mask[0], "candidates")  # fmt: skip
     _refine._check_static(num_iters, num_candidates, max_omega)
+    if num_warps is None:
+        num_warps = 8 if n_b <= SMALL_BATCH else 4
     for name, v in (("chunk", chunk), ("num_warps", num_warps)):
         if not isinstance(v, int) or v < 1 or v & (v - 1):
             raise ValueError(f"{name} must be a power of 2, got {v!r}")
