@@ -12,9 +12,10 @@ raw skeleton and cleaned inputs). On a GPU, ``load_estimator(path,
 refinement="fused")`` runs that program followed by the one-kernel refinement
 (`geometry.refine_fused`, traced from this package, not from the file: a Triton
 kernel has no stable serialized form), then the same diagnostics. The default,
-``refinement="auto"``, does that for large batches on a GPU (on an H100: 23,710
-against 18,030 frames/s at batch 256) and runs the exported program otherwise (at
-batch 1 it was the faster: 2.73 against 3.31 ms).
+``refinement="auto"``, does that on a GPU and runs the exported program elsewhere.
+On an H100 (two runs, 2026-12-21) the kernel path gave 498-506 Hz at batch 1 against
+358-424 Hz for the exported program, and 24,690-26,700 against 18,870-19,320
+frames/s at batch 256.
 
 Observations are padded: points (Np, 3) + point_mask (Np,), segments (Ns, 2, 3) +
 segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
@@ -375,11 +376,11 @@ class LoadedEstimator:
         self.refinement = refinement
         self._exported = exported
         self._weights = jax.device_put(list(weights))  # a copy each, no eager programs
-        fused = "fused" if network is not None and refinement in ("fused", "auto") else None
+        fuse = network is not None and refinement in ("fused", "auto")
         #: what refines a batch of (at most ``pack_max_batch``, more): "exported"/"fused"
-        self.programs = (fused or "exported",) * 2
-        fused = _fused_program(header, network, interpret) if network is not None else None
-        small, large = (fused if p == "fused" else exported.call for p in self.programs)
+        #: (one program for both since auto runs the kernel at every batch size)
+        self.programs = ("fused" if fuse else "exported",) * 2
+        run = _fused_program(header, network, interpret) if fuse else exported.call
         # per-sample output shapes and dtypes (the exported batch axis comes first)
         self._out_specs = [(tuple(a.shape[1:]), a.dtype) for a in exported.out_avals]
         sizes = [int(np.prod(shape)) for shape, _ in self._out_specs]
@@ -388,11 +389,11 @@ class LoadedEstimator:
         n_pts, n_seg = header["num_points"], header["num_segments"]
 
         def packed(w, buf):  # one buffer in, one out (`_pack_inputs`)
-            outs = small(w, *_unpack_inputs(buf, n_pts, n_seg))
+            outs = run(w, *_unpack_inputs(buf, n_pts, n_seg))
             return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
 
         self._packed_call = jax.jit(packed)  # compiled once per batch size
-        self._call = jax.jit(large)
+        self._call = jax.jit(run)
         #: batches up to this size travel as one packed buffer each way. On an H100 that
         #: took batch 1 from 2.29 to 1.90 ms, but batch 256 from 12.9 to 14.8 ms (the
         #: host-side copy into one buffer costs more than it saves there).

@@ -19,8 +19,15 @@ are written atomically; an unreadable one is re-exported. Entries of other packa
 versions are removed once they are a week old.
 
 A function that `jax.export` cannot take (a host callback, a custom call it does
-not know) runs as plain `jax.jit`, with one warning. With no folder set,
-`stored_jit(f)` is `jax.jit(f)`.
+not know), or whose arguments hold static data with no content-based description,
+runs as plain `jax.jit`, with one warning. With no folder set, `stored_jit(f)` is
+`jax.jit(f)`.
+
+Limits: static data in an argument tree are described by content (numpy arrays by
+hash, objects by their fields), or by ``repr`` where that holds no memory address,
+so a class whose ``repr`` hides part of its state could share a key it should not.
+A stored program does not see functions patched at run time. Entries are pickles:
+the folder must be as trusted as JAX's own cache (which holds compiled code).
 """
 
 from __future__ import annotations

@@ -44,11 +44,19 @@ class Wrapped:  # static data holding an array, with a default repr (as MJX's co
         return isinstance(other, Wrapped) and np.array_equal(self.array, other.array)
 
 
+@pytest.fixture(autouse=True)
+def _keep_store_setting():
+    """Each test sets the store itself; an entry point run earlier in this process
+    (the CLI tests) may have turned it on, and it is put back afterwards."""
+    before = ps.program_store_folder()
+    ps.enable_program_store(None)
+    yield
+    ps.enable_program_store(before)
+
+
 @pytest.fixture
 def store(tmp_path):
-    folder = ps.enable_program_store(tmp_path / "store")
-    yield folder
-    ps.enable_program_store(None)
+    return ps.enable_program_store(tmp_path / "store")
 
 
 def _counting(fn):
@@ -168,7 +176,6 @@ def test_prune_removes_old_entries_of_other_versions(tmp_path):
         if kind != "recent":
             os.utime(folder / name, (old, old))
     ps.enable_program_store(folder)
-    ps.enable_program_store(None)
     assert sorted(p.name for p in folder.iterdir()) == sorted([names["recent"], names["mine"]])
 
 
