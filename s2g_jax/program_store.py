@@ -18,10 +18,10 @@ file of this package (code and assets). Editing any of them gives a new key. Fil
 are written atomically; an unreadable one is re-exported. Entries of other package
 versions are removed once they are a week old.
 
-A function that `jax.export` cannot take (a host callback, a custom call it does
-not know), or whose arguments hold static data with no content-based description,
-runs as plain `jax.jit`, with one warning. With no folder set, `stored_jit(f)` is
-`jax.jit(f)`.
+Programs with the project's Triton kernels are stored too (`_UNCHECKED_CALLS`). A
+function that `jax.export` cannot take (a host callback, another custom call), or
+whose arguments hold static data with no content-based description, runs as plain
+`jax.jit`, with one warning. With no folder set, `stored_jit(f)` is `jax.jit(f)`.
 
 Limits: static data in an argument tree are described by content (numpy arrays by
 hash, objects by their fields), or by ``repr`` where that holds no memory address,
@@ -179,6 +179,19 @@ def _export_platforms(platform: str) -> list[str] | None:
     return ["cuda" if platform == "gpu" else platform]
 
 
+#: Pallas's Triton kernels are custom calls that `jax.export` keeps out of artifacts
+#: meant to load under other jax versions. A stored program is only read back by the
+#: jax that wrote it (the versions are in its key), so the check is not needed here.
+_UNCHECKED_CALLS = ("__gpu$xla.gpu.triton",)
+
+
+def export_program(jitted: Callable, specs, platforms: list[str] | None):
+    """`jax.export.export` of ``jitted`` at ``specs``, with the Triton kernels
+    allowed (`_UNCHECKED_CALLS`)."""
+    checks = [export.DisabledSafetyCheck.custom_call(t) for t in _UNCHECKED_CALLS]
+    return export.export(jitted, platforms=platforms, disabled_checks=checks)(*specs)
+
+
 def _write_atomic(path: pathlib.Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=_SUFFIX)
     try:
@@ -267,7 +280,7 @@ class StoredProgram:
             return out_leaves
 
         try:
-            exported = export.export(jax.jit(flat), platforms=_export_platforms(platform))(*specs)
+            exported = export_program(jax.jit(flat), specs, _export_platforms(platform))
         except Exception as e:
             self._refuse(e)
             return None

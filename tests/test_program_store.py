@@ -155,6 +155,28 @@ def test_unstorable_programs_run_as_jit(store):
     assert list(store.iterdir()) == []
 
 
+def test_triton_kernels_can_be_stored():
+    """A program with one of the project's Triton kernels exports (for a GPU, lowered
+    here without one) and survives serialization, which plain `jax.export` refuses."""
+    from jax.experimental import pallas as pl
+
+    from s2g_jax import _pallas
+
+    def kernel(x_ref, o_ref):
+        o_ref[...] = x_ref[...] * 2.0
+
+    def f(x):
+        out = jax.ShapeDtypeStruct(x.shape, x.dtype)
+        return pl.pallas_call(kernel, out_shape=out, **_pallas.call_kwargs(False))(x)
+
+    spec = [jax.ShapeDtypeStruct((128,), jnp.float32)]
+    with pytest.raises(ValueError, match="compatibility guarantees"):
+        jax.export.export(jax.jit(f), platforms=["cuda"])(*spec)
+    exported = ps.export_program(jax.jit(f), spec, ["cuda"])
+    back = jax.export.deserialize(exported.serialize())
+    assert back.platforms == ("cuda",) and "triton" in back.mlir_module()
+
+
 def test_off_means_plain_jit(tmp_path):
     assert ps.program_store_folder() is None
     fn, traces = _counting(lambda x: x * 3)
