@@ -133,13 +133,13 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         "mv2e_to_truth_mm": [1e3 * float(mv2e_raw), 1e3 * float(mv2e_ref)],
         "region_se2_error_raw_mm_mrad": {
             r: [round(1e3 * float(v), 2) for v in e]
-            for r, e in zip(sk.region_names, e_raw, strict=True)
+            for r, e in zip(sk.region_names, np.asarray(e_raw), strict=True)
         },
         "region_se2_error_refined_mm_mrad": {
             r: [round(1e3 * float(v), 2) for v in e]
-            for r, e in zip(sk.region_names, e_ref, strict=True)
+            for r, e in zip(sk.region_names, np.asarray(e_ref), strict=True)
         },
-        "regions_valid": [bool(v) for v in valid],
+        "regions_valid": [bool(v) for v in np.asarray(valid)],
     }
     if not args.no_sim:
         args.sim_dev = _sim_device(args.sim_device)

@@ -66,7 +66,9 @@ def bound_vertices(setup: AlignmentSetup) -> tuple[jax.Array, jax.Array]:
     every vertex of the servo's regions (the board regions' for ``print``)."""
     regions = "board" if setup.regions == "print" else setup.regions
     every = global_skeleton(servo_skeleton(dataclasses.replace(setup, regions=regions)))
-    return every.region_vertices[0], every.region_mask[0]
+    # taken on the host: indexing the jax arrays would compile a program each
+    return (jnp.asarray(np.asarray(every.region_vertices)[0]),
+            jnp.asarray(np.asarray(every.region_mask)[0]))  # fmt: skip
 
 
 def servo_skeleton(setup: AlignmentSetup) -> Skeleton:

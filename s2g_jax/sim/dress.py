@@ -154,6 +154,7 @@ def settle(
     return state
 
 
+@jax.jit  # one program (op by op, its nine small operations would compile one each)
 def random_offset(key: jax.Array, max_shift: float = 0.05, max_angle: float = 0.175) -> jax.Array:
     """(3,) a random in-plane offset: shift uniform in a disc of max_shift (m), angle
     uniform in [-max_angle, max_angle] (rad)."""

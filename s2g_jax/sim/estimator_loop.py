@@ -109,6 +109,12 @@ def _copies(tree, n: int):
     return jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), tree)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _init_servos(n: int):
+    """``n`` fresh servo states (a leading axis), as one program."""
+    return jax.vmap(lambda _: init_servo())(jnp.arange(n))
+
+
 @functools.lru_cache(maxsize=8)
 def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     """The jitted pieces of the loop for ``setup`` and one observation size, cached
@@ -244,7 +250,7 @@ def estimated_trials(
             goals[n] = (jnp.asarray(x_goal[0]), truth_goal)
         desired, taught_truth = goals[n]
         st = start(np.asarray(offsets, np.float32), grasp_vertices(mesh, setup.grasp_offset))
-        servo = jax.vmap(lambda _: init_servo())(jnp.arange(n))
+        servo = _init_servos(n)
         keys = jnp.asarray(keys)
         fold_in = jax.vmap(jax.random.fold_in, in_axes=(0, None))
         rec: dict[str, list] = {k: [] for k in ("x", "features", "estimates", "truth", "valid")}
@@ -256,7 +262,7 @@ def estimated_trials(
             rec["estimates"].append(np.asarray(x_hat))
             rec["truth"].append(np.asarray(truth["skeleton"]))
             rec["valid"].append(np.asarray(valid))
-            if t == setup.num_ticks or bool(np.all(servo.done)):
+            if t == setup.num_ticks or bool(np.asarray(servo.done).all()):
                 break
             servo, st, info, errors = tick(servo, st, x_hat, valid, desired, servo_params, config)
             ticks["errors"].append(np.asarray(errors))

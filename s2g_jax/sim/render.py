@@ -204,21 +204,21 @@ def cell_solids(
     """
     L, W, T = platen
     tz = layout.table_z
-    box_center = jnp.array([[0.0, 0.0, -T / 2], [-0.3, 0.0, tz - 0.02]], jnp.float32)
-    box_half = jnp.array(
-        [[L / 2 - platen_inset, W / 2 - platen_inset, T / 2], [1.0, 0.8, 0.02]], jnp.float32
-    )
+    f32 = np.float32
     post_x = L / 2 - 0.06
-    solids = Solids(
-        box_center=box_center,
-        box_half=box_half,
-        box_rot=jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (2, 3, 3)),
-        box_valid=jnp.ones(2, bool),
-        cap_a=jnp.array([[post_x, 0.0, tz]], jnp.float32),
-        cap_b=jnp.array([[post_x, 0.0, -T]], jnp.float32),
-        cap_radius=jnp.array([0.03], jnp.float32),
-        cap_valid=jnp.ones(1, bool),
-    )
+    # built in numpy and moved over at once: no small program per array
+    solids = Solids(**jax.device_put({
+        "box_center": np.array([[0.0, 0.0, -T / 2], [-0.3, 0.0, tz - 0.02]], f32),
+        "box_half": np.array(
+            [[L / 2 - platen_inset, W / 2 - platen_inset, T / 2], [1.0, 0.8, 0.02]], f32
+        ),
+        "box_rot": np.broadcast_to(np.eye(3, dtype=f32), (2, 3, 3)).copy(),
+        "box_valid": np.ones(2, bool),
+        "cap_a": np.array([[post_x, 0.0, tz]], f32),
+        "cap_b": np.array([[post_x, 0.0, -T]], f32),
+        "cap_radius": np.array([0.03], f32),
+        "cap_valid": np.ones(1, bool),
+    }))  # fmt: skip
     if q is None:
         return solids
     q = jnp.asarray(q, jnp.float32).reshape(2, 6)
