@@ -130,11 +130,12 @@ def fused_rows(cfg: Config, path: str, obs_by_budget: dict, interpret: bool) -> 
     ``cfg.batch``, and its agreement with the exported program."""
     est = load_estimator(path, refinement="fused", interpret=interpret)
     obs = obs_by_budget[int(est.header["num_segments"])]
-    auto = load_estimator(path, interpret=interpret)  # the default
+    # the default resolves to one of the programs timed here: named, not timed again
+    auto = load_estimator(path, interpret=interpret)
     return [
         *_timed_rows("deployed, fused", est, obs, cfg),
         _agreement(path, est, obs),
-        *_timed_rows(f"deployed, auto {'/'.join(auto.programs)}", auto, obs, cfg),
+        {"what": "deployed, auto", "note": f"the {auto.programs[0]} program, timed above"},
     ]
 
 

@@ -451,8 +451,8 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument(
         "--refinement", choices=("auto", "exported", "fused"), default="auto",
         help="exported: the artifact's own program (any machine); fused: its network, "
-        "then the one-kernel refinement (GPU only; faster at large batches, slower at "
-        "batch 1); auto: fused for batches above 16 on a GPU, else exported",
+        "then the one-kernel refinement (GPU only; faster than exported at batch 1 and "
+        "256 on an H100); auto (default): fused on a GPU, else exported",
     )  # fmt: skip
     m.add_argument("--out", default="", help="write the JSON result here (default: stdout)")
     m.add_argument("inputs", nargs="+", help="observation or frame files")

@@ -39,7 +39,7 @@ ARTIFACT_VERSION = 1
 INPUT_NAMES = ("points", "point_mask", "segments", "segment_category", "segment_mask")
 OUTPUT_NAMES = ("x", "x_raw", "valid", "seam_distance", "num_points", "num_segments")
 #: how a loaded artifact refines: its own exported program, (GPU) the fused kernel, or
-#: auto: on a GPU the fused kernel for batches above ``pack_max_batch``, else exported
+#: auto: the fused kernel where it can run, else the exported program
 REFINEMENTS = ("exported", "fused", "auto")
 #: compute dtypes an artifact's network may be exported with (its weights stay float32)
 NETWORK_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
