@@ -13,6 +13,7 @@ nvidia-smi -L >> $R/job.log 2>&1
 python3 -c "import jax, mujoco; print(jax.__version__, jax.devices(), mujoco.__version__)" >> $R/job.log 2>&1
 for step in ${STEPS:-tune40 demo_auto align_est}; do
   case $step in
+  probe) run probe python3 dev/probe_refine.py ;;
   long) run long python3 experiments/perception_ablation.py --data /tmp/dsl --out $R/perc_long \
         --sleeves long --data-sleeves long --shard-size 250 --train 17500 --test 1000 --unseen 500 \
         --steps 10000 --batch-size 256 --stored --variants full ;;

@@ -32,49 +32,139 @@ from s2g_jax.geometry.refine import RefineParams, RefineResult
 
 _B1, _B2, _EPS = 0.9, 0.999, 1e-8  # optax.adam's defaults, as `refine` uses them
 CHUNK = 128  # points per one-hot reduction (a (V, CHUNK) tile per coordinate)
+DENSE_CHUNK = 64  # observed points per step of the dense pass that finds Omega
 #: batches up to this size run 8 warps per program by default, larger ones 4. At
 #: batch 1 a skeleton is one program on one SM and 8 warps cut its time (H200,
 #: 50 iterations: 0.864 against 1.368 ms; the XLA loop 1.113 ms); at batch 256 the
 #: two were within 2-9 % in two runs, 4 ahead (docs/benchmarks.md).
 SMALL_BATCH = 16
+_NPAR = 4  # lambda_seg, lambda_pcd, lambda_len / E, delta ** 2; then the schedule
 
 
-def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
-    """The kernel for one skeleton per program (sizes static, padded to powers of 2).
+def _finite(cs):
+    return jnp.isfinite(cs[0]) & jnp.isfinite(cs[1]) & jnp.isfinite(cs[2])
 
-    Per iteration: for each chunk of ``chunk`` points, the nearest of its k candidate
-    edges (gathered from the coordinates in ``x_ref``) and its gradient contributions,
-    added into one (n_v, chunk) tile per coordinate by one-hot selects; the tiles are
-    summed over their points once per iteration (deterministic, unlike atomics). Only
-    the chunks that hold active points run (``cnt_ref``: endpoint slots plus the Omega
-    points used). Then the edge-length term the same way, and Adam's update."""
+
+def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
+    """The kernel for one skeleton per program; ``n`` holds the static sizes: V, E,
+    Np, the endpoint count Q = 2 Ns, the kept Omega points K, their padded forms vn,
+    en (powers of 2) and the slot capacity sl (a power of 2 > Q + K).
+
+    Set-up, as `refine._candidate_problem` does it: the valid seam endpoints are
+    compacted into the first slots, then the first K points of Omega (one dense
+    pass over the observed points at X~), and each slot's k nearest edges at X~ are
+    found by k rounds of a minimum over all edges (ties to the lower edge, as
+    `lax.top_k`). Slots, candidates and coordinates live in the output buffers, which
+    the program's threads share through global memory between barriers.
+
+    Per iteration: for each chunk of ``chunk`` slots, the nearest of its k candidate
+    edges and its gradient contributions, added into one (vn, chunk) tile per
+    coordinate by one-hot selects; the tiles are summed over their slots once per
+    iteration (deterministic, unlike atomics). Then the edge-length term the same way,
+    and Adam's update. The energy is evaluated before and after."""
     barrier = _pallas.barrier(interpret)
+    n_v, n_e, n_p, n_q, n_k = n["V"], n["E"], n["Np"], n["Q"], n["K"]
+    vn, en, sl = n["vn"], n["en"], n["sl"]
+    dump = sl - 1  # where the compaction sends what it does not keep: never a slot
+    f32, i32 = jnp.float32, jnp.int32
+    inf = float("inf")
 
-    def kernel(pts, w_ref, ia_ref, ib_ref, x0_ref, e_ref, rest_ref, ew_ref, sched_ref,
-               cnt_ref, x_ref):  # fmt: skip
+    def kernel(xr_ref, e_ref, p_ref, pm_ref, s_ref, sm_ref, par_ref,
+               x_ref, st_ref, sp_ref, ia_ref, ib_ref):  # fmt: skip
         b = pl.program_id(0)
-        xo = b * 3 * n_v  # this skeleton's coordinates: x, y, z blocks of n_v
-        po, co, eo = b * 3 * n_p, b * k * n_p, b * n_e
-        n_chunks = (cnt_ref[b] + (chunk - 1)) // chunk
-        e0, e1 = e_ref[pl.ds(0, n_e)], e_ref[pl.ds(n_e, n_e)]
-        rest, ew = rest_ref[pl.ds(eo, n_e)], ew_ref[pl.ds(eo, n_e)]
-        xs0 = [x0_ref[pl.ds(xo + c * n_v, n_v)] for c in range(3)]
+        xo, so, co = b * 3 * vn, b * 3 * sl, b * k * sl
+        vid = jnp.arange(vn, dtype=i32)
+        vq = jnp.minimum(vid, n_v - 1)
+        xr = [xr_ref[b * n_v * 3 + 3 * vq + c] for c in range(3)]
+        raw_ok = jnp.min(jnp.where((vid < n_v) & ~_finite(xr), 0, 1)) > 0
+        xs0 = [jnp.where((vid < n_v) & raw_ok, c, 0.0) for c in xr]
         for c in range(3):
-            x_ref[pl.ds(xo + c * n_v, n_v)] = xs0[c]
-        zeros = jnp.zeros((n_v,), jnp.float32)
-        tile0 = jnp.zeros((n_v, chunk), jnp.float32)
-        vid = jnp.arange(n_v, dtype=jnp.int32)[:, None]
+            x_ref[pl.ds(xo + c * vn, vn)] = xs0[c]
+        eid = jnp.arange(en, dtype=i32)
+        ereal = eid < n_e
+        eq = jnp.minimum(eid, n_e - 1)
+        e0 = jnp.where(ereal, e_ref[2 * eq], 0)  # padding: edge (0, 0), weight 0
+        e1 = jnp.where(ereal, e_ref[2 * eq + 1], 0)
+        lam_seg, lam_pcd, lam_len, delta2 = (par_ref[i] for i in range(_NPAR))
+        ew = jnp.where(ereal, lam_len, 0.0)
+        barrier()
+        ea = [x_ref[xo + c * vn + e0] for c in range(3)]  # the edges at X~
+        eb = [x_ref[xo + c * vn + e1] for c in range(3)]
+        rest = jnp.sqrt(_refine._sq([u - v for u, v in zip(ea, eb, strict=True)]))
 
-        def points_chunk(ci, acc):
+        def dense_d2(pc):  # (m,) x 3 points -> (m, en) squared distances at X~
+            _, dv = _refine._soa_segments([c[:, None] for c in pc], [c[None, :] for c in ea],
+                                          [c[None, :] for c in eb])  # fmt: skip
+            return jnp.where(ereal[None, :], _refine._sq(dv), inf)
+
+        def compact(dest_base, count, keep, pc):
+            """Slots for the kept lanes, in order, after ``dest_base + count``."""
+            rank = count + jnp.cumsum(keep.astype(i32)) - 1
+            dest = jnp.where(keep, dest_base + rank, dump)
+            for c in range(3):
+                sp_ref[so + c * sl + dest] = pc[c]
+            return count + jnp.sum(keep.astype(i32))
+
+        def ends_chunk(ci, count):  # the valid seam endpoints, in order
+            q = ci * chunk + jnp.arange(chunk, dtype=i32)
+            qq = jnp.minimum(q, n_q - 1)
+            pc = [s_ref[(b * n_q + qq) * 3 + c] for c in range(3)]
+            m = (q < n_q) & (sm_ref[b * (n_q // 2) + qq // 2] != 0) & _finite(pc)
+            return compact(0, count, m, pc)
+
+        n_end = jax.lax.fori_loop(0, pl.cdiv(n_q, chunk), ends_chunk, jnp.int32(0))
+
+        def omega_chunk(ci, count):  # the first K observed points within delta of X~
+            q = ci * dense_chunk + jnp.arange(dense_chunk, dtype=i32)
+            qq = jnp.minimum(q, n_p - 1)
+            pc = [p_ref[(b * n_p + qq) * 3 + c] for c in range(3)]
+            m = (q < n_p) & (pm_ref[b * n_p + qq] != 0) & _finite(pc)
+            pc = [jnp.where(m, c, 0.0) for c in pc]
+            om = m & (jnp.min(dense_d2(pc), axis=1) < delta2)
+            rank = count + jnp.cumsum(om.astype(i32)) - 1
+            compact(n_end, count, om & (rank < n_k), pc)
+            return count + jnp.sum(om.astype(i32))
+
+        n_omega = jax.lax.fori_loop(0, pl.cdiv(n_p, dense_chunk), omega_chunk, jnp.int32(0))
+        n_used = jnp.minimum(n_omega, n_k)
+        n_act = n_end + n_used
+        n_chunks = (n_act + (chunk - 1)) // chunk
+        w_end = lam_seg / jnp.maximum(n_end, 1).astype(f32)
+        w_pts = lam_pcd / jnp.maximum(n_used, 1).astype(f32)
+        barrier()
+
+        def cand_chunk(ci, carry):  # each slot's k nearest edges at X~
             off = ci * chunk
-            px = [pts[pl.ds(po + c * n_p + off, chunk)] for c in range(3)]
-            w = w_ref[pl.ds(b * n_p + off, chunk)]
+            act = off + jnp.arange(chunk, dtype=i32) < n_act
+            pc = [jnp.where(act, sp_ref[pl.ds(so + c * sl + off, chunk)], 0.0) for c in range(3)]
+            for c in range(3):  # past the last slot: zeros, not stale memory
+                sp_ref[pl.ds(so + c * sl + off, chunk)] = pc[c]
+            d2 = dense_d2(pc)
+            for r in range(k):
+                j = jnp.min(jnp.where(d2 == jnp.min(d2, axis=1)[:, None], eid[None, :], en), 1)
+                j = jnp.minimum(j, n_e - 1)
+                ia_ref[pl.ds(co + r * sl + off, chunk)] = e_ref[2 * j]
+                ib_ref[pl.ds(co + r * sl + off, chunk)] = e_ref[2 * j + 1]
+                d2 = jnp.where(eid[None, :] == j[:, None], inf, d2)
+            return carry
+
+        jax.lax.fori_loop(0, n_chunks, cand_chunk, 0)
+        barrier()
+        tile0 = jnp.zeros((vn, chunk), f32)
+        vcol = vid[:, None]
+
+        def nearest(ci):
+            """Per slot of chunk ci: weight, nearest candidate's ends, t, p - q, d^2."""
+            off = ci * chunk
+            slot = off + jnp.arange(chunk, dtype=i32)
+            w = jnp.where(slot < n_end, w_end, jnp.where(slot < n_act, w_pts, 0.0))
+            px = [sp_ref[pl.ds(so + c * sl + off, chunk)] for c in range(3)]
             best = None
-            for j in range(k):  # the nearest of each point's k candidate edges
-                ia = ia_ref[pl.ds(co + j * n_p + off, chunk)]
-                ib = ib_ref[pl.ds(co + j * n_p + off, chunk)]
-                a = [x_ref[xo + c * n_v + ia] for c in range(3)]
-                bb = [x_ref[xo + c * n_v + ib] for c in range(3)]
+            for j in range(k):
+                ia = ia_ref[pl.ds(co + j * sl + off, chunk)]
+                ib = ib_ref[pl.ds(co + j * sl + off, chunk)]
+                a = [x_ref[xo + c * vn + ia] for c in range(3)]
+                bb = [x_ref[xo + c * vn + ib] for c in range(3)]
                 t, dv = _refine._soa_segments(px, a, bb)
                 d2 = _refine._sq(dv)
                 if best is None:
@@ -88,12 +178,29 @@ def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
                         jnp.where(closer, t, best[3]),
                         [jnp.where(closer, u, q) for u, q in zip(dv, best[4], strict=True)],
                     )
-            _, ia, ib, t, dv = best
+            return w, *best
+
+        def lengths():
+            de = [x_ref[xo + c * vn + e0] - x_ref[xo + c * vn + e1] for c in range(3)]
+            return de, jnp.sqrt(_refine._sq(de) + 1e-12)
+
+        def energy():
+            def chunk_energy(ci, acc):
+                w, d2 = nearest(ci)[:2]
+                return acc + jnp.sum(w * d2)
+
+            e_pts = jax.lax.fori_loop(0, n_chunks, chunk_energy, jnp.float32(0.0))
+            return e_pts + jnp.sum(ew * jnp.abs(lengths()[1] - rest))
+
+        e_init = energy()
+
+        def points_chunk(ci, acc):
+            w, _, ia, ib, t, dv = nearest(ci)
             # an edge's two ends differ, so each tile entry takes at most one of them
-            at_a, at_b = vid == ia[None, :], vid == ib[None, :]
+            at_a, at_b = vcol == ia[None, :], vcol == ib[None, :]
             out = []
             for c in range(3):
-                gq = (-2.0 * w * dv[c])[None, :]  # dE/dq for each point's closest point q
+                gq = (-2.0 * w * dv[c])[None, :]  # dE/dq for each slot's closest point q
                 out.append(acc[c] + jnp.where(at_a, (1.0 - t[None, :]) * gq,
                                               jnp.where(at_b, t[None, :] * gq, 0.0)))  # fmt: skip
             return out
@@ -103,17 +210,16 @@ def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
             barrier()  # this iteration's coordinates visible to every thread
             acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)
             # edge-length term: d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0)
-            de = [x_ref[xo + c * n_v + e0] - x_ref[xo + c * n_v + e1] for c in range(3)]
-            length = jnp.sqrt(_refine._sq(de) + 1e-12)
+            de, length = lengths()
             s = jnp.where(length >= rest, 1.0, -1.0) * ew / length
-            at_0, at_1 = vid == e0[None, :], vid == e1[None, :]
+            at_0, at_1 = vcol == e0[None, :], vcol == e1[None, :]
             g = []
             for c in range(3):
                 gl = (s * de[c])[None, :]
                 edge_tile = jnp.where(at_0, gl, 0.0) - jnp.where(at_1, gl, 0.0)
                 g.append(jnp.sum(acc[c], axis=1) + jnp.sum(edge_tile, axis=1))
-            lr = sched_ref[it]
-            bc1, bc2 = sched_ref[num_iters + it], sched_ref[2 * num_iters + it]
+            lr = par_ref[_NPAR + it]
+            bc1, bc2 = par_ref[_NPAR + num_iters + it], par_ref[_NPAR + 2 * num_iters + it]
             m = [_B1 * mc + (1.0 - _B1) * gc for mc, gc in zip(m, g, strict=True)]
             v = [_B2 * vc + (1.0 - _B2) * gc * gc for vc, gc in zip(v, g, strict=True)]
             xs = [
@@ -122,10 +228,20 @@ def _kernel(num_iters, k, n_p, n_v, n_e, chunk, interpret):
             ]
             barrier()  # every gather of this iteration done before the coordinates move
             for c in range(3):
-                x_ref[pl.ds(xo + c * n_v, n_v)] = xs[c]
+                x_ref[pl.ds(xo + c * vn, vn)] = xs[c]
             return xs, m, v
 
+        zeros = jnp.zeros((vn,), f32)
         jax.lax.fori_loop(0, num_iters, step, (xs0, [zeros] * 3, [zeros] * 3))
+        barrier()
+        e_fit = energy()
+        stats = [e_init, e_fit, n_end.astype(f32), n_omega.astype(f32), n_used.astype(f32),
+                 raw_ok.astype(f32)]  # fmt: skip
+        sid = jnp.arange(8, dtype=i32)
+        row = jnp.zeros((8,), f32)
+        for i, val in enumerate(stats):
+            row = jnp.where(sid == i, val, row)
+        st_ref[pl.ds(b * 8, 8)] = row
 
     return kernel
 
@@ -140,61 +256,58 @@ def _schedule(learning_rate, num_iters: int) -> jax.Array:
     return jnp.concatenate([lr, 1.0 - _B1**t, 1.0 - _B2**t])
 
 
-def _fused_core(x0, edges, points, point_mask, segments, segment_mask, params,
+def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params,
                 num_iters, num_candidates, max_omega, interpret, num_warps=4,
                 chunk=CHUNK):  # fmt: skip
-    """Batched `refine._candidate_refine` as one Pallas kernel: (x_fit (B, V, 3),
-    energy at x0 (B,), energy at x_fit (B,), n_end, n_omega, n_used (B,))."""
-    n_b, n_v = x0.shape[0], x0.shape[1]
+    """Batched `refine._candidate_refine`, set-up included, as one Pallas kernel:
+    (x_fit (B, V, 3), raw_ok, energy at x0, energy at x_fit, n_end, n_omega, n_used
+    (B,) each)."""
+    n_b, n_v = x_raw.shape[0], x_raw.shape[1]
     n_e = edges.shape[0]
-
-    def setup(x, p, pm, s, sm):
-        _, _, n_end, n_omega, n_used, a = _refine._candidate_problem(
-            x, edges, p, pm, s, sm, params, num_candidates, max_omega
-        )
-        return a, n_end, n_omega, n_used
-
-    arrays, n_end, n_omega, n_used = jax.vmap(setup)(x0, points, point_mask, segments, segment_mask)
-    n_pts, k = arrays["w"].shape[1], arrays["ia"].shape[1]
-    pn, vn, en = _pallas.next_pow2(n_pts), _pallas.next_pow2(n_v), _pallas.next_pow2(n_e)
-
-    def pad(a, n, axis=-1):
-        widths = [(0, 0)] * a.ndim
-        widths[axis] = (0, n - a.shape[axis])
-        return jnp.pad(a, widths)
-
-    f32 = jnp.float32
-    pts = pad(jnp.stack(arrays["p"], 1).astype(f32), pn).reshape(-1)  # (B, 3, pn)
-    w = pad(arrays["w"].astype(f32), pn).reshape(-1)  # padded points weigh 0
-    ia = pad(arrays["ia"].astype(jnp.int32), pn).reshape(-1)  # (B, k, pn)
-    ib = pad(arrays["ib"].astype(jnp.int32), pn).reshape(-1)
-    xs0 = pad(jnp.swapaxes(x0, 1, 2).astype(f32), vn).reshape(-1)  # (B, 3, vn)
-    e = pad(edges.T.astype(jnp.int32), en).reshape(-1)  # (2, en); padding: edge (0, 0)
-    rest = pad(arrays["rest"].astype(f32), en).reshape(-1)
-    lam = jnp.broadcast_to(arrays["lam_len"], (n_b,)).astype(f32)
-    ew = pad(jnp.broadcast_to(lam[:, None], (n_b, n_e)), en).reshape(-1)  # 0 on padding
-    sched = _schedule(params.learning_rate, num_iters)
-    n_slots = 2 * segments.shape[1]  # the endpoint slots come first, then the points
-    if max_omega is not None and max_omega < points.shape[1]:  # Omega compacted, as
-        active = (n_slots + n_used).astype(jnp.int32)  # refine does: later slots weigh 0
-    else:
-        active = jnp.full((n_b,), n_pts, jnp.int32)
-    call_kw = _pallas.call_kwargs(interpret, num_warps)
-    x_flat = pl.pallas_call(
-        _kernel(num_iters, k, pn, vn, en, min(chunk, pn), interpret),
-        out_shape=jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),
+    f32, i32 = jnp.float32, jnp.int32
+    if points.shape[1] == 0 or segments.shape[1] == 0:  # a masked dummy: no empty refs
+        if points.shape[1] == 0:
+            points, point_mask = jnp.zeros((n_b, 1, 3)), jnp.zeros((n_b, 1), bool)
+        if segments.shape[1] == 0:
+            segments, segment_mask = jnp.zeros((n_b, 1, 2, 3)), jnp.zeros((n_b, 1), bool)
+    n_p, n_q = points.shape[1], 2 * segments.shape[1]
+    n_k = n_p if max_omega is None else min(max_omega, n_p)
+    n = {"V": n_v, "E": n_e, "Np": n_p, "Q": n_q, "K": n_k}
+    n.update(vn=_pallas.next_pow2(n_v), en=_pallas.next_pow2(n_e),
+             sl=_pallas.next_pow2(n_q + n_k + 1))  # fmt: skip
+    k = min(num_candidates, n_e)
+    chunk = min(chunk, n["sl"])
+    dense_chunk = min(DENSE_CHUNK, _pallas.next_pow2(n_p))
+    par = jnp.concatenate([
+        jnp.stack([params.lambda_seg, params.lambda_pcd, params.lambda_len / n_e,
+                   jnp.asarray(params.delta) ** 2]).astype(f32),
+        _schedule(params.learning_rate, num_iters),
+    ])  # fmt: skip
+    vn, sl = n["vn"], n["sl"]
+    out_shape = (
+        jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),  # coordinates, x y z blocks of vn
+        jax.ShapeDtypeStruct((n_b * 8,), f32),  # energies, counts, raw_ok
+        jax.ShapeDtypeStruct((n_b * 3 * sl,), f32),  # slot coordinates (scratch)
+        jax.ShapeDtypeStruct((n_b * k * sl,), i32),  # candidate edge ends (scratch)
+        jax.ShapeDtypeStruct((n_b * k * sl,), i32),
+    )
+    x_flat, st = pl.pallas_call(
+        _kernel(num_iters, k, n, chunk, dense_chunk, interpret),
+        out_shape=out_shape,
         grid=(n_b,),
-        **call_kw,
-    )(pts, w, ia, ib, xs0, e, rest, ew, sched, active)
+        **_pallas.call_kwargs(interpret, num_warps),
+    )(
+        x_raw.astype(f32).reshape(-1),
+        edges.astype(i32).reshape(-1),
+        points.astype(f32).reshape(-1),
+        point_mask.astype(i32).reshape(-1),
+        segments.astype(f32).reshape(-1),
+        segment_mask.astype(i32).reshape(-1),
+        par,
+    )[:2]
     x_fit = jnp.swapaxes(x_flat.reshape(n_b, 3, vn)[:, :, :n_v], 1, 2)
-
-    def energies(a, x, xf):  # from the setup's arrays, without a second dense pass
-        split = lambda y: [y[:, i] for i in range(3)]  # noqa: E731
-        return (_refine.candidate_energy(a, edges, split(x)),
-                _refine.candidate_energy(a, edges, split(xf)))  # fmt: skip
-
-    e_init, e_fit = jax.vmap(energies)(arrays, x0, x_fit)
-    return x_fit, e_init, e_fit, n_end, n_omega, n_used
+    st = st.reshape(n_b, 8)
+    return x_fit, st[:, 5] > 0.5, st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
 
 
 @functools.partial(
@@ -248,10 +361,8 @@ def refine_skeletons_fused(
     for name, v in (("chunk", chunk), ("num_warps", num_warps)):
         if not isinstance(v, int) or v < 1 or v & (v - 1):
             raise ValueError(f"{name} must be a power of 2, got {v!r}")
-    raw_ok = jnp.all(jnp.isfinite(x_raw), (1, 2))
-    x0 = jnp.where(raw_ok[:, None, None], x_raw, 0.0)
-    x_fit, e0, e_fit, n_end, n_omega, n_used = _fused_core(
-        x0, edges, points, point_mask, segments, segment_mask, params, num_iters,
+    x_fit, raw_ok, e0, e_fit, n_end, n_omega, n_used = _fused_core(
+        x_raw, edges, points, point_mask, segments, segment_mask, params, num_iters,
         num_candidates, max_omega, interpret, num_warps, chunk,
     )  # fmt: skip
     return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
