@@ -1,16 +1,17 @@
 """The candidate-edge Eq. 13 refinement as one GPU kernel (Pallas, Triton backend).
 
-On a GPU the XLA form of `refine._candidate_refine` runs each of its 50 Adam
-iterations as a chain of small kernels (nearest candidate, scatter, update) and waits
-on every launch: about 20 us per iteration at batch 1 on an H100 or H200, where the
-arithmetic needs well under one. Here one program per skeleton runs every iteration:
-it keeps the vertex coordinates in global memory (the gathers read them by index),
-adds the gradient contributions into one vertex-by-point tile per coordinate by
-one-hot selects and sums it once per iteration, skips the point chunks past the
-last active point, and carries Adam's moments in registers. The setup (Omega, the
-compaction, each point's candidate edges) is the XLA code of
-`refine._candidate_problem`, so both forms minimise the same energy from the same
-inputs; they differ only in the order of floating-point sums.
+On a GPU the XLA form of `refine._candidate_refine` runs its set-up (the dense pass
+for Omega and the candidates, the compaction, top-k) and each of its 50 Adam
+iterations as chains of small kernels and waits on every launch. Here one program
+per skeleton does all of it: it compacts the valid seam endpoints and the first
+``max_omega`` points of Omega into slots, finds each slot's k nearest edges at X~,
+evaluates the energy, runs every iteration and evaluates the energy again. The
+vertex coordinates, slots and candidates live in output buffers that the program's
+threads share between barriers; each iteration adds the gradient contributions into
+one vertex-by-slot tile per coordinate by one-hot selects and sums it once, skips
+the slot chunks past the last active slot, and carries Adam's moments in registers.
+It minimises the same energy from the same inputs as `refine._candidate_refine`;
+the two differ only in the order of floating-point sums.
 
 `refine_skeletons_fused` is meant for GPUs. ``interpret=True`` runs the same kernel
 through Pallas's interpreter on any backend (slow; for tests).
@@ -39,6 +40,8 @@ DENSE_CHUNK = 64  # observed points per step of the dense pass that finds Omega
 #: two were within 2-9 % in two runs, 4 ahead (docs/benchmarks.md).
 SMALL_BATCH = 16
 _NPAR = 4  # lambda_seg, lambda_pcd, lambda_len / E, delta ** 2; then the schedule
+SCAN = 2048  # points (or endpoints) placed by one prefix sum in the compaction
+_ROUNDS = 4  # incident edges per vertex held in registers (the T-shirts have at most 4)
 
 
 def _finite(cs):
@@ -48,31 +51,35 @@ def _finite(cs):
 def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
     """The kernel for one skeleton per program; ``n`` holds the static sizes: V, E,
     Np, the endpoint count Q = 2 Ns, the kept Omega points K, their padded forms vn,
-    en (powers of 2) and the slot capacity sl (a power of 2 > Q + K).
+    en, npp (powers of 2) and the slot capacity sl (a power of 2 > Q + K).
 
     Set-up, as `refine._candidate_problem` does it: the valid seam endpoints are
-    compacted into the first slots, then the first K points of Omega (one dense
-    pass over the observed points at X~), and each slot's k nearest edges at X~ are
-    found by k rounds of a minimum over all edges (ties to the lower edge, as
-    `lax.top_k`). Slots, candidates and coordinates live in the output buffers, which
-    the program's threads share through global memory between barriers.
+    compacted into the first slots, then the first K points of Omega (a dense pass
+    over the observed points at X~ writes one flag per point; one prefix sum per
+    `SCAN` points places them), and each slot's k nearest edges at X~ are found by k
+    rounds of a minimum over all edges (ties to the lower edge, as `lax.top_k`).
+    Slots, candidates, flags and coordinates live in output buffers, which the
+    program's threads share through global memory between barriers.
 
     Per iteration: for each chunk of ``chunk`` slots, the nearest of its k candidate
     edges and its gradient contributions, added into one (vn, chunk) tile per
     coordinate by one-hot selects; the tiles are summed over their slots once per
-    iteration (deterministic, unlike atomics). Then the edge-length term the same way,
-    and Adam's update. The energy is evaluated before and after."""
+    iteration (deterministic, unlike atomics). The edge-length term is taken per
+    vertex, one incident edge per round (rounds found once, in order of edge index),
+    so it needs no tile. Then Adam's update. The energy is evaluated before and
+    after."""
     barrier = _pallas.barrier(interpret)
     n_v, n_e, n_p, n_q, n_k = n["V"], n["E"], n["Np"], n["Q"], n["K"]
-    vn, en, sl = n["vn"], n["en"], n["sl"]
+    vn, en, npp, sl = n["vn"], n["en"], n["npp"], n["sl"]
     dump = sl - 1  # where the compaction sends what it does not keep: never a slot
     f32, i32 = jnp.float32, jnp.int32
     inf = float("inf")
+    scan_q, scan_p = min(SCAN, _pallas.next_pow2(n_q)), min(SCAN, npp)
 
     def kernel(xr_ref, e_ref, p_ref, pm_ref, s_ref, sm_ref, par_ref,
-               x_ref, st_ref, sp_ref, ia_ref, ib_ref):  # fmt: skip
+               x_ref, st_ref, sp_ref, ia_ref, ib_ref, fl_ref, nb_ref, rw_ref):  # fmt: skip
         b = pl.program_id(0)
-        xo, so, co = b * 3 * vn, b * 3 * sl, b * k * sl
+        xo, so, co, fo, io = b * 3 * vn, b * 3 * sl, b * k * sl, b * npp, b * en * vn
         vid = jnp.arange(vn, dtype=i32)
         vq = jnp.minimum(vid, n_v - 1)
         xr = [xr_ref[b * n_v * 3 + 3 * vq + c] for c in range(3)]
@@ -103,35 +110,84 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
             dest = jnp.where(keep, dest_base + rank, dump)
             for c in range(3):
                 sp_ref[so + c * sl + dest] = pc[c]
-            return count + jnp.sum(keep.astype(i32))
 
-        def ends_chunk(ci, count):  # the valid seam endpoints, in order
-            q = ci * chunk + jnp.arange(chunk, dtype=i32)
+        def ends_step(ci, count):  # the valid seam endpoints, in order
+            q = ci * scan_q + jnp.arange(scan_q, dtype=i32)
             qq = jnp.minimum(q, n_q - 1)
             pc = [s_ref[(b * n_q + qq) * 3 + c] for c in range(3)]
             m = (q < n_q) & (sm_ref[b * (n_q // 2) + qq // 2] != 0) & _finite(pc)
-            return compact(0, count, m, pc)
+            compact(0, count, m, pc)
+            return count + jnp.sum(m.astype(i32))
 
-        n_end = jax.lax.fori_loop(0, pl.cdiv(n_q, chunk), ends_chunk, jnp.int32(0))
+        n_end = jax.lax.fori_loop(0, pl.cdiv(n_q, scan_q), ends_step, jnp.int32(0))
 
-        def omega_chunk(ci, count):  # the first K observed points within delta of X~
-            q = ci * dense_chunk + jnp.arange(dense_chunk, dtype=i32)
+        def observed(q):
             qq = jnp.minimum(q, n_p - 1)
             pc = [p_ref[(b * n_p + qq) * 3 + c] for c in range(3)]
             m = (q < n_p) & (pm_ref[b * n_p + qq] != 0) & _finite(pc)
-            pc = [jnp.where(m, c, 0.0) for c in pc]
+            return m, [jnp.where(m, c, 0.0) for c in pc]
+
+        def flag_step(ci, carry):  # Omega: observed points within delta of X~
+            q = ci * dense_chunk + jnp.arange(dense_chunk, dtype=i32)
+            m, pc = observed(q)
             om = m & (jnp.min(dense_d2(pc), axis=1) < delta2)
+            fl_ref[pl.ds(fo + ci * dense_chunk, dense_chunk)] = om.astype(i32)
+            return carry
+
+        jax.lax.fori_loop(0, pl.cdiv(n_p, dense_chunk), flag_step, 0)
+        barrier()
+
+        def omega_step(ci, count):  # the first K points of Omega, in order
+            q = ci * scan_p + jnp.arange(scan_p, dtype=i32)
+            _, pc = observed(q)
+            om = (q < n_p) & (fl_ref[pl.ds(fo + ci * scan_p, scan_p)] != 0)
             rank = count + jnp.cumsum(om.astype(i32)) - 1
             compact(n_end, count, om & (rank < n_k), pc)
             return count + jnp.sum(om.astype(i32))
 
-        n_omega = jax.lax.fori_loop(0, pl.cdiv(n_p, dense_chunk), omega_chunk, jnp.int32(0))
+        n_omega = jax.lax.fori_loop(0, pl.cdiv(n_p, scan_p), omega_step, jnp.int32(0))
         n_used = jnp.minimum(n_omega, n_k)
         n_act = n_end + n_used
         n_chunks = (n_act + (chunk - 1)) // chunk
         w_end = lam_seg / jnp.maximum(n_end, 1).astype(f32)
         w_pts = lam_pcd / jnp.maximum(n_used, 1).astype(f32)
+        vcol = vid[:, None]
+
+        # each vertex's incident edges, one per round: the other end and rest length
+        inc = ((vcol == e0[None, :]) | (vcol == e1[None, :])) & ereal[None, :]
+        inc = inc.astype(i32)
+        max_deg = jnp.max(jnp.sum(inc, axis=1))
+
+        def incidence_round(d, tile):
+            j = jnp.min(jnp.where(tile > 0, eid[None, :], en), axis=1)
+            has = j < en
+            jj = jnp.minimum(j, n_e - 1)
+            ej0, ej1 = e_ref[2 * jj], e_ref[2 * jj + 1]
+            u = jnp.where(has, jnp.where(ej0 == vid, ej1, ej0), vid)
+            nb_ref[pl.ds(io + d * vn, vn)] = u
+            # |X~_v - X~_u| is that edge's rest length (x_ref still holds X~)
+            r = jnp.sqrt(_refine._sq([c - x_ref[xo + i * vn + u] for i, c in enumerate(xs0)]))
+            rw_ref[pl.ds(2 * io + 2 * d * vn, vn)] = r
+            rw_ref[pl.ds(2 * io + (2 * d + 1) * vn, vn)] = jnp.where(has, lam_len, 0.0)
+            return jnp.where(eid[None, :] == j[:, None], 0, tile)
+
+        jax.lax.fori_loop(0, jnp.maximum(max_deg, _ROUNDS), incidence_round, inc)
         barrier()
+
+        def neighbour(d):  # round d: (other end (vn,), rest length, weight)
+            u = nb_ref[pl.ds(io + d * vn, vn)]
+            r = rw_ref[pl.ds(2 * io + 2 * d * vn, vn)]
+            return u, r, rw_ref[pl.ds(2 * io + (2 * d + 1) * vn, vn)]
+
+        rounds = [neighbour(d) for d in range(_ROUNDS)]  # held in registers
+
+        def edge_grad(xs, u, r, wgt, g):
+            """Round (u, r, wgt)'s contribution to every vertex's length-term gradient,
+            d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0), times dL/dx."""
+            dx = [c - x_ref[xo + i * vn + u] for i, c in enumerate(xs)]
+            length = jnp.sqrt(_refine._sq(dx) + 1e-12)
+            s = jnp.where(length >= r, 1.0, -1.0) * wgt / length
+            return [gc + s * dc for gc, dc in zip(g, dx, strict=True)]
 
         def cand_chunk(ci, carry):  # each slot's k nearest edges at X~
             off = ci * chunk
@@ -151,7 +207,6 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
         jax.lax.fori_loop(0, n_chunks, cand_chunk, 0)
         barrier()
         tile0 = jnp.zeros((vn, chunk), f32)
-        vcol = vid[:, None]
 
         def nearest(ci):
             """Per slot of chunk ci: weight, nearest candidate's ends, t, p - q, d^2."""
@@ -180,17 +235,15 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
                     )
             return w, *best
 
-        def lengths():
-            de = [x_ref[xo + c * vn + e0] - x_ref[xo + c * vn + e1] for c in range(3)]
-            return de, jnp.sqrt(_refine._sq(de) + 1e-12)
-
         def energy():
             def chunk_energy(ci, acc):
                 w, d2 = nearest(ci)[:2]
                 return acc + jnp.sum(w * d2)
 
             e_pts = jax.lax.fori_loop(0, n_chunks, chunk_energy, jnp.float32(0.0))
-            return e_pts + jnp.sum(ew * jnp.abs(lengths()[1] - rest))
+            de = [x_ref[xo + c * vn + e0] - x_ref[xo + c * vn + e1] for c in range(3)]
+            length = jnp.sqrt(_refine._sq(de) + 1e-12)
+            return e_pts + jnp.sum(ew * jnp.abs(length - rest))
 
         e_init = energy()
 
@@ -209,15 +262,12 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
             xs, m, v = carry
             barrier()  # this iteration's coordinates visible to every thread
             acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)
-            # edge-length term: d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0)
-            de, length = lengths()
-            s = jnp.where(length >= rest, 1.0, -1.0) * ew / length
-            at_0, at_1 = vcol == e0[None, :], vcol == e1[None, :]
-            g = []
-            for c in range(3):
-                gl = (s * de[c])[None, :]
-                edge_tile = jnp.where(at_0, gl, 0.0) - jnp.where(at_1, gl, 0.0)
-                g.append(jnp.sum(acc[c], axis=1) + jnp.sum(edge_tile, axis=1))
+            g = [jnp.sum(a, axis=1) for a in acc]
+            for u, r, wgt in rounds:
+                g = edge_grad(xs, u, r, wgt, g)
+            g = jax.lax.fori_loop(  # vertices with more than _ROUNDS edges, if any
+                _ROUNDS, max_deg, lambda d, g: edge_grad(xs, *neighbour(d), g), g
+            )
             lr = par_ref[_NPAR + it]
             bc1, bc2 = par_ref[_NPAR + num_iters + it], par_ref[_NPAR + 2 * num_iters + it]
             m = [_B1 * mc + (1.0 - _B1) * gc for mc, gc in zip(m, g, strict=True)]
@@ -258,7 +308,7 @@ def _schedule(learning_rate, num_iters: int) -> jax.Array:
 
 def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params,
                 num_iters, num_candidates, max_omega, interpret, num_warps=4,
-                chunk=CHUNK):  # fmt: skip
+                chunk=CHUNK, dense_chunk=DENSE_CHUNK):  # fmt: skip
     """Batched `refine._candidate_refine`, set-up included, as one Pallas kernel:
     (x_fit (B, V, 3), raw_ok, energy at x0, energy at x_fit, n_end, n_omega, n_used
     (B,) each)."""
@@ -274,22 +324,25 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
     n_k = n_p if max_omega is None else min(max_omega, n_p)
     n = {"V": n_v, "E": n_e, "Np": n_p, "Q": n_q, "K": n_k}
     n.update(vn=_pallas.next_pow2(n_v), en=_pallas.next_pow2(n_e),
-             sl=_pallas.next_pow2(n_q + n_k + 1))  # fmt: skip
+             npp=_pallas.next_pow2(n_p), sl=_pallas.next_pow2(n_q + n_k + 1))  # fmt: skip
     k = min(num_candidates, n_e)
     chunk = min(chunk, n["sl"])
-    dense_chunk = min(DENSE_CHUNK, _pallas.next_pow2(n_p))
+    dense_chunk = min(dense_chunk, _pallas.next_pow2(n_p))
     par = jnp.concatenate([
         jnp.stack([params.lambda_seg, params.lambda_pcd, params.lambda_len / n_e,
                    jnp.asarray(params.delta) ** 2]).astype(f32),
         _schedule(params.learning_rate, num_iters),
     ])  # fmt: skip
-    vn, sl = n["vn"], n["sl"]
+    vn, en, sl = n["vn"], n["en"], n["sl"]
     out_shape = (
         jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),  # coordinates, x y z blocks of vn
         jax.ShapeDtypeStruct((n_b * 8,), f32),  # energies, counts, raw_ok
         jax.ShapeDtypeStruct((n_b * 3 * sl,), f32),  # slot coordinates (scratch)
         jax.ShapeDtypeStruct((n_b * k * sl,), i32),  # candidate edge ends (scratch)
         jax.ShapeDtypeStruct((n_b * k * sl,), i32),
+        jax.ShapeDtypeStruct((n_b * n["npp"],), i32),  # Omega flags (scratch)
+        jax.ShapeDtypeStruct((n_b * en * vn,), i32),  # incident edges' other ends
+        jax.ShapeDtypeStruct((n_b * 2 * en * vn,), f32),  # their rest lengths, weights
     )
     x_flat, st = pl.pallas_call(
         _kernel(num_iters, k, n, chunk, dense_chunk, interpret),
@@ -312,7 +365,15 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
 
 @functools.partial(
     jax.jit,
-    static_argnames=("num_iters", "num_candidates", "max_omega", "interpret", "num_warps", "chunk"),
+    static_argnames=(
+        "num_iters",
+        "num_candidates",
+        "max_omega",
+        "interpret",
+        "num_warps",
+        "chunk",
+        "dense_chunk",
+    ),
 )
 def refine_skeletons_fused(
     x_raw: jax.Array,
@@ -328,6 +389,7 @@ def refine_skeletons_fused(
     interpret: bool = False,
     num_warps: int | None = None,
     chunk: int = CHUNK,
+    dense_chunk: int = DENSE_CHUNK,
 ) -> RefineResult:
     """`refine_skeleton` (candidates method) for a batch, as one GPU kernel.
 
@@ -336,8 +398,9 @@ def refine_skeletons_fused(
     (B, Ns); ``edges`` (E, 2) and the traced ``params`` are shared by the batch.
     ``interpret``: run the kernel in Pallas's interpreter (any backend; slow).
     ``num_warps`` (Triton warps per program; None: 8 up to `SMALL_BATCH` skeletons,
-    else 4) and ``chunk`` (points per one-hot reduction, a power of 2) change the
-    speed only, not the result.
+    else 4), ``chunk`` (slots per one-hot reduction) and ``dense_chunk`` (observed
+    points per step of the pass that finds Omega), powers of 2, change the speed
+    only, not the result.
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
@@ -358,11 +421,11 @@ def refine_skeletons_fused(
     _refine._check_static(num_iters, num_candidates, max_omega)
     if num_warps is None:
         num_warps = 8 if n_b <= SMALL_BATCH else 4
-    for name, v in (("chunk", chunk), ("num_warps", num_warps)):
+    for name, v in (("chunk", chunk), ("dense_chunk", dense_chunk), ("num_warps", num_warps)):
         if not isinstance(v, int) or v < 1 or v & (v - 1):
             raise ValueError(f"{name} must be a power of 2, got {v!r}")
     x_fit, raw_ok, e0, e_fit, n_end, n_omega, n_used = _fused_core(
         x_raw, edges, points, point_mask, segments, segment_mask, params, num_iters,
-        num_candidates, max_omega, interpret, num_warps, chunk,
+        num_candidates, max_omega, interpret, num_warps, chunk, dense_chunk,
     )  # fmt: skip
     return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
