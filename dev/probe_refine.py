@@ -78,53 +78,33 @@ def main():
     print("endpoints", int(res.num_endpoints[0]), "omega", int(res.num_omega[0]))
     ref = jax.vmap(lambda *o: R.refine_skeleton(o[0], sk.edges, *o[1:]).x)(*args)
     print("fused vs XLA, 50 it, max |dx| mm:", 1e3 * float(jnp.max(jnp.abs(res.x - ref))))
-    rows = []
-    for ni in (1,) if INTERP else (1, 50):
-        xla = jax.jit(
-            jax.vmap(lambda *o, ni=ni: R.refine_skeleton(o[0], sk.edges, *o[1:], num_iters=ni).x)
-        )
-        rows.append((f"XLA it={ni}", timeit(xla, *args)))
-        mods = [("full", F)] + [(n, variant(n)) for n in ABLATIONS]
-        settings = [(8, 128, 64)]
-        if ni == 50:
-            settings += [
-                (8, 128, 32),
-                (8, 128, 128),
-                (8, 128, 256),
-                (4, 128, 64),
-                (16, 128, 64),
-                (8, 64, 64),
-                (16, 256, 64),
-            ]
-        for name, mod in mods:
-            for w, c, dc in settings if name == "full" else settings[:1]:
-                f = jax.jit(
-                    lambda *a, mod=mod, w=w, c=c, dc=dc, ni=ni: (
-                        mod.refine_skeletons_fused(
-                            a[0],
-                            sk.edges,
-                            *a[1:],
-                            num_iters=ni,
-                            num_warps=w,
-                            chunk=c,
-                            dense_chunk=dc,
-                            interpret=INTERP,
-                        ).x
-                    )
-                )
-                try:
-                    rows.append((f"{name} w{w} c{c} d{dc} it={ni}", timeit(f, *args)))
-                except Exception as e:
-                    print(name, w, c, dc, "failed:", str(e)[:300])
-        fb = jax.jit(
-            lambda *a, ni=ni: (
-                F.refine_skeletons_fused(a[0], sk.edges, *a[1:], num_iters=ni, interpret=INTERP).x
-            )
-        )
-        ab = tuple(jnp.repeat(v, 256, 0) for v in args)
-        rows.append((f"full batch 256, per skeleton, it={ni}", timeit(fb, *ab, reps=20) / 256))
-    for n, t in rows:
-        print(f"{n:<45}{t:9.3f} ms")
+
+    def row(name, f, *a, reps=None, per=1):
+        try:
+            print(f"{name:<45}{timeit(f, *a, reps=reps) / per:9.4f} ms", flush=True)
+        except Exception as e:  # a variant that fails must not cost the others
+            print(name, "failed:", str(e)[:300], flush=True)
+
+    def fused(mod, ni, w=8, c=128, dc=64):
+        return jax.jit(lambda *a: mod.refine_skeletons_fused(
+            a[0], sk.edges, *a[1:], num_iters=ni, num_warps=w, chunk=c, dense_chunk=dc,
+            interpret=INTERP).x)  # fmt: skip
+
+    def xla(ni):
+        return jax.jit(jax.vmap(lambda *o: R.refine_skeleton(o[0], sk.edges, *o[1:],
+                                                             num_iters=ni).x))  # fmt: skip
+
+    its = (1,) if INTERP else (50, 1)
+    for ni in its:  # the headline rows first
+        row(f"XLA it={ni}", xla(ni), *args)
+        row(f"fused w8 c128 d64 it={ni}", fused(F, ni), *args)
+    ab = tuple(jnp.repeat(v, 256, 0) for v in args)
+    row("fused batch 256 per skeleton it=50", fused(F, 50, w=4), *ab, reps=20, per=256)
+    row("XLA batch 256 per skeleton it=50", xla(50), *ab, reps=20, per=256)
+    for w, c, dc in [(8, 128, 128), (16, 128, 64), (8, 128, 32)]:
+        row(f"fused w{w} c{c} d{dc} it=50", fused(F, 50, w, c, dc), *args)
+    for name in ABLATIONS:
+        row(f"{name} it=1", fused(variant(name), 1), *args)
 
 
 main()
