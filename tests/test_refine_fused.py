@@ -64,6 +64,32 @@ def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk):
         np.testing.assert_array_equal(getattr(out, k), getattr(ref, k), err_msg=k)
 
 
+@pytest.mark.parametrize("case", ["degree 6", "no segments", "no points"])
+def test_high_degree_vertices_and_empty_inputs_match_the_xla_refinement(case):
+    # The kernel holds 4 incident edges per vertex in registers and takes the rest
+    # from memory: vertex 0 gets 6 here. Empty point or segment sets take a masked
+    # stand-in (a kernel cannot take an empty array).
+    xr, p, pm, s, sm = _problems(2, 5)
+    edges = SK.edges
+    if case == "degree 6":
+        extra = jnp.array([[0, 10], [0, 20], [0, 30], [5, 40]], jnp.int32)
+        edges = jnp.concatenate([SK.edges, extra])
+        assert np.bincount(np.asarray(edges).ravel()).max() == 6
+    elif case == "no segments":
+        s, sm = s[:, :0], sm[:, :0]
+    else:
+        p, pm = p[:, :0], pm[:, :0]
+    ref = jax.vmap(lambda x, p, pm, s, sm: refine_skeleton(x, edges, p, pm, s, sm, num_iters=8))(
+        xr, p, pm, s, sm
+    )
+    out = refine_skeletons_fused(xr, edges, p, pm, s, sm, num_iters=8, interpret=True,
+                                 dense_chunk=32)  # fmt: skip
+    assert np.median(np.linalg.norm(np.asarray(ref.x - xr), axis=-1)) > 2e-4  # it moved
+    np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=2e-6)
+    for k in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
+        np.testing.assert_array_equal(getattr(out, k), getattr(ref, k), err_msg=k)
+
+
 def test_bad_rows_are_flagged_and_shapes_checked():
     xr, p, pm, s, sm = _problems(3, 2)
     xr = xr.at[0, 3, 1].set(jnp.nan)  # a non-finite raw skeleton
@@ -80,6 +106,8 @@ def test_bad_rows_are_flagged_and_shapes_checked():
     # would run past them
     with pytest.raises(ValueError, match="chunk must be a power of 2"):
         refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, chunk=48)
+    with pytest.raises(ValueError, match="dense_chunk must be a power of 2"):
+        refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, dense_chunk=0)
 
 
 def test_the_kernel_lowers_to_triton_for_cuda():
