@@ -201,10 +201,10 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
                        num_candidates, max_omega=None):  # fmt: skip
     """Eq. 13 with candidate edges in structure-of-arrays form (module docstring).
 
-    Returns energy(xs) and grad(xs) on 3-tuples of (V,) coordinates, n_end, n_omega,
-    the number of Omega points used (at most ``max_omega``), and the arrays the two
-    functions close over (points ``p`` (3 x (N,)), weights ``w`` (N,), candidate edge
-    ends ``ia``/``ib`` (k, N), rest lengths, ``lam_len``) for `refine_fused`."""
+    Returns energy(xs) and grad(xs) on 3-tuples of (V,) coordinates, n_end, n_omega
+    and the number of Omega points used (at most ``max_omega``). The two functions
+    close over the points ``p`` (3 x (N,)), weights ``w`` (N,), candidate edge ends
+    ``ia``/``ib`` (k, N), rest lengths and ``lam_len``."""
     n_v, n_e = x0.shape[0], edges.shape[0]
     endpoints, end_mask = _clean(segments.reshape(-1, 3), jnp.repeat(segment_mask, 2))
     pts, pmask = _clean(points, point_mask)
@@ -252,10 +252,10 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
         de = [c[e0] - c[e1] for c in xs]
         return de, jnp.sqrt(_sq(de) + 1e-12)
 
-    arrays = {"p": p, "w": w, "ia": ia_k, "ib": ib_k, "rest": rest, "lam_len": lam_len}
-
-    def energy(xs):
-        return candidate_energy(arrays, edges, xs)
+    def energy(xs):  # each point against the nearest of its candidates, plus lengths
+        _, _, _, _, d2 = nearest(xs)
+        _, length = lengths(xs)
+        return jnp.sum(w * d2) + lam_len * jnp.sum(jnp.abs(length - rest))
 
     def grad(xs):
         ia, ib, t, dv, _ = nearest(xs)
@@ -273,20 +273,7 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
         g = jax.ops.segment_sum(jnp.stack(vals, -1), idx, n_v)  # (V, 3)
         return [g[:, 0], g[:, 1], g[:, 2]]
 
-    return energy, grad, n_end, n_omega, n_used, arrays
-
-
-def candidate_energy(arrays: dict, edges: jax.Array, xs) -> jax.Array:
-    """Eq. 13 at coordinates ``xs`` (3 x (V,)) from `_candidate_problem`'s arrays: each
-    point against the nearest of its candidate edges, plus the edge-length term."""
-    ia, ib = arrays["ia"], arrays["ib"]
-    _, dv = _soa_segments([c[None] for c in arrays["p"]], [c[ia] for c in xs],
-                          [c[ib] for c in xs])  # fmt: skip
-    de = [c[edges[:, 0]] - c[edges[:, 1]] for c in xs]
-    length = jnp.sqrt(_sq(de) + 1e-12)
-    return jnp.sum(arrays["w"] * jnp.min(_sq(dv), 0)) + arrays["lam_len"] * jnp.sum(
-        jnp.abs(length - arrays["rest"])
-    )
+    return energy, grad, n_end, n_omega, n_used
 
 
 def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, params,
@@ -294,7 +281,7 @@ def _candidate_refine(x0, edges, points, point_mask, segments, segment_mask, par
     """The ``"candidates"`` method: optax Adam on `_candidate_problem`'s gradient.
 
     Returns (x_fit (V, 3), energy at x0, energy at x_fit, n_end, n_omega, n_used)."""
-    energy, grad, n_end, n_omega, n_used, _ = _candidate_problem(
+    energy, grad, n_end, n_omega, n_used = _candidate_problem(
         x0, edges, points, point_mask, segments, segment_mask, params, num_candidates,
         max_omega,
     )  # fmt: skip
