@@ -348,6 +348,7 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         _kernel(num_iters, k, n, chunk, dense_chunk, interpret),
         out_shape=out_shape,
         grid=(n_b,),
+        name="s2g_refine_skeletons",
         **_pallas.call_kwargs(interpret, num_warps),
     )(
         x_raw.astype(f32).reshape(-1),

@@ -331,6 +331,7 @@ def fused_cloth_step(
         _kernel(num_substeps, n_col, mp, vp, pp, kp, interpret),
         out_shape=(out, out, out),
         grid=(n_b,),
+        name="s2g_cloth_step",
         **_pallas.call_kwargs(interpret, num_warps),
     )(xw, vw, scal.reshape(-1), pin_i.reshape(-1), pin_a.reshape(-1),
       pin_b.reshape(-1), pin_on.reshape(-1), ci, cj, crest, cbend, lo_i, li_i)  # fmt: skip
