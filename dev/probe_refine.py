@@ -48,6 +48,40 @@ ABLATIONS = {
     ],
 }
 
+# Alternatives (correct results): the vertex gradient summed by one matrix product per
+# chunk, (vn x chunk) one-hot weights times (chunk x 16) slot gradients, instead of
+# three (vn x chunk) tiles carried through the chunk loop.
+_DOT_DEF = """        def points_chunk(ci, acc):
+            w, _, ia, ib, t, dv = nearest(ci)
+            at_a, at_b = vcol == ia[None, :], vcol == ib[None, :]
+            amat = jnp.where(at_a, 1.0 - t[None, :], jnp.where(at_b, t[None, :], 0.0))
+            col = jnp.arange(16, dtype=i32)[None, :]
+            gq = [(-2.0 * w * d)[:, None] for d in dv]
+            gmat = jnp.where(col == 0, gq[0], jnp.where(col == 1, gq[1],
+                                                        jnp.where(col == 2, gq[2], 0.0)))
+            return acc + jax.lax.dot(amat, gmat, precision=PRECISION)
+
+        def step(it, carry):"""
+_STEP_OLD = """            acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)
+            g = [jnp.sum(a, axis=1) for a in acc]"""
+_STEP_DOT = """            acc0 = jnp.zeros((vn, 16), f32)
+            acc = jax.lax.fori_loop(0, n_chunks, points_chunk, acc0)
+            col = jnp.arange(16, dtype=i32)[None, :]
+            g = [jnp.sum(jnp.where(col == c, acc, 0.0), axis=1) for c in range(3)]"""
+
+
+def dot_variant(precision):
+    src = inspect.getsource(F)
+    i = src.index("        def points_chunk(ci, acc):")
+    j = src.index("        def step(it, carry):") + len("        def step(it, carry):")
+    src = src[:i] + _DOT_DEF + src[j:]
+    assert _STEP_OLD in src
+    src = src.replace(_STEP_OLD, _STEP_DOT)
+    mod = types.ModuleType(f"refine_fused_dot_{precision}")
+    mod.__dict__["PRECISION"] = getattr(jax.lax.DotAlgorithmPreset, precision)
+    exec(compile(src, f"<dot {precision}>", "exec"), mod.__dict__)
+    return mod
+
 
 def variant(name):
     src = inspect.getsource(F)
@@ -101,6 +135,14 @@ def main():
     ab = tuple(jnp.repeat(v, 256, 0) for v in args)
     row("fused batch 256 per skeleton it=50", fused(F, 50, w=4), *ab, reps=20, per=256)
     row("XLA batch 256 per skeleton it=50", xla(50), *ab, reps=20, per=256)
+    precs = ["F32_F32_F32"] if INTERP else ["TF32_TF32_F32_X3", "F32_F32_F32", "TF32_TF32_F32"]
+    for prec in precs:  # the matrix-product forms: accuracy, then speed
+        mod = dot_variant(prec)
+        got = fused(mod, 50)(*args)
+        dev = 1e3 * float(jnp.max(jnp.abs(got - ref)))
+        print(f"dot {prec}: max |dx| against XLA after 50 iterations {dev:.5f} mm", flush=True)
+        for w, c in [(8, 128)] if INTERP else [(8, 128), (8, 256), (8, 512), (4, 256)]:
+            row(f"dot {prec} w{w} c{c} it=50", fused(mod, 50, w, c), *args)
     for w, c, dc in [(8, 128, 128), (16, 128, 64), (8, 128, 32)]:
         row(f"fused w{w} c{c} d{dc} it=50", fused(F, 50, w, c, dc), *args)
     for name in ABLATIONS:
