@@ -7,6 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from s2g_jax.geometry import RefineParams, refine_skeleton
 from s2g_jax.geometry.refine_fused import refine_skeletons_fused
@@ -88,6 +90,41 @@ def test_high_degree_vertices_and_empty_inputs_match_the_xla_refinement(case):
     np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=2e-6)
     for k in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
         np.testing.assert_array_equal(getattr(out, k), getattr(ref, k), err_msg=k)
+
+
+@settings(max_examples=3)
+@given(st.data())
+def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
+    # sizes that are not powers of 2, fewer points than a dense chunk, cut or uncut
+    # Omega, few candidates, random masks and a non-finite point and endpoint. One
+    # iteration checks the set-up and the gradient: with as few as two endpoints most
+    # vertices feel only the edge-length term, which sits at its kink (|L - rest| = 0)
+    # from the start, so later iterations amplify rounding (0.8 mm after 4 iterations
+    # for 1 point and 1 segment, both forms; the other tests take many observations).
+    n_p, n_s = data.draw(st.integers(1, 150)), data.draw(st.integers(1, 24))
+    max_omega = data.draw(st.one_of(st.none(), st.integers(1, 160)))
+    k = data.draw(st.integers(1, 8))
+    chunk, dense = data.draw(st.sampled_from([16, 128])), data.draw(st.sampled_from([16, 64]))
+    seed = data.draw(st.integers(0, 2**16))
+    xr, p, pm, s, sm = _problems(2, seed, num_points=n_p, num_segments=n_s)
+    rng = np.random.default_rng(seed)
+    pm = pm & jnp.asarray(rng.random(pm.shape) < 0.8)
+    sm = sm & jnp.asarray(rng.random(sm.shape) < 0.8)
+    p, s = p.at[0, 0, 1].set(jnp.nan), s.at[1, 0, 1, 2].set(jnp.inf)
+    ref = jax.vmap(
+        lambda x, p, pm, s, sm: refine_skeleton(
+            x, SK.edges, p, pm, s, sm, num_iters=1, num_candidates=k, max_omega=max_omega
+        )
+    )(xr, p, pm, s, sm)
+    out = refine_skeletons_fused(
+        xr, SK.edges, p, pm, s, sm, num_iters=1, num_candidates=k, max_omega=max_omega,
+        interpret=True, chunk=chunk, dense_chunk=dense,
+    )  # fmt: skip
+    for name in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)
+    np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=1e-6)
+    for name in ("energy_initial", "energy_final"):
+        np.testing.assert_allclose(getattr(out, name), getattr(ref, name), rtol=1e-5, atol=1e-12)
 
 
 def test_bad_rows_are_flagged_and_shapes_checked():
