@@ -432,6 +432,9 @@ class LoadedEstimator:
                 raise ArtifactError(f"{name}: batch {a.shape[0]} differs from {batch}")
             batch = a.shape[0]
             out_args.append(a)
+        if batch == 0:  # nothing to estimate: empty outputs, no device call
+            empty = [np.zeros((0, *shape), dtype) for shape, dtype in self._out_specs]
+            return dict(zip(OUTPUT_NAMES, empty, strict=True))
         try:
             if batch > self.pack_max_batch:  # one transfer per array (large batches)
                 outs = self._call(self._weights, *jax.device_put(out_args))

@@ -134,6 +134,16 @@ def test_empty_observation_is_flagged_not_nan(exported):
     assert out["num_points"][0] == 0
 
 
+def test_an_empty_batch_gives_empty_outputs(exported):
+    _, _, batch, path = exported
+    est = load_estimator(path)
+    one = est(*[np.asarray(batch[k])[:1] for k in INPUT_NAMES])
+    out = est(*[np.asarray(batch[k])[:0] for k in INPUT_NAMES])
+    assert set(out) == set(OUTPUT_NAMES)
+    for k in OUTPUT_NAMES:  # batch 0, each output's own shape and dtype
+        assert out[k].shape == (0, *one[k].shape[1:]) and out[k].dtype == one[k].dtype, k
+
+
 def test_corrupt_truncated_and_mismatched_artifacts_are_refused(exported, tmp_path):
     _, _, batch, path = exported
     data = open(path, "rb").read()

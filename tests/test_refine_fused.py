@@ -135,6 +135,9 @@ def test_bad_rows_are_flagged_and_shapes_checked():
     assert list(np.asarray(out.refined)) == [False, False, True]
     np.testing.assert_array_equal(out.x[:2], xr[:2])  # given back unchanged
     assert np.all(np.isfinite(np.asarray(out.x[1:]))) and np.all(np.isfinite(out.energy_final))
+    empty = refine_skeletons_fused(xr[:0], SK.edges, p[:0], pm[:0], s[:0], sm[:0],
+                                   interpret=True)  # fmt: skip
+    assert empty.x.shape == (0, *xr.shape[1:]) and empty.refined.shape == (0,)
     with pytest.raises(ValueError, match="point_mask"):
         refine_skeletons_fused(xr, SK.edges, p, pm[:, :10], s, sm, interpret=True)
     with pytest.raises(ValueError, match="x_raw"):

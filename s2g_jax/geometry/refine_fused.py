@@ -417,14 +417,16 @@ def refine_skeletons_fused(
     n_s = check_shape("segments", segments, (n_b, "Ns", 2, 3))["Ns"]
     check_shape("point_mask", point_mask, (n_b, n_p))
     check_shape("segment_mask", segment_mask, (n_b, n_s))
-    _refine._check_inputs(x_raw[0], edges, points[0], point_mask[0], segments[0],
-                          segment_mask[0], "candidates")  # fmt: skip
+    check_shape("edges", edges, (None, 2))
     _refine._check_static(num_iters, num_candidates, max_omega)
     if num_warps is None:
         num_warps = 8 if n_b <= SMALL_BATCH else 4
     for name, v in (("chunk", chunk), ("dense_chunk", dense_chunk), ("num_warps", num_warps)):
         if not isinstance(v, int) or v < 1 or v & (v - 1):
             raise ValueError(f"{name} must be a power of 2, got {v!r}")
+    if n_b == 0:  # an empty batch: empty fields (a kernel grid cannot be empty)
+        none = jnp.zeros((0,), bool)
+        return _refine._result(none, x_raw, x_raw, *[jnp.zeros((0,), jnp.float32)] * 5)
     x_fit, raw_ok, e0, e_fit, n_end, n_omega, n_used = _fused_core(
         x_raw, edges, points, point_mask, segments, segment_mask, params, num_iters,
         num_candidates, max_omega, interpret, num_warps, chunk, dense_chunk,
