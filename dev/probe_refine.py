@@ -135,15 +135,15 @@ def main():
     ab = tuple(jnp.repeat(v, 256, 0) for v in args)
     row("fused batch 256 per skeleton it=50", fused(F, 50, w=4), *ab, reps=20, per=256)
     row("XLA batch 256 per skeleton it=50", xla(50), *ab, reps=20, per=256)
-    precs = ["F32_F32_F32"] if INTERP else ["TF32_TF32_F32_X3", "F32_F32_F32", "TF32_TF32_F32"]
+    precs = ["F32_F32_F32"] if INTERP else ["TF32_TF32_F32_X3", "TF32_TF32_F32"]
     for prec in precs:  # the matrix-product forms: accuracy, then speed
         mod = dot_variant(prec)
         got = fused(mod, 50)(*args)
         dev = 1e3 * float(jnp.max(jnp.abs(got - ref)))
         print(f"dot {prec}: max |dx| against XLA after 50 iterations {dev:.5f} mm", flush=True)
-        for w, c in [(8, 128)] if INTERP else [(8, 128), (8, 256), (8, 512), (4, 256)]:
+        for w, c in [(8, 128)] if INTERP else [(8, 128), (8, 512)]:
             row(f"dot {prec} w{w} c{c} it=50", fused(mod, 50, w, c), *args)
-    for w, c, dc in [(8, 128, 128), (16, 128, 64), (8, 128, 32)]:
+    for w, c, dc in [(8, 128, 128), (16, 128, 64)]:
         row(f"fused w{w} c{c} d{dc} it=50", fused(F, 50, w, c, dc), *args)
     for name in ABLATIONS:
         row(f"{name} it=1", fused(variant(name), 1), *args)
