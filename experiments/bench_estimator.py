@@ -135,7 +135,7 @@ def fused_rows(cfg: Config, path: str, obs_by_budget: dict, interpret: bool) -> 
     return [
         *_timed_rows("deployed, fused", est, obs, cfg),
         _agreement(path, est, obs),
-        {"what": "deployed, auto", "note": f"the {auto.programs[0]} program, timed above"},
+        {"what": "deployed, auto", "note": f"the {auto.program} program, timed above"},
     ]
 
 

@@ -35,6 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from s2g_jax._io import write_atomic
+
 ARTIFACT_VERSION = 1
 INPUT_NAMES = ("points", "point_mask", "segments", "segment_category", "segment_mask")
 OUTPUT_NAMES = ("x", "x_raw", "valid", "seam_distance", "num_points", "num_segments")
@@ -275,10 +277,7 @@ def export_estimator(
         sha256=np.frombuffer(digest.encode(), np.uint8),
         **{f"w{i:04d}": w for i, w in enumerate(weights)},
     )
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-    os.replace(tmp, path)
+    write_atomic(path, buf.getvalue())
     return header | {"sha256": digest}
 
 
@@ -358,8 +357,8 @@ class LoadedEstimator:
 
     Batches of at most ``pack_max_batch`` (default 16) cross to and from the device as
     one packed float32 buffer each way; larger ones as one transfer per array.
-    ``refinement`` says which program refines (`load_estimator`); ``programs`` what
-    it resolved to for small and large batches."""
+    ``refinement`` says which program refines (`load_estimator`); ``program`` what
+    it resolved to ("fused" or "exported", the same for every batch size)."""
 
     def __init__(
         self,
@@ -377,9 +376,8 @@ class LoadedEstimator:
         self._exported = exported
         self._weights = jax.device_put(list(weights))  # a copy each, no eager programs
         fuse = network is not None and refinement in ("fused", "auto")
-        #: what refines a batch of (at most ``pack_max_batch``, more): "exported"/"fused"
-        #: (one program for both since auto runs the kernel at every batch size)
-        self.programs = ("fused" if fuse else "exported",) * 2
+        #: what refines every batch: "fused" (the kernel) or "exported"
+        self.program = "fused" if fuse else "exported"
         run = _fused_program(header, network, interpret) if fuse else exported.call
         # per-sample output shapes and dtypes (the exported batch axis comes first)
         self._out_specs = [(tuple(a.shape[1:]), a.dtype) for a in exported.out_avals]
@@ -442,7 +440,7 @@ class LoadedEstimator:
             # one transfer each way: each array's own cost ~0.04 ms on an H100
             flat = self._packed_call(self._weights, jax.device_put(_pack_inputs(out_args)))
         except jax.errors.JaxRuntimeError as e:
-            if self.programs[int(batch > self.pack_max_batch)] == "fused":
+            if self.program == "fused":
                 raise ArtifactError(
                     f"the fused refinement kernel failed on this device "
                     f"({str(e).splitlines()[0]}); load the artifact with "

@@ -36,7 +36,6 @@ import hashlib
 import os
 import pathlib
 import pickle
-import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -45,6 +44,8 @@ from importlib import metadata
 import jax
 import numpy as np
 from jax import export
+
+from s2g_jax._io import write_atomic
 
 _FORMAT = 1
 _SUFFIX = ".jaxprog"
@@ -192,17 +193,6 @@ def export_program(jitted: Callable, specs, platforms: list[str] | None):
     return export.export(jitted, platforms=platforms, disabled_checks=checks)(*specs)
 
 
-def _write_atomic(path: pathlib.Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=_SUFFIX)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 class StoredProgram:
     """A function run as a stored, exported program (module docstring); call it like
     the function. ``name`` and ``context`` go into the key: ``context`` must describe
@@ -287,7 +277,7 @@ class StoredProgram:
         entry = {"format": _FORMAT, "exported": bytes(exported.serialize()),
                  "out_tree": out_trees[0], "name": self.name, "platform": platform}  # fmt: skip
         try:
-            _write_atomic(path, pickle.dumps(entry))
+            write_atomic(path, pickle.dumps(entry))
         except OSError:
             pass  # a full or read-only disk: the program still runs
         return jax.jit(exported.call), out_trees[0]

@@ -24,6 +24,7 @@ import orbax.checkpoint as ocp
 from tqdm import tqdm
 
 from s2g_jax import _struct as struct
+from s2g_jax._io import write_atomic
 from s2g_jax.augment import augment_batch, mirror_permutation
 from s2g_jax.geometry.distance import mean_vertex_to_edge_distance
 from s2g_jax.geometry.synthetic import perturb_skeleton, sample_skeleton_observation
@@ -265,10 +266,7 @@ def _truncate_metrics(path: str, step: int) -> None:
         return
     with open(path) as f:
         rows = [r for r in (json.loads(line) for line in f if line.strip()) if r["step"] <= step]
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.writelines(json.dumps(r) + "\n" for r in rows)
-    os.replace(tmp, path)
+    write_atomic(path, "".join(json.dumps(r) + "\n" for r in rows).encode())
 
 
 def table1_losses(

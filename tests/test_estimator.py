@@ -278,12 +278,12 @@ def test_loaded_fused_refinement_matches_the_exported_program(exported, tmp_path
     args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
     ref = load_estimator(path, refinement="exported")(*args)
     fused = load_estimator(path, refinement="fused", interpret=True)
-    assert fused.refinement == "fused" and fused.programs == ("fused", "fused")
+    assert fused.refinement == "fused" and fused.program == "fused"
     # auto: the exported program here (no GPU); with the kernel available, the fused
     # one for every batch (the large-batch path here: pack_max_batch 0)
-    assert load_estimator(path).programs == ("exported", "exported")
+    assert load_estimator(path).program == "exported"
     auto = load_estimator(path, interpret=True)
-    assert auto.programs == ("fused", "fused")
+    assert auto.program == "fused"
     auto.pack_max_batch = 0
     ref1 = {k: v[:1] for k, v in ref.items()}
     for out, want in ((fused(*args), ref), (auto(*[a[:1] for a in args]), ref1)):

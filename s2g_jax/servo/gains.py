@@ -11,11 +11,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 
 import jax.numpy as jnp
 import numpy as np
 
+from s2g_jax._io import write_atomic
 from s2g_jax.servo.controller import ServoParams
 
 GAINS_VERSION = 1
@@ -96,10 +96,7 @@ def save_gains(path: str, params: ServoParams, **extra) -> None:
     doc = {"version": GAINS_VERSION, "servo": servo_params_to_dict(params), **extra}
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(doc, f, indent=1)
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(doc, indent=1).encode())
 
 
 def load_gains(path: str) -> ServoParams:

@@ -9,7 +9,7 @@ at 1024 worlds that memory traffic caps an H100 at about 2e9 vertex-substeps/s
 
 1. predict: damped velocity plus gravity, clamped to ``max_speed``; x += h v;
 2. pins: the active pinned vertices move to their interpolated targets;
-3. the distance constraints, colour by colour (`solve_colour`): within a colour no
+3. the distance constraints, colour by colour (`_solve_colour`): within a colour no
    vertex is in two constraints, so the writes by index never collide;
 4. the layer pairs pushed apart off the board (each vertex is in at most one pair,
    which `build_cloth` checks, so the pairs' writes never collide either);
@@ -49,7 +49,7 @@ _LO, _HI, _RHO, _GAP, _PUSH = 11, 14, 17, 18, 19
 _CHUNK = 256  # vertices (or layer pairs) per vector in the per-vertex phases
 
 
-def solve_colour(x_ref, xo, k, mp: int, topo_refs, alpha, alpha_b) -> None:
+def _solve_colour(x_ref, xo, k, mp: int, topo_refs, alpha, alpha_b) -> None:
     """Inside a kernel: the XPBD distance constraints of colour ``k`` on one world's
     vertices in ``x_ref`` from offset ``xo`` (16-byte (x, y, z, inverse mass) vectors).
     ``topo_refs``: the constraint arrays of `_layout_topology` (``mp`` per colour)."""
@@ -90,7 +90,7 @@ def _layout_topology(topo, vp: int):
     return n_c, mp, (i, j, r, bd)
 
 
-def to_vectors(x: jax.Array, fourth: jax.Array, vp: int) -> jax.Array:
+def _to_vectors(x: jax.Array, fourth: jax.Array, vp: int) -> jax.Array:
     """(B, V, 3) and (B, V) -> the kernels' flat (B * vp * 4,) float32 layout: one
     16-byte vector per vertex, zero-padded to ``vp`` slots."""
     f32 = jnp.float32
@@ -98,8 +98,8 @@ def to_vectors(x: jax.Array, fourth: jax.Array, vp: int) -> jax.Array:
     return jnp.pad(xw, ((0, 0), (0, vp - x.shape[1]), (0, 0))).reshape(-1)
 
 
-def from_vectors(flat: jax.Array, vp: int, n_v: int, dtype) -> jax.Array:
-    """Inverse of `to_vectors` for the first three components: (B, V, 3)."""
+def _from_vectors(flat: jax.Array, vp: int, n_v: int, dtype) -> jax.Array:
+    """Inverse of `_to_vectors` for the first three components: (B, V, 3)."""
     return flat.reshape(-1, vp, 4)[:, :n_v, :3].astype(dtype)
 
 
@@ -145,7 +145,7 @@ def _kernel(n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpre
 
         def colour(k, carry):
             barrier()  # the previous phase's writes visible to every thread
-            solve_colour(x_ref, xo, k, mp, (ci, cj, crest, cbend), s(_ALPHA), s(_ALPHA_B))
+            _solve_colour(x_ref, xo, k, mp, (ci, cj, crest, cbend), s(_ALPHA), s(_ALPHA_B))
             return carry
 
         def layers(k, carry):
@@ -309,7 +309,7 @@ def fused_cloth_step(
     rows = jnp.arange(n_b)[:, None]
     pinned = jnp.zeros((n_b, n_v), bool).at[rows, pins.index].max(pins.active)
     w = jnp.where(pinned, 0.0, model.inv_mass[None].astype(f32))
-    xw, vw = to_vectors(x, w, vp), to_vectors(v, pinned, vp)
+    xw, vw = _to_vectors(x, w, vp), _to_vectors(v, pinned, vp)
 
     kp = _pallas.next_pow2(k)
     pad_k = ((0, 0), (0, kp - k))
@@ -335,4 +335,4 @@ def fused_cloth_step(
         **_pallas.call_kwargs(interpret, num_warps),
     )(xw, vw, scal.reshape(-1), pin_i.reshape(-1), pin_a.reshape(-1),
       pin_b.reshape(-1), pin_on.reshape(-1), ci, cj, crest, cbend, lo_i, li_i)  # fmt: skip
-    return from_vectors(xs, vp, n_v, x.dtype), from_vectors(vs, vp, n_v, v.dtype)
+    return _from_vectors(xs, vp, n_v, x.dtype), _from_vectors(vs, vp, n_v, v.dtype)

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from s2g_jax._io import write_atomic
 from s2g_jax.sim.cloth import ClothParams, build_cloth, cloth_step
 from s2g_jax.sim.dress import dress, grasp_vertices, random_offset
 from s2g_jax.sim.tshirt_mesh import TShirtMesh, tshirt_mesh
@@ -256,17 +257,8 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def _atomic_write(path: str, data: bytes) -> None:
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _write_manifest(root: str, manifest: dict) -> None:
-    _atomic_write(os.path.join(root, "manifest.json"), json.dumps(manifest, indent=1).encode())
+    write_atomic(os.path.join(root, "manifest.json"), json.dumps(manifest, indent=1).encode())
 
 
 def generate(
@@ -317,7 +309,7 @@ def generate(
         buf = io.BytesIO()
         np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
         file = os.path.join(out, plan.file)
-        _atomic_write(file, buf.getvalue())
+        write_atomic(file, buf.getvalue())
         entry = dataclasses.asdict(plan) | {
             "file": plan.file,
             "garment": plan.garment,

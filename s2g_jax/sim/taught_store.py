@@ -30,6 +30,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from s2g_jax._io import write_atomic
+
 FORMAT = 1
 #: `AlignmentSetup` fields that decide how the taught shirt is dressed.
 KEY_FIELDS = ("garment", "spacing", "num_substeps", "free_steps", "held_steps", "pull", "friction")
@@ -80,12 +82,7 @@ def save_taught(path: Path, key: dict, state: Any, offset: Any) -> Path:
     np.savez_compressed(buf, header=json.dumps(header), offset=np.asarray(offset), **arrays)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_atomic(path, buf.getvalue())
     return path
 
 

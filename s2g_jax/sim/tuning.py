@@ -16,14 +16,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 import json
 import os
-import tempfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from s2g_jax._io import write_atomic
 from s2g_jax.servo.controller import ServoParams
 from s2g_jax.servo.gains import save_gains
 from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig, alignment_trials, trial_starts
@@ -135,10 +136,9 @@ def pareto_front(error: np.ndarray, cost: np.ndarray) -> np.ndarray:
 
 
 def _save_npz(path: str, **arrays) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp.npz")
-    os.close(fd)
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    write_atomic(path, buf.getvalue())
 
 
 VALIDATION_SEED_OFFSET = 1_000_003
