@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from s2g_jax._io import write_atomic
+from s2g_jax.program_store import stored_jit
 
 ARTIFACT_VERSION = 1
 INPUT_NAMES = ("points", "point_mask", "segments", "segment_category", "segment_mask")
@@ -390,8 +391,11 @@ class LoadedEstimator:
             outs = run(w, *_unpack_inputs(buf, n_pts, n_seg))
             return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
 
-        self._packed_call = jax.jit(packed)  # compiled once per batch size
-        self._call = jax.jit(run)
+        # compiled once per batch size; kept in the program store when one is set
+        # (the artifact's digest and the refinement settings name what they compute)
+        context = f"{digest}:{self.program}:interpret={interpret}"
+        self._packed_call = stored_jit(packed, "estimator.packed", context)
+        self._call = stored_jit(run, "estimator.call", context)
         #: batches up to this size travel as one packed buffer each way. On an H100 that
         #: took batch 1 from 2.29 to 1.90 ms, but batch 256 from 12.9 to 14.8 ms (the
         #: host-side copy into one buffer costs more than it saves there).

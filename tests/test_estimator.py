@@ -321,3 +321,29 @@ def test_loaded_fused_refinement_matches_the_exported_program(exported, tmp_path
     np.savez(old, **d)
     with pytest.raises(ArtifactError, match="disagree"):
         load_estimator(old)
+
+
+@pytest.mark.parametrize("refinement", ["exported", "fused"])
+def test_a_stored_estimator_program_gives_the_same_outputs(exported, tmp_path, refinement):
+    """With a program store set, the estimator's program is exported into it on the
+    first call and read back by a second load: the outputs equal plain jit's."""
+    from s2g_jax import program_store as ps
+
+    _, _, batch, path = exported
+    args = [np.asarray(batch[k])[:2] for k in INPUT_NAMES]
+    before = ps.program_store_folder()
+    try:
+        ps.enable_program_store(None)
+        want = load_estimator(path, refinement=refinement, interpret=True)(*args)
+        folder = ps.enable_program_store(tmp_path / "store")
+        outs = []
+        for _ in range(2):
+            est = load_estimator(path, refinement=refinement, interpret=True)
+            outs.append(est(*args))
+            assert est._packed_call.unstorable is None
+            assert len(list(folder.glob("*estimator.packed*"))) == 1
+    finally:
+        ps.enable_program_store(before)
+    for out in outs:
+        for k in OUTPUT_NAMES:
+            np.testing.assert_array_equal(out[k], want[k], err_msg=k)
