@@ -21,6 +21,9 @@ from s2g_jax.skeleton import tshirt_skeleton
 
 INTERP = bool(int(os.environ.get("INTERP", "0")))
 REPS = int(os.environ.get("REPS", "200"))
+# which groups of rows to run: head (XLA and the kernel at 50 and 1 iterations, batch
+# 256), dot (matrix-product forms), settings (warps and chunks), ablate
+PARTS = os.environ.get("PROBE_PARTS", "head,dot,settings,ablate").split(",")
 ABLATIONS = {
     "no_dense": [("jnp.min(dense_d2(pc), axis=1) < delta2", "(q % 10) < 1")],
     "no_scan": [
@@ -129,23 +132,24 @@ def main():
                                                              num_iters=ni).x))  # fmt: skip
 
     its = (1,) if INTERP else (50, 1)
-    for ni in its:  # the headline rows first
+    for ni in its if "head" in PARTS else ():  # the headline rows first
         row(f"XLA it={ni}", xla(ni), *args)
         row(f"fused w8 c128 d64 it={ni}", fused(F, ni), *args)
-    ab = tuple(jnp.repeat(v, 256, 0) for v in args)
-    row("fused batch 256 per skeleton it=50", fused(F, 50, w=4), *ab, reps=20, per=256)
-    row("XLA batch 256 per skeleton it=50", xla(50), *ab, reps=20, per=256)
+    if "head" in PARTS:
+        ab = tuple(jnp.repeat(v, 256, 0) for v in args)
+        row("fused batch 256 per skeleton it=50", fused(F, 50, w=4), *ab, reps=20, per=256)
+        row("XLA batch 256 per skeleton it=50", xla(50), *ab, reps=20, per=256)
     precs = ["F32_F32_F32"] if INTERP else ["TF32_TF32_F32_X3", "TF32_TF32_F32"]
-    for prec in precs:  # the matrix-product forms: accuracy, then speed
+    for prec in precs if "dot" in PARTS else ():  # matrix-product forms: accuracy, speed
         mod = dot_variant(prec)
         got = fused(mod, 50)(*args)
         dev = 1e3 * float(jnp.max(jnp.abs(got - ref)))
         print(f"dot {prec}: max |dx| against XLA after 50 iterations {dev:.5f} mm", flush=True)
         for w, c in [(8, 128)] if INTERP else [(8, 128), (8, 512)]:
             row(f"dot {prec} w{w} c{c} it=50", fused(mod, 50, w, c), *args)
-    for w, c, dc in [(8, 128, 128), (16, 128, 64)]:
+    for w, c, dc in [(8, 128, 128), (16, 128, 64), (4, 128, 64)] if "settings" in PARTS else ():
         row(f"fused w{w} c{c} d{dc} it=50", fused(F, 50, w, c, dc), *args)
-    for name in ABLATIONS:
+    for name in ABLATIONS if "ablate" in PARTS else ():
         row(f"{name} it=1", fused(variant(name), 1), *args)
 
 
