@@ -142,10 +142,15 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         "regions_valid": [bool(v) for v in np.asarray(valid)],
     }
     if not args.no_sim:
+        from s2g_jax.assets import estimator_asset
+        from s2g_jax.estimator import load_estimator
+
         args.sim_dev = _sim_device(args.sim_device)
         report["sim_device"] = (args.sim_dev or jax.devices()[0]).platform
-        report["simulated_cell"] = simulated_cell(args, sk)
-        report["closed_loop"] = closed_loop(args)
+        # one estimator for both parts, on the default device (a GPU where there is one)
+        est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
+        report["simulated_cell"] = simulated_cell(args, sk, est)
+        report["closed_loop"] = closed_loop(args, est)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
     if not args.no_plot:
@@ -166,10 +171,9 @@ def _sim_device(choice: str) -> jax.Device | None:
     return None
 
 
-def simulated_cell(args, sk) -> dict:
-    """Dress a shirt, render the cell's views, extract seams, build P and S."""
-    from s2g_jax.assets import estimator_asset
-    from s2g_jax.estimator import load_estimator
+def simulated_cell(args, sk, est) -> dict:
+    """Dress a shirt, render the cell's views, extract seams, build P and S, and
+    estimate the skeleton with ``est`` (a `LoadedEstimator`)."""
     from s2g_jax.plots import plot_observation_3d, plot_views_with_seams
     from s2g_jax.sim import ClothParams, build_cloth, dress, grasp_vertices, random_offset
     from s2g_jax.sim.cameras import make_rig
@@ -190,7 +194,6 @@ def simulated_cell(args, sk) -> dict:
         )(offset)  # fmt: skip
         t_dress = time.perf_counter() - t0
         geo, rig = garment_geometry(mesh), make_rig()
-        est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
         t0 = time.perf_counter()
         obs, views = image_observation(  # at the artifact's point and segment capacity
             jax.random.fold_in(key, 1), rig, state.x, geo, gripper_solids(cell_solids(), tool),
@@ -240,11 +243,11 @@ def estimate_skeleton(est, obs, x_true, template) -> tuple[dict, np.ndarray]:
     }, out["x"][0]
 
 
-def closed_loop(args) -> dict:
-    """Servo a coarse simulated shirt from a random start with the shipped estimator
-    in the loop and the shipped tuned gains; pictures of the run."""
-    from s2g_jax.assets import SERVO_GAINS, asset_path, estimator_asset
-    from s2g_jax.estimator import load_estimator
+def closed_loop(args, est) -> dict:
+    """Servo a coarse simulated shirt from a random start with ``est`` (the shipped
+    estimator unless ``--estimator``) in the loop and the shipped tuned gains;
+    pictures of the run."""
+    from s2g_jax.assets import SERVO_GAINS, asset_path
     from s2g_jax.servo.gains import load_gains
     from s2g_jax.sim.closed_loop import AlignmentSetup, random_start_offset
     from s2g_jax.sim.estimator_loop import estimated_servo_loop
@@ -257,7 +260,6 @@ def closed_loop(args) -> dict:
         num_ticks=args.ticks, steps_per_tick=150, distance_pass=args.distance_pass,
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
-    est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
     rec = estimated_servo_loop(
         est, setup, offset, load_gains(gains_path), args.seed, sim_device=args.sim_dev
     )
