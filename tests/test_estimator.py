@@ -336,12 +336,14 @@ def test_a_stored_estimator_program_gives_the_same_outputs(exported, tmp_path, r
         ps.enable_program_store(None)
         want = load_estimator(path, refinement=refinement, interpret=True)(*args)
         folder = ps.enable_program_store(tmp_path / "store")
-        outs = []
+        outs, written = [], []
         for _ in range(2):
             est = load_estimator(path, refinement=refinement, interpret=True)
             outs.append(est(*args))
             assert est._packed_call.unstorable is None
-            assert len(list(folder.glob("*estimator.packed*"))) == 1
+            (entry,) = folder.glob("*estimator.packed*")
+            written.append(entry.stat().st_mtime_ns)
+        assert written[0] == written[1]  # the second load read it, did not export again
     finally:
         ps.enable_program_store(before)
     for out in outs:
