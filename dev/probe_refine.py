@@ -106,11 +106,22 @@ def timeit(f, *a, reps=None):
     return 1e3 * float(np.median(ts))
 
 
+def mini(sk, args):
+    xla = jax.jit(jax.vmap(lambda *o: R.refine_skeleton(o[0], sk.edges, *o[1:]).x))
+    fused = jax.jit(lambda *a: F.refine_skeletons_fused(a[0], sk.edges, *a[1:], interpret=INTERP).x)
+    for name, f in (("fused it=50", fused), ("XLA it=50", xla)):
+        print(f"{name:<45}{timeit(f, *args):9.4f} ms", flush=True)
+    dev = 1e3 * float(jnp.max(jnp.abs(fused(*args) - xla(*args))))
+    print(f"fused vs XLA, 50 it, max |dx| mm: {dev:.5f}", flush=True)
+
+
 def main():
     sk = tshirt_skeleton("M")
     xr, obs = rendered_inputs(1, 0)
     args = (xr, *[obs[k] for k in KEYS])
     print("device", jax.devices()[0].device_kind, jax.__version__)
+    if PARTS == ["mini"]:  # the two 50-iteration rows alone (a short call)
+        return mini(sk, args)
     res = F.refine_skeletons_fused(args[0], sk.edges, *args[1:], interpret=INTERP)
     print("endpoints", int(res.num_endpoints[0]), "omega", int(res.num_omega[0]))
     ref = jax.vmap(lambda *o: R.refine_skeleton(o[0], sk.edges, *o[1:]).x)(*args)
