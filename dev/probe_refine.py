@@ -43,9 +43,7 @@ ABLATIONS = {
     "no_incidence": [
         ("jax.lax.fori_loop(0, jnp.maximum(max_deg, _ROUNDS), incidence_round, inc)", "None")
     ],
-    "no_edge_term": [
-        ("            for u, r, wgt in rounds:\n", "            for u, r, wgt in []:\n")
-    ],
+    "no_edge_term": [("            for u, r in rounds:\n", "            for u, r in []:\n")],
     "no_points": [
         ("acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)", "acc = [tile0] * 3")
     ],

@@ -23,6 +23,7 @@ import time
 import jax
 from _timing import parse_config  # experiments/_timing.py
 
+from s2g_jax._io import write_atomic
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.estimator import export_estimator, vertex_errors
 from s2g_jax.sim.batches import observation_batch_fn, stored_batch_fn
@@ -193,10 +194,8 @@ def _check_splits(gen: GenerateConfig, long_sleeve: bool) -> None:
 
 def _write(cfg: Config, results: dict) -> None:
     """``<out>/table1.json``, rewritten (atomically) after every variant."""
-    path = os.path.join(cfg.out, "table1.json")
-    with open(path + ".tmp", "w") as f:
-        json.dump({"config": dataclasses.asdict(cfg), "results": results}, f, indent=1)
-    os.replace(path + ".tmp", path)
+    doc = {"config": dataclasses.asdict(cfg), "results": results}
+    write_atomic(os.path.join(cfg.out, "table1.json"), json.dumps(doc, indent=1).encode())
 
 
 if __name__ == "__main__":

@@ -77,7 +77,7 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
     scan_q, scan_p = min(SCAN, _pallas.next_pow2(n_q)), min(SCAN, npp)
 
     def kernel(xr_ref, e_ref, p_ref, pm_ref, s_ref, sm_ref, par_ref,
-               x_ref, st_ref, sp_ref, ia_ref, ib_ref, fl_ref, nb_ref, rw_ref):  # fmt: skip
+               x_ref, st_ref, sp_ref, ia_ref, ib_ref, fl_ref, nb_ref, rl_ref):  # fmt: skip
         b = pl.program_id(0)
         xo, so, co, fo, io = b * 3 * vn, b * 3 * sl, b * k * sl, b * npp, b * en * vn
         vid = jnp.arange(vn, dtype=i32)
@@ -153,7 +153,9 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
         w_pts = lam_pcd / jnp.maximum(n_used, 1).astype(f32)
         vcol = vid[:, None]
 
-        # each vertex's incident edges, one per round: the other end and rest length
+        # each vertex's incident edges, one per round: the other end and rest length.
+        # A vertex with fewer edges than rounds gets itself as the other end there:
+        # its difference vector is 0, so that round adds nothing to its gradient.
         inc = ((vcol == e0[None, :]) | (vcol == e1[None, :])) & ereal[None, :]
         inc = inc.astype(i32)
         max_deg = jnp.max(jnp.sum(inc, axis=1))
@@ -167,26 +169,23 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
             nb_ref[pl.ds(io + d * vn, vn)] = u
             # |X~_v - X~_u| is that edge's rest length (x_ref still holds X~)
             r = jnp.sqrt(_refine._sq([c - x_ref[xo + i * vn + u] for i, c in enumerate(xs0)]))
-            rw_ref[pl.ds(2 * io + 2 * d * vn, vn)] = r
-            rw_ref[pl.ds(2 * io + (2 * d + 1) * vn, vn)] = jnp.where(has, lam_len, 0.0)
+            rl_ref[pl.ds(io + d * vn, vn)] = r
             return jnp.where(eid[None, :] == j[:, None], 0, tile)
 
         jax.lax.fori_loop(0, jnp.maximum(max_deg, _ROUNDS), incidence_round, inc)
         barrier()
 
-        def neighbour(d):  # round d: (other end (vn,), rest length, weight)
-            u = nb_ref[pl.ds(io + d * vn, vn)]
-            r = rw_ref[pl.ds(2 * io + 2 * d * vn, vn)]
-            return u, r, rw_ref[pl.ds(2 * io + (2 * d + 1) * vn, vn)]
+        def neighbour(d):  # round d: (other end (vn,), rest length (vn,))
+            return nb_ref[pl.ds(io + d * vn, vn)], rl_ref[pl.ds(io + d * vn, vn)]
 
         rounds = [neighbour(d) for d in range(_ROUNDS)]  # held in registers
 
-        def edge_grad(xs, u, r, wgt, g):
-            """Round (u, r, wgt)'s contribution to every vertex's length-term gradient,
+        def edge_grad(xs, u, r, g):
+            """Round (u, r)'s contribution to every vertex's length-term gradient,
             d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0), times dL/dx."""
             dx = [c - x_ref[xo + i * vn + u] for i, c in enumerate(xs)]
             length = jnp.sqrt(_refine._sq(dx) + 1e-12)
-            s = jnp.where(length >= r, 1.0, -1.0) * wgt / length
+            s = jnp.where(length >= r, 1.0, -1.0) * lam_len / length
             return [gc + s * dc for gc, dc in zip(g, dx, strict=True)]
 
         def cand_chunk(ci, carry):  # each slot's k nearest edges at X~
@@ -263,8 +262,8 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
             barrier()  # this iteration's coordinates visible to every thread
             acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)
             g = [jnp.sum(a, axis=1) for a in acc]
-            for u, r, wgt in rounds:
-                g = edge_grad(xs, u, r, wgt, g)
+            for u, r in rounds:
+                g = edge_grad(xs, u, r, g)
             g = jax.lax.fori_loop(  # vertices with more than _ROUNDS edges, if any
                 _ROUNDS, max_deg, lambda d, g: edge_grad(xs, *neighbour(d), g), g
             )
@@ -342,7 +341,7 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         jax.ShapeDtypeStruct((n_b * k * sl,), i32),
         jax.ShapeDtypeStruct((n_b * n["npp"],), i32),  # Omega flags (scratch)
         jax.ShapeDtypeStruct((n_b * en * vn,), i32),  # incident edges' other ends
-        jax.ShapeDtypeStruct((n_b * 2 * en * vn,), f32),  # their rest lengths, weights
+        jax.ShapeDtypeStruct((n_b * en * vn,), f32),  # their rest lengths
     )
     x_flat, st = pl.pallas_call(
         _kernel(num_iters, k, n, chunk, dense_chunk, interpret),
