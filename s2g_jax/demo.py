@@ -281,6 +281,9 @@ def closed_loop(args, est) -> dict:
         "stop": rec.reasons[-1] if rec.reasons else "none",
         "estimate_error_median_mm": round(float(np.median(est_err)), 1),
         "seconds_incl_compile": round(time.perf_counter() - t0, 1),
+        # rendering + seam extraction ("sense"), the estimator, and servo + simulation
+        # ("tick"), summed over the ticks; "taught" and "start" dress the shirts
+        "seconds_by_phase": rec.seconds,
     }
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import time
 import types
 
 import jax
@@ -62,6 +63,8 @@ class LoopRecord:
         region_vertices: list of index arrays of the control regions.
         skeleton_bound: the final feature RMSE (m) that exact alignment of the true
             skeleton would leave (`closed_loop.skeleton_bound_xy`).
+        seconds: wall-clock seconds per phase of the run, compiles included
+            (`estimated_trials`' ``run.seconds``).
     """
 
     rmse: np.ndarray
@@ -79,6 +82,7 @@ class LoopRecord:
     region_vertices: list
     faces: np.ndarray
     skeleton_bound: float
+    seconds: dict
 
 
 def on_device(device: jax.Device | None):
@@ -189,7 +193,9 @@ def estimated_trials(
     ``x`` (N, S, Nv, 3), ``features``, ``estimates``, ``truth`` (N, S, V, 3),
     ``valid`` (N, S), and ``desired`` (V, 3), ``desired_features``, ``taught_truth``.
     The goal is the estimate of the taught state (`closed_loop.taught_state`), as in
-    the paper.
+    the paper. ``run.seconds`` sums the wall-clock seconds of every call by phase:
+    ``taught`` and ``start`` (dressing), ``sense`` (rendering and seams), ``estimate``
+    and ``tick`` (servo and simulation).
 
     ``sim_device`` runs the cloth and arms (dressing, servo ticks) there instead of
     on the default device, while rendering and the estimator stay on the default
@@ -220,14 +226,26 @@ def estimated_trials(
     on_sim = functools.partial(on_device, sim_device)
     on_estimator = functools.partial(on_device, est_device)
 
+    # Wall-clock seconds per phase over every call of ``run`` (compiles included):
+    # where a closed loop spends its time, on whatever device it runs.
+    seconds = dict.fromkeys(("taught", "start", "sense", "estimate", "tick"), 0.0)
+
+    @contextlib.contextmanager
+    def timed(phase: str):
+        t0 = time.perf_counter()
+        yield
+        seconds[phase] += time.perf_counter() - t0
+
     def estimate(keys, st):
         # Rendering and the seam detector are image-sized work: they run with the
         # estimator (on a GPU when there is one), not with the one-world cloth.
-        if est_device is not None:
-            keys, st = jax.device_put((keys, st), est_device)
-        with on_estimator():
+        with on_estimator(), timed("sense"):
+            if est_device is not None:
+                keys, st = jax.device_put((keys, st), est_device)
             obs, truth = sense(keys, st)
-            out = estimator(*[np.asarray(obs[k]) for k in INPUT_NAMES])
+            inputs = [np.asarray(obs[k]) for k in INPUT_NAMES]
+        with on_estimator(), timed("estimate"):
+            out = estimator(*inputs)
         return out["x"], out["valid"], truth
 
     goals: dict = {}  # batch size -> (estimated goal, truth of the taught state)
@@ -243,13 +261,15 @@ def estimated_trials(
         # copies so that the estimator runs at one batch size only; once per batch
         # size, not once per batch.
         if n not in goals:
-            one = taught_state(setup, sim_device)  # dressed once per setup and device
-            taught = _copies(one, n)
+            with timed("taught"):  # dressed once per setup and device
+                taught = _copies(taught_state(setup, sim_device), n)
             goal_keys = jnp.broadcast_to(jax.random.PRNGKey(10_000), (n, 2))
             x_goal, _, truth_goal = estimate(goal_keys, taught)
             goals[n] = (jnp.asarray(x_goal[0]), truth_goal)
         desired, taught_truth = goals[n]
-        st = start(np.asarray(offsets, np.float32), grasp_vertices(mesh, setup.grasp_offset))
+        with timed("start"):
+            ids = grasp_vertices(mesh, setup.grasp_offset)
+            st = jax.block_until_ready(start(np.asarray(offsets, np.float32), ids))
         servo = _init_servos(n)
         keys = jnp.asarray(keys)
         fold_in = jax.vmap(jax.random.fold_in, in_axes=(0, None))
@@ -264,7 +284,10 @@ def estimated_trials(
             rec["valid"].append(np.asarray(valid))
             if t == setup.num_ticks or bool(np.asarray(servo.done).all()):
                 break
-            servo, st, info, errors = tick(servo, st, x_hat, valid, desired, servo_params, config)
+            with timed("tick"):
+                servo, st, info, errors = jax.block_until_ready(
+                    tick(servo, st, x_hat, valid, desired, servo_params, config)
+                )
             ticks["errors"].append(np.asarray(errors))
             ticks["region"].append(np.asarray(info.region))
             ticks["reason"].append(np.asarray(info.reason))
@@ -309,7 +332,7 @@ def estimated_trials(
             res[k] = np.pad(v, widths, mode="edge") if pad and v.shape[1] else v
         return res
 
-    run.skeleton, run.mesh, run.platen = skeleton, mesh, cell.platen
+    run.skeleton, run.mesh, run.platen, run.seconds = skeleton, mesh, cell.platen, seconds
     return run
 
 
@@ -365,4 +388,5 @@ def loop_record(run, results: dict, i: int) -> LoopRecord:
         region_vertices=[sk.region(n) for n in sk.region_names],
         faces=np.asarray(run.mesh.faces),
         skeleton_bound=float(r["skeleton_bound"][i]),
+        seconds={k: round(v, 2) for k, v in run.seconds.items()},
     )
