@@ -192,6 +192,7 @@ def simulated_cell(args, sk, est) -> dict:
             lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o),
             "demo.dress", f"{args.size};{args.long_sleeve}",
         )(offset)  # fmt: skip
+        state, tool = jax.block_until_ready((state, tool))
         t_dress = time.perf_counter() - t0
         geo, rig = garment_geometry(mesh), make_rig()
         t0 = time.perf_counter()
@@ -199,6 +200,7 @@ def simulated_cell(args, sk, est) -> dict:
             jax.random.fold_in(key, 1), rig, state.x, geo, gripper_solids(cell_solids(), tool),
             Randomization(), int(est.header["num_points"]), int(est.header["num_segments"]), 3,
         )  # fmt: skip
+        obs, views = jax.block_until_ready((obs, views))  # else the estimator's time has it
         t_obs = time.perf_counter() - t0
     seen = np.asarray(views.seam_visible).any(0)
     acc = seam_accuracy(
