@@ -1,5 +1,7 @@
 """Seam extraction (OpenCV) and the two observation paths."""
 
+import itertools
+
 import cv2
 import jax
 import jax.numpy as jnp
@@ -199,3 +201,47 @@ def test_segment_randomization_knobs_do_what_they_say(rng):
     jit = randomize_segments(key, obs, Randomization(segment_drop=0.0, endpoint_jitter=0.01), 3)
     std = np.std(np.asarray(jit["segments"] - obs["segments"]))
     assert 0.009 < std < 0.011
+
+
+def test_the_sorting_network_sorts_every_input():
+    # 0/1 principle: a compare-exchange network that sorts every 0/1 input sorts
+    # every input; checked for each size up to 11 (segment_depth uses 9).
+    from s2g_jax.sim.observation import _odd_even_merge_pairs
+
+    for n in range(1, 12):
+        pairs = _odd_even_merge_pairs(n)
+        assert all(0 <= i < j < n for i, j in pairs)
+        for bits in itertools.product((0, 1), repeat=n):
+            x = list(bits)
+            for i, j in pairs:
+                x[i], x[j] = min(x[i], x[j]), max(x[i], x[j])
+            assert x == sorted(bits), (n, bits)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_segment_depth_matches_a_per_pixel_numpy_reference(seed):
+    from s2g_jax.sim.observation import segment_depth
+
+    rng = np.random.default_rng(seed)
+    k, h, w = 2, 9, 11
+    # two depth levels so that some neighbourhoods straddle them; holes and bad depth
+    depth = rng.choice([0.5, 0.52], (k, h, w)) + rng.uniform(0, 0.004, (k, h, w))
+    depth[rng.uniform(size=depth.shape) < 0.15] = 0.0
+    depth[rng.uniform(size=depth.shape) < 0.05] = -1.0
+    mask = rng.uniform(size=depth.shape) < 0.6
+    got = np.asarray(segment_depth(jnp.asarray(depth, jnp.float32), jnp.asarray(mask)))
+    d32 = depth.astype(np.float32).astype(np.float64)
+    want = np.zeros_like(d32)
+    for v, i, j in itertools.product(range(k), range(h), range(w)):
+        if mask[v, i, j] and d32[v, i, j] > 0:
+            want[v, i, j] = d32[v, i, j]
+            continue
+        nb = [d32[v, a, b] for a in range(i - 1, i + 2) for b in range(j - 1, j + 2)
+              if 0 <= a < h and 0 <= b < w and mask[v, a, b] and d32[v, a, b] > 0]  # fmt: skip
+        n = len(nb)
+        if n >= 3:
+            s = np.sort(nb)
+            if s[3 * (n - 1) // 4] - s[(n - 1) // 4] <= 0.01:
+                want[v, i, j] = s[(n - 1) // 2]
+    assert (want > 0).any() and (want == 0).any()  # both outcomes occur
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-7)

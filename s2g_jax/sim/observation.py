@@ -151,8 +151,11 @@ def segment_depth(
     vals = jnp.where(g, depth, jnp.inf)
     pad = jnp.pad(vals, ((0, 0), (1, 1), (1, 1)), constant_values=jnp.inf)
     h, w = depth.shape[1:]
-    shifted = jnp.stack([pad[:, i : i + h, j : j + w] for i in range(3) for j in range(3)], 1)
-    srt = jnp.sort(shifted, axis=1)  # (K, 9, H, W), non-garment (inf) last
+    shifted = [pad[:, i : i + h, j : j + w] for i in range(3) for j in range(3)]
+    # (K, 9, H, W), non-garment (inf) last. A sorting network of elementwise min/max:
+    # the same values as jnp.sort over that axis, which on a CPU took 120 of the 195 ms
+    # of one four-view observation (2 cores, the servo loop's half-resolution rig).
+    srt = jnp.stack(_network_sort(shifted), 1)
     n = jnp.sum(jnp.isfinite(srt), axis=1)
 
     def at(idx):
@@ -161,6 +164,34 @@ def segment_depth(
     med, q1, q3 = at((n - 1) // 2), at((n - 1) // 4), at(3 * (n - 1) // 4)
     ok = (n >= min_support) & (q3 - q1 <= max_spread)
     return jnp.where(g, depth, jnp.where(ok, med, 0.0))
+
+
+def _odd_even_merge_pairs(n: int) -> list[tuple[int, int]]:
+    """Batcher's odd-even merge sorting network for ``n`` inputs: compare-exchange
+    pairs (i, j), i < j, applied in order. Built for the next power of two; pairs that
+    reach past ``n`` are dropped, which is exact when the missing inputs count as +inf.
+    """
+    t = 1 << max(n - 1, 0).bit_length()
+    pairs, p = [], 1
+    while p < t:
+        k = p
+        while k >= 1:
+            for j in range(k % p, t - k, 2 * k):
+                for i in range(min(k, t - j - k)):
+                    if (i + j) // (2 * p) == (i + j + k) // (2 * p) and i + j + k < n:
+                        pairs.append((i + j, i + j + k))
+            k //= 2
+        p *= 2
+    return pairs
+
+
+def _network_sort(xs: list[jax.Array]) -> list[jax.Array]:
+    """Elementwise ascending sort of equally shaped arrays (no NaN): out[0] is the
+    smallest of ``xs`` at each element."""
+    xs = list(xs)
+    for i, j in _odd_even_merge_pairs(len(xs)):
+        xs[i], xs[j] = jnp.minimum(xs[i], xs[j]), jnp.maximum(xs[i], xs[j])
+    return xs
 
 
 #: Where along a segment (from each end inward) an endpoint may be read from.
