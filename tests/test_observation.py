@@ -232,6 +232,7 @@ def test_segment_depth_matches_a_per_pixel_numpy_reference(seed):
     got = np.asarray(segment_depth(jnp.asarray(depth, jnp.float32), jnp.asarray(mask)))
     d32 = depth.astype(np.float32).astype(np.float64)
     want = np.zeros_like(d32)
+    split = np.zeros(d32.shape, bool)  # >= 3 garment neighbours, spread too wide
     for v, i, j in itertools.product(range(k), range(h), range(w)):
         if mask[v, i, j] and d32[v, i, j] > 0:
             want[v, i, j] = d32[v, i, j]
@@ -243,5 +244,11 @@ def test_segment_depth_matches_a_per_pixel_numpy_reference(seed):
             s = np.sort(nb)
             if s[3 * (n - 1) // 4] - s[(n - 1) // 4] <= 0.01:
                 want[v, i, j] = s[(n - 1) // 2]
-    assert (want > 0).any() and (want == 0).any()  # both outcomes occur
+            else:
+                split[v, i, j] = True
+    # every branch occurs: off-garment pixels that read a neighbour median, ones
+    # refused for a split neighbourhood (>= 3 garment neighbours), and ones with too few
+    off = ~(mask & (d32 > 0))
+    assert (off & (want > 0)).any() and (off & (want == 0) & split).any()
+    assert (off & (want == 0) & ~split).any()
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-7)
