@@ -8,12 +8,18 @@ import pytest
 from s2g_jax.geometry import (
     Platen,
     backproject_depth,
+    candidate_edges,
+    candidate_sq_distance,
+    edge_lengths,
     kabsch_2d,
     kabsch_3d,
     make_camera,
     nearest_edge_sq_distance,
+    pixels_to_world,
     project,
+    sample_depth,
     unfold_to_platen,
+    wrap_onto_platen,
 )
 
 CAM = make_camera(np.array([[300.0, 0, 16], [0, 300, 12], [0, 0, 1]]), np.eye(3), [0.0, 0, -1])
@@ -43,6 +49,34 @@ CASES = {
     "unfold": (
         lambda p: unfold_to_platen(p, Platen()),
         lambda k: (jax.random.normal(k, (12, 3)) * jnp.array([0.3, 0.2, 0.1]),),
+    ),
+    "wrap": (
+        lambda f, back: wrap_onto_platen(f, back, Platen()),
+        lambda k: (jax.random.normal(k, (12, 2)) * 0.3, jax.random.bernoulli(k, 0.5, (12,))),
+    ),
+    "candidate_edges": (
+        lambda p, x: candidate_edges(p, x, EDGES, 2),
+        lambda k: tuple(
+            jax.random.normal(j, s)
+            for j, s in zip(jax.random.split(k), [(10, 3), (4, 3)], strict=True)
+        ),
+    ),
+    "candidate_sq_distance": (
+        lambda p, x, c: candidate_sq_distance(p, x, EDGES, c),
+        lambda k: (
+            jax.random.normal(k, (10, 3)),
+            jax.random.normal(jax.random.fold_in(k, 1), (4, 3)),
+            jax.random.randint(jax.random.fold_in(k, 2), (10, 2), 0, 3),
+        ),
+    ),
+    "edge_lengths": (lambda x: edge_lengths(x, EDGES), lambda k: (jax.random.normal(k, (4, 3)),)),
+    "pixels_to_world": (
+        lambda uv, d: pixels_to_world(CAM, uv, d),
+        lambda k: (jax.random.uniform(k, (9, 2)) * 30, jax.random.uniform(k, (9,)) + 0.5),
+    ),
+    "sample_depth": (
+        lambda d, uv: sample_depth(CAM, d, uv),
+        lambda k: (jax.random.uniform(k, (6, 8)) * 3, jax.random.uniform(k, (9, 2)) * 9 - 1),
     ),
 }
 
