@@ -504,6 +504,13 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
         )
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no estimator artifact (make one with `s2g export`)")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != b"PK\x03\x04":  # an artifact is a zip archive (.npz); np.load would try pickle
+        raise ArtifactError(
+            f"{path}: not an s2g_jax estimator artifact (not a zip archive; it starts with "
+            f"{magic!r}); make one with `s2g export`"
+        )
     try:
         with np.load(path) as z:
             files = set(z.files)

@@ -161,6 +161,13 @@ def test_corrupt_truncated_and_mismatched_artifacts_are_refused(exported, tmp_pa
     np.savez(other, a=np.zeros(3))
     with pytest.raises(ArtifactError, match="not an s2g_jax"):
         load_estimator(str(other))
+    for name, content in [("text.s2g", b"garbage\n"), ("empty.s2g", b"")]:
+        (tmp_path / name).write_bytes(content)  # np.load would read these as pickles
+        with pytest.raises(ArtifactError, match=r"not an s2g_jax .*not a zip archive"):
+            load_estimator(str(tmp_path / name))
+    np.save(tmp_path / "array.npy", np.zeros(3))
+    with pytest.raises(ArtifactError, match="not a zip archive"):
+        load_estimator(str(tmp_path / "array.npy"))
     with pytest.raises(FileNotFoundError, match="s2g export"):
         load_estimator(str(tmp_path / "none.s2g"))
     est = load_estimator(path)
