@@ -68,8 +68,9 @@ def _cmd_train(a) -> int:
 
     cfg = TrainConfig(**{f.name: getattr(a, f.name) for f in dataclasses.fields(TrainConfig)})
     sk = tshirt_skeleton(a.size, long_sleeve=a.long_sleeve)
-    write_run_config(cfg, a.size, a.num_points, a.num_segments, a.data, a.long_sleeve)
+    # the data set is opened first: a bad one leaves no run folder behind
     src = _batch_source(a.data, "train", sk, cfg.batch_size, a.num_points, a.num_segments)
+    write_run_config(cfg, a.size, a.num_points, a.num_segments, a.data, a.long_sleeve)
     _, rows = train(cfg, sk, src)
     if rows:
         print(json.dumps(rows[-1]))
@@ -475,7 +476,20 @@ def main(argv: list[str] | None = None) -> int:
         "estimate": _cmd_estimate,
         "tune": _cmd_tune,
     }
-    return cmds[a.cmd](a) or 0
+    try:
+        return cmds[a.cmd](a) or 0
+    except Exception as e:
+        if not _is_input_error(e) or os.environ.get("S2G_TRACEBACK"):
+            raise
+        print(f"error: {e}\n(S2G_TRACEBACK=1 shows where it came from)", file=sys.stderr)
+        return 2
+
+
+def _is_input_error(e: Exception) -> bool:
+    """Errors that say what is wrong with the user's files or arguments: a missing or
+    unreadable file, a bad value, or one of the package's own (a corrupt shard or
+    artifact, a bad gains or taught file). Anything else keeps its traceback."""
+    return isinstance(e, (OSError, ValueError)) or type(e).__module__.startswith("s2g_jax")
 
 
 if __name__ == "__main__":

@@ -166,3 +166,16 @@ def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(t
     assert [np.asarray(r["x"]).shape for r in out] == [(1, 46, 3)] * 2
     assert out[1]["num_points"][0] > 0  # the frames went through Eq. 2-4
     assert done.stderr.rsplit("LOADED=", 1)[1].strip() == ""
+
+
+def test_a_corrupt_data_set_is_an_error_message_not_a_traceback(tmp_path, capsys):
+    (tmp_path / "manifest.json").write_text("garbage")
+    args = ["train", "--data", str(tmp_path), "--steps", "1", "--out-dir", str(tmp_path / "r")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "manifest is not valid JSON" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "r").exists()  # no run folder for a run that cannot start
+    args[2] = str(tmp_path / "none")
+    assert main(args) == 2
+    assert "s2g generate" in capsys.readouterr().err
