@@ -90,9 +90,22 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
                 f"--distance-pass {args.distance_pass} runs a GPU kernel, but the simulated "
                 f"cell would run on {cell}; on a GPU machine add --sim-device default"
             )
-    args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_compile_cache:
         enable_compilation_cache()
+    est = gains = None
+    if not args.no_sim:  # the files are read before anything runs: a bad one stops it here
+        from s2g_jax.assets import SERVO_GAINS, asset_path, estimator_asset
+        from s2g_jax.estimator import ArtifactError, load_estimator
+        from s2g_jax.servo.gains import load_gains
+
+        args.gains = args.gains or asset_path(SERVO_GAINS)
+        try:
+            # one estimator for both parts, on the default device (a GPU where there is one)
+            est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
+            gains = load_gains(args.gains)
+        except (OSError, ValueError, ArtifactError) as e:
+            ap.error(str(e))
+    args.out.mkdir(parents=True, exist_ok=True)
 
     platen = Platen()
     sk = tshirt_skeleton(args.size, long_sleeve=args.long_sleeve, platen=platen)
@@ -142,15 +155,10 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         "regions_valid": [bool(v) for v in np.asarray(valid)],
     }
     if not args.no_sim:
-        from s2g_jax.assets import estimator_asset
-        from s2g_jax.estimator import load_estimator
-
         args.sim_dev = _sim_device(args.sim_device)
         report["sim_device"] = (args.sim_dev or jax.devices()[0]).platform
-        # one estimator for both parts, on the default device (a GPU where there is one)
-        est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
         report["simulated_cell"] = simulated_cell(args, sk, est)
-        report["closed_loop"] = closed_loop(args, est)
+        report["closed_loop"] = closed_loop(args, est, gains)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
     if not args.no_plot:
@@ -245,31 +253,26 @@ def estimate_skeleton(est, obs, x_true, template) -> tuple[dict, np.ndarray]:
     }, out["x"][0]
 
 
-def closed_loop(args, est) -> dict:
+def closed_loop(args, est, gains) -> dict:
     """Servo a coarse simulated shirt from a random start with ``est`` (the shipped
-    estimator unless ``--estimator``) in the loop and the shipped tuned gains;
-    pictures of the run."""
-    from s2g_jax.assets import SERVO_GAINS, asset_path
-    from s2g_jax.servo.gains import load_gains
+    estimator unless ``--estimator``) in the loop and ``gains`` (read from
+    ``args.gains``, the shipped tuned gains by default); pictures of the run."""
     from s2g_jax.sim.closed_loop import AlignmentSetup, random_start_offset
     from s2g_jax.sim.estimator_loop import estimated_servo_loop
 
     t0 = time.perf_counter()
-    gains_path = args.gains or asset_path(SERVO_GAINS)
     sleeves = "long" if args.long_sleeve else "short"
     setup = AlignmentSetup(
         garment=f"{args.size}-{sleeves}", method=args.method, regions="board", spacing=0.05,
         num_ticks=args.ticks, steps_per_tick=150, distance_pass=args.distance_pass,
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
-    rec = estimated_servo_loop(
-        est, setup, offset, load_gains(gains_path), args.seed, sim_device=args.sim_dev
-    )
+    rec = estimated_servo_loop(est, setup, offset, gains, args.seed, sim_device=args.sim_dev)
     if not args.no_plot:
         plot_closed_loop(rec, args.out)
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000
     return {
-        "gains": gains_path,
+        "gains": args.gains,
         "setup": f"{args.method} PBVS on the board regions, 5 cm mesh, estimator in the loop",
         "distance_pass": args.distance_pass,
         "start_offset_m_m_rad": np.round(offset, 4).tolist(),

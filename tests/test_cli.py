@@ -28,6 +28,25 @@ def test_demo_refuses_the_fused_cloth_off_a_gpu(tmp_path, capsys, kernel):
     assert not any(tmp_path.iterdir())  # refused before anything ran
 
 
+def test_demo_refuses_bad_estimator_and_gains_files_before_running(tmp_path, capsys):
+    bad = tmp_path / "bad.s2g"
+    bad.write_text("garbage")
+    gains = tmp_path / "gains.json"
+    gains.write_text("[]")
+    out = tmp_path / "demo"
+    for flag, path, says in [
+        ("--estimator", bad, "not an s2g_jax estimator artifact"),
+        ("--estimator", tmp_path / "none.s2g", "s2g export"),
+        ("--gains", gains, "gains file"),
+    ]:
+        with pytest.raises(SystemExit) as e:
+            main(["demo", "--out", str(out), flag, str(path)])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert says in err and str(path) in err, err
+        assert not out.exists()  # refused before anything ran
+
+
 def test_unknown_command_is_refused():
     with pytest.raises(SystemExit) as e:
         main(["fly"])
