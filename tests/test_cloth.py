@@ -245,3 +245,27 @@ def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
     for name in ("magic", "fused-step"):  # unknown names are refused, not run as XLA
         with pytest.raises(ValueError, match="distance_pass must be one of"):
             step(model.replace(distance_pass=name))(xs[0], vs[0], targets[0], c[0], mu[0])
+
+
+def test_edge_stretch_vs_numpy_on_a_stretched_grid(rng):
+    from s2g_jax.sim.cloth import edge_stretch
+    from s2g_jax.sim.tshirt_mesh import mesh_edges
+
+    xy, f = grid(5, 0.2)
+    model = build_cloth(xy, f)
+    x = np.concatenate([xy * [1.1, 1.0], np.zeros((len(xy), 1))], 1)  # 10 % along x
+    x += rng.normal(0, 1e-3, x.shape)
+    r = np.asarray(edge_stretch(model, jnp.asarray(x, jnp.float32)))
+    stretch = np.asarray(model.con_valid & ~model.con_bend)
+    assert np.all(r[~stretch] == -np.inf)
+    idx = np.asarray(model.con_idx)[stretch]
+    d = np.linalg.norm(x[idx[:, 0]] - x[idx[:, 1]], axis=1)
+    rest = np.linalg.norm(xy[idx[:, 0]] - xy[idx[:, 1]], axis=1)
+    np.testing.assert_allclose(r[stretch], (d - rest) / rest, atol=1e-5)
+    # the stretch constraints are the mesh's edges, each once (brute force from the faces)
+    edges = {
+        tuple(sorted(e)) for t in f.tolist() for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))
+    }
+    pairs = sorted(tuple(sorted(p)) for p in idx.tolist())
+    assert pairs == sorted(edges) == [tuple(e) for e in mesh_edges(f).tolist()]
+    assert float(stretch_ratio(model, jnp.asarray(x, jnp.float32))) == pytest.approx(r.max())
