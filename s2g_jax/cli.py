@@ -126,12 +126,7 @@ def _cmd_generate(a) -> int:
     fields = {
         f.name: getattr(a, f.name) for f in dataclasses.fields(GenerateConfig) if f.name != "counts"
     }
-    try:
-        cfg = GenerateConfig(counts=counts, **fields)
-        manifest = generate(cfg, a.out)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    manifest = generate(GenerateConfig(counts=counts, **fields), a.out)
     n = sum(s["count"] for s in manifest["shards"])
     print(json.dumps({"out": a.out, "shards": len(manifest["shards"]), "samples": n}))
     return 0
@@ -235,18 +230,14 @@ def _export_parser(sub, full: bool) -> None:
 
 
 def _cmd_export(a) -> int:
-    from s2g_jax.estimator import ArtifactError, export_estimator
+    from s2g_jax.estimator import export_estimator
     from s2g_jax.geometry import RefineParams
 
     extra = {}
     # refinement settings: the flags, else the re-exported artifact's own, else defaults
     refine, num_iters, min_points, dtype = {}, 50, 32, "float32"
     if a.artifact:  # re-export the weights of an artifact with this jax
-        try:
-            run = _run_from_artifact(a.artifact)
-        except (FileNotFoundError, ArtifactError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+        run = _run_from_artifact(a.artifact)
         if not isinstance(run, str):
             old = run[-1]
             # the first artifact of the chain (usually the one the training run made)
@@ -332,20 +323,12 @@ def _observations_from_file(path: str, header: dict):
 
 
 def _cmd_estimate(a) -> int:
-    from s2g_jax.estimator import ArtifactError, load_estimator
+    from s2g_jax.estimator import load_estimator
 
-    try:
-        est = load_estimator(a.artifact, refinement=a.refinement)
-    except (FileNotFoundError, ArtifactError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    est = load_estimator(a.artifact, refinement=a.refinement)
     results = []
     for path in a.inputs:
-        try:
-            out = est(*_observations_from_file(path, est.header))
-        except (ValueError, ArtifactError, OSError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+        out = est(*_observations_from_file(path, est.header))
         results.append({"input": path, **{k: v.tolist() for k, v in out.items()}})
     text = json.dumps(results if len(results) > 1 else results[0])
     if a.out:
@@ -384,12 +367,7 @@ def _cmd_tune(a) -> int:
     for f in dataclasses.fields(TuneConfig):
         v = getattr(a, f.name)
         kw[f.name] = tuple(v) if isinstance(f.default, tuple) else v
-    try:
-        cfg = TuneConfig(**kw)
-        summary = tune(cfg, a.out)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    summary = tune(TuneConfig(**kw), a.out)
     print(f"Pareto front ({summary['trials']} trials): median final feature RMSE vs loops")
     print(
         f"{'cand':>5s} {'rmse mm':>8s} {'loops':>6s} {'aligned':>8s} {'k_min':>6s} "
