@@ -149,12 +149,16 @@ def main():
         row("fused batch 256 per skeleton it=50", fused(F, 50, w=4), *ab, reps=20, per=256)
         row("XLA batch 256 per skeleton it=50", xla(50), *ab, reps=20, per=256)
     precs = ["F32_F32_F32"] if INTERP else ["TF32_TF32_F32_X3", "TF32_TF32_F32"]
+    precs = os.environ.get("DOT_PRECS", ",".join(precs)).split(",")
+    dot_chunks = [
+        int(c) for c in os.environ.get("DOT_CHUNKS", "128" if INTERP else "128,512").split(",")
+    ]
     for prec in precs if "dot" in PARTS else ():  # matrix-product forms: accuracy, speed
         mod = dot_variant(prec)
         got = fused(mod, 50)(*args)
         dev = 1e3 * float(jnp.max(jnp.abs(got - ref)))
         print(f"dot {prec}: max |dx| against XLA after 50 iterations {dev:.5f} mm", flush=True)
-        for w, c in [(8, 128)] if INTERP else [(8, 128), (8, 512)]:
+        for w, c in [(8, c) for c in dot_chunks]:
             row(f"dot {prec} w{w} c{c} it=50", fused(mod, 50, w, c), *args)
     for w, c, dc in [(8, 128, 128), (16, 128, 64), (4, 128, 64)] if "settings" in PARTS else ():
         row(f"fused w{w} c{c} d{dc} it=50", fused(F, 50, w, c, dc), *args)
