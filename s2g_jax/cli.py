@@ -158,7 +158,7 @@ def _fresh_model(saved: dict):
 
 def _load_run(out_dir: str):
     """(saved config dict, model, params, step) of a training run, or an error message."""
-    import orbax.checkpoint as ocp
+    from s2g_jax.train import restore_newest
 
     path = os.path.join(out_dir, "config.json")
     if not os.path.exists(path):
@@ -166,11 +166,9 @@ def _load_run(out_dir: str):
     with open(path) as f:
         saved = json.load(f)
     model, state = _fresh_model(saved)
-    mgr = ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, "checkpoints")))
-    step = mgr.latest_step()
+    state, step = restore_newest(os.path.abspath(os.path.join(out_dir, "checkpoints")), state)
     if step is None:
         return f"no checkpoint in {out_dir}/checkpoints; train first"
-    state = mgr.restore(step, args=ocp.args.StandardRestore(state))
     return saved, model, state.params, step
 
 

@@ -13,7 +13,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
+import warnings
 from collections.abc import Callable
 
 import jax
@@ -221,13 +223,11 @@ def train(
     base = jax.random.PRNGKey(cfg.seed + 1)
     sample = batch_fn(jax.random.fold_in(base, 0))
     state = init_state(cfg, model, sample)
+    ckpt_dir = os.path.abspath(os.path.join(cfg.out_dir, "checkpoints"))
+    state, _ = restore_newest(ckpt_dir, state, move_aside=True)
     manager = ocp.CheckpointManager(
-        os.path.abspath(os.path.join(cfg.out_dir, "checkpoints")),
-        options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True),
+        ckpt_dir, options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
     )
-    latest = manager.latest_step()
-    if latest is not None:
-        state = manager.restore(latest, args=ocp.args.StandardRestore(state))
     start = int(state.step)
     metrics_path = os.path.join(cfg.out_dir, "metrics.jsonl")
     _truncate_metrics(metrics_path, start)
@@ -258,6 +258,58 @@ def train(
     manager.wait_until_finished()
     manager.close()
     return state, rows
+
+
+class CorruptCheckpointError(RuntimeError):
+    """No checkpoint of a run can be read back."""
+
+
+def restore_newest(ckpt_dir: str, like, move_aside: bool = False):
+    """``(state, step)``: the newest checkpoint in ``ckpt_dir`` that reads back into
+    the structure of ``like``, or ``(like, None)`` when there is none.
+
+    A checkpoint that cannot be read (truncated, overwritten, bad metadata) is
+    skipped with a warning, and an older one is tried; with ``move_aside`` it is
+    moved to ``<ckpt_dir>_corrupt/<step>``, so that a resumed run can write that
+    step again (and the bad files stay for a look). Orbax writes each checkpoint
+    to a temporary folder and renames it when complete, so a kill during a save
+    leaves no half-written step behind; this is for damage after that.
+
+    Raises:
+        CorruptCheckpointError: checkpoints exist but none reads back.
+    """
+    if not os.path.isdir(ckpt_dir):
+        return like, None
+    mgr = ocp.CheckpointManager(ckpt_dir)
+    steps = sorted(mgr.all_steps(), reverse=True)
+    mgr.close()
+    errors = []
+    for step in steps:
+        mgr = ocp.CheckpointManager(ckpt_dir)
+        try:
+            return mgr.restore(step, args=ocp.args.StandardRestore(like)), step
+        except Exception as e:  # orbax and tensorstore raise many kinds here
+            errors.append(f"step {step}: {type(e).__name__}: {str(e)[:200]}")
+            where = ""
+            if move_aside:
+                dest = os.path.join(ckpt_dir + "_corrupt", str(step))
+                shutil.rmtree(dest, ignore_errors=True)
+                os.makedirs(os.path.dirname(dest), exist_ok=True)
+                shutil.move(os.path.join(ckpt_dir, str(step)), dest)
+                where = f"; moved to {dest}"
+            warnings.warn(
+                f"{ckpt_dir}: checkpoint {step} cannot be read back, trying an older one "
+                f"({errors[-1]}){where}",
+                stacklevel=2,
+            )
+        finally:
+            mgr.close()
+    if steps:
+        raise CorruptCheckpointError(
+            f"{ckpt_dir}: none of the checkpoints {steps} reads back ({'; '.join(errors)}); "
+            "delete the folder to start over, or train into a new --out-dir"
+        )
+    return like, None
 
 
 def _truncate_metrics(path: str, step: int) -> None:

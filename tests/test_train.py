@@ -52,6 +52,40 @@ def test_resume_after_kill_gives_the_same_loss_curve(tmp_path, full_run):
     assert int(state.step) == 6
 
 
+def _damage(step_dir):
+    """Zero the second half of every file of a checkpoint (a disk or copy fault)."""
+    for root, _, files in os.walk(step_dir):
+        for name in files:
+            path = os.path.join(root, name)
+            data = bytearray(open(path, "rb").read())
+            data[len(data) // 2 :] = bytes(len(data) - len(data) // 2)
+            open(path, "wb").write(bytes(data))
+
+
+def test_a_damaged_checkpoint_is_set_aside_and_the_run_resumes_from_an_older_one(
+    tmp_path, full_run
+):
+    from s2g_jax.train import CorruptCheckpointError
+
+    cfg = TrainConfig(steps=6, checkpoint_every=2, out_dir=str(tmp_path / "run"), **TINY)
+    train(cfg, SK, batches(), stop_after=4, progress=False)  # checkpoints 2 and 4
+    ckpt = os.path.join(cfg.out_dir, "checkpoints")
+    _damage(os.path.join(ckpt, "4"))
+    with pytest.warns(UserWarning, match="checkpoint 4 cannot be read back"):
+        state, rest = train(cfg, SK, batches(), progress=False)
+    assert [r["step"] for r in rest] == [3, 4, 5, 6]  # from checkpoint 2
+    np.testing.assert_allclose(
+        [r["loss"] for r in rest], [r["loss"] for r in full_run[2:]], rtol=1e-6, atol=1e-9
+    )
+    assert int(state.step) == 6
+    assert os.path.isdir(os.path.join(ckpt + "_corrupt", "4"))  # kept for a look
+    # every checkpoint damaged: a clear error, not a traceback from deep in orbax
+    for step in os.listdir(ckpt):
+        _damage(os.path.join(ckpt, step))
+    with pytest.warns(UserWarning), pytest.raises(CorruptCheckpointError, match="new --out-dir"):
+        train(cfg, SK, batches(), progress=False)
+
+
 def test_augmented_run_resumes_to_the_same_curve(tmp_path):
     kw = dict(steps=4, checkpoint_every=2, mirror_prob=0.5, max_rotation=0.1, **TINY)
     full = train(TrainConfig(out_dir=str(tmp_path / "a"), **kw), SK, batches(), progress=False)[1]
