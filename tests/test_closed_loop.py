@@ -242,7 +242,7 @@ def test_gains_file_round_trip_and_bad_files(tmp_path):
             load_gains(str(bad))
 
 
-def test_tune_resumes_to_the_same_result_and_validates_its_finalists(tmp_path):
+def test_tune_resumes_to_the_same_result_and_validates_its_finalists(tmp_path, capsys):
     # The setup of `test_a_trial_does_not_depend_on_how_trials_are_batched` (batch 2,
     # global): one compiled trial runner serves both tests.
     cfg = TuneConfig(
@@ -286,6 +286,18 @@ def test_tune_resumes_to_the_same_result_and_validates_its_finalists(tmp_path):
     assert doc["median_rmse_mm"] == pytest.approx(best["median_rmse_mm"])
     with pytest.raises(ValueError, match="another configuration"):
         tune(TuneConfig(candidates=3, spacing=0.08), str(tmp_path / "a"), progress=False)
+    # a damaged search state is reported and the search runs again to the same result
+    for name, content in [
+        ("text", b"garbage"),
+        ("cut", (tmp_path / "a" / "search.npz").read_bytes()[:200]),
+    ]:
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "search.npz").write_bytes(content)
+        again = tune(cfg, str(tmp_path / name), progress=False)
+        np.testing.assert_allclose(
+            again["all_median_rmse_mm"], whole["all_median_rmse_mm"], rtol=1e-5
+        )
+        assert "unreadable" in capsys.readouterr().out
     # The cloth's distance pass changes rounding only: a finished search reads back
     # under the other one (nothing is rerun), and a bad one is refused up front.
     again = tune(dataclasses.replace(cfg, distance_pass="fused"), str(tmp_path / "a"),

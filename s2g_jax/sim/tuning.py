@@ -19,6 +19,7 @@ import functools
 import io
 import json
 import os
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -135,6 +136,21 @@ def pareto_front(error: np.ndarray, cost: np.ndarray) -> np.ndarray:
     return front
 
 
+def _read_state(path: str) -> dict | None:
+    """The saved search state, or None (with a warning) when the file is damaged: not
+    a zip archive, a bad member, or a missing entry; the search then starts over."""
+    need = {"config"} | {f"{n}_{k}" for n in ("search", "val") for k in ("done", *_KEYS)}
+    try:
+        with np.load(path) as z:  # a zip archive of arrays (no pickles)
+            state = {k: z[k] for k in z.files}
+        if need - set(state):
+            raise KeyError(f"no {sorted(need - set(state))}")
+        return state
+    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as e:
+        print(f"warning: {path} unreadable ({type(e).__name__}: {e}); starting the search again")
+        return None
+
+
 def _save_npz(path: str, **arrays) -> None:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -228,20 +244,14 @@ def tune(
     n_f = min(cfg.finalists, n_c)
     search, val = _empty(n_c * n_t), _empty((n_f + 1) * n_v)
     done = {"search": 0, "val": 0}
-    if os.path.exists(state_path):
-        try:
-            with np.load(state_path) as z:
-                if str(z["config"]) != cfg_json:
-                    raise ValueError(
-                        f"{out} holds a search with another configuration; use a new folder"
-                    )
-                for name, arrays in (("search", search), ("val", val)):
-                    done[name] = int(z[f"{name}_done"])
-                    for k in _KEYS:
-                        arrays[k] = z[f"{name}_{k}"].copy()
-        except (OSError, KeyError, EOFError) as e:  # a corrupt state: start over
-            print(f"warning: {state_path} unreadable ({e}); starting the search again")
-            search, val, done = _empty(n_c * n_t), _empty((n_f + 1) * n_v), {"search": 0, "val": 0}
+    saved = _read_state(state_path) if os.path.exists(state_path) else None
+    if saved is not None:
+        if str(saved["config"]) != cfg_json:
+            raise ValueError(f"{out} holds a search with another configuration; use a new folder")
+        for name, arrays in (("search", search), ("val", val)):
+            done[name] = int(saved[f"{name}_done"])
+            for k in _KEYS:
+                arrays[k] = saved[f"{name}_{k}"].copy()
 
     def save():
         arrays = {f"{n}_{k}": a[k] for n, a in (("search", search), ("val", val)) for k in _KEYS}
