@@ -1,10 +1,14 @@
-"""Writing a file so that a killed job never leaves it half written."""
+"""Files: writing one so that a killed job never leaves it half written, and reading
+an .npz archive with an error that names the file and what is wrong with it."""
 
 from __future__ import annotations
 
 import os
 import pathlib
 import secrets
+import zipfile
+
+import numpy as np
 
 
 def write_atomic(path: str | os.PathLike, data: bytes) -> None:
@@ -27,3 +31,33 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+class NpzError(ValueError):
+    """A file that is not a readable .npz archive of arrays; ``reason`` says why."""
+
+    def __init__(self, path: str | os.PathLike, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.reason = reason
+
+
+def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Every array of the .npz archive at ``path``, read into memory.
+
+    Raises `NpzError` (a ValueError) when the file is not a zip archive (numpy would
+    try to read it as a pickle, and say so) or is damaged or cut short, and
+    FileNotFoundError when it is missing.
+
+    Example:
+        >>> read_npz("outputs/observation.npz")["points"].shape
+        (1, 2048, 3)
+    """
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != b"PK\x03\x04":
+        raise NpzError(path, f"not a zip archive (.npz) of arrays; it starts with {magic!r}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as e:
+        raise NpzError(path, f"damaged or cut short ({type(e).__name__}: {e})") from e

@@ -290,10 +290,10 @@ def _observations_from_file(path: str, header: dict):
     ``segment_mask``, ``K``, ``R``, ``t``) that go through Eq. 2-4 first."""
     import numpy as np
 
+    from s2g_jax._io import read_npz
     from s2g_jax.estimator import INPUT_NAMES
 
-    with np.load(path) as z:
-        d = {k: z[k] for k in z.files}
+    d = read_npz(path)
     if "depth" in d:
         import jax
 

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from s2g_jax._io import write_atomic
+from s2g_jax._io import NpzError, read_npz, write_atomic
 from s2g_jax.program_store import stored_jit
 
 ARTIFACT_VERSION = 1
@@ -504,27 +504,21 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
         )
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no estimator artifact (make one with `s2g export`)")
-    with open(path, "rb") as f:
-        magic = f.read(4)
-    if magic != b"PK\x03\x04":  # an artifact is a zip archive (.npz); np.load would try pickle
-        raise ArtifactError(
-            f"{path}: not an s2g_jax estimator artifact (not a zip archive; it starts with "
-            f"{magic!r}); make one with `s2g export`"
-        )
     try:
-        with np.load(path) as z:
-            files = set(z.files)
-            if not {"header", "exported", "sha256"} <= files:
-                raise ArtifactError(f"{path}: not an s2g_jax estimator artifact")
-            hbytes = z["header"].tobytes()
-            blob = z["exported"].tobytes()
-            net_blob = z["exported_network"].tobytes() if "exported_network" in files else b""
-            digest = z["sha256"].tobytes().decode()
-            weights = [z[k] for k in sorted(f for f in files if f.startswith("w"))]
-    except ArtifactError:
-        raise
-    except Exception as e:
-        raise ArtifactError(f"{path}: cannot be read, corrupt or truncated ({e})") from e
+        z = read_npz(path)
+    except NpzError as e:
+        raise ArtifactError(
+            f"{path}: not an s2g_jax estimator artifact, {e.reason}; make one with `s2g export`"
+        ) from e
+    if not {"header", "exported", "sha256"} <= set(z):
+        raise ArtifactError(f"{path}: not an s2g_jax estimator artifact")
+    hbytes, blob, digest = z["header"].tobytes(), z["exported"].tobytes(), z["sha256"].tobytes()
+    net_blob = z["exported_network"].tobytes() if "exported_network" in z else b""
+    weights = [z[k] for k in sorted(f for f in z if f.startswith("w"))]
+    try:
+        digest = digest.decode()
+    except UnicodeDecodeError:
+        digest = ""  # a damaged checksum entry: the comparison below refuses the file
     if _digest(hbytes, blob, weights, net_blob) != digest:
         raise ArtifactError(f"{path}: checksum mismatch, the artifact is corrupt; export it again")
     header = json.loads(hbytes)

@@ -19,13 +19,12 @@ import functools
 import io
 import json
 import os
-import zipfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from s2g_jax._io import write_atomic
+from s2g_jax._io import NpzError, read_npz, write_atomic
 from s2g_jax.servo.controller import ServoParams
 from s2g_jax.servo.gains import save_gains
 from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig, alignment_trials, trial_starts
@@ -141,12 +140,11 @@ def _read_state(path: str) -> dict | None:
     a zip archive, a bad member, or a missing entry; the search then starts over."""
     need = {"config"} | {f"{n}_{k}" for n in ("search", "val") for k in ("done", *_KEYS)}
     try:
-        with np.load(path) as z:  # a zip archive of arrays (no pickles)
-            state = {k: z[k] for k in z.files}
+        state = read_npz(path)
         if need - set(state):
             raise KeyError(f"no {sorted(need - set(state))}")
         return state
-    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as e:
+    except (NpzError, KeyError) as e:
         print(f"warning: {path} unreadable ({type(e).__name__}: {e}); starting the search again")
         return None
 
