@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from s2g_jax._io import write_atomic
+from s2g_jax._io import NpzError, read_npz, write_atomic
 from s2g_jax.sim.cloth import ClothParams, build_cloth, cloth_step
 from s2g_jax.sim.dress import dress, grasp_vertices, random_offset
 from s2g_jax.sim.tshirt_mesh import TShirtMesh, tshirt_mesh
@@ -388,10 +388,9 @@ class Dataset:
                 "rerun `s2g generate` with the same arguments to write it again"
             )
         try:
-            with np.load(path) as z:
-                return {k: z[k] for k in z.files if k != "meta"}
-        except Exception as e:  # a valid checksum of a bad file: report, don't guess
-            raise CorruptShardError(f"{path}: cannot be read ({e})") from e
+            return {k: v for k, v in read_npz(path).items() if k != "meta"}
+        except NpzError as e:  # a valid checksum of a bad file: report, don't guess
+            raise CorruptShardError(f"{path}: cannot be read ({e.reason})") from e
 
     def verify(self) -> list[str]:
         """Problems found in the whole data set (empty when all shards are sound)."""
