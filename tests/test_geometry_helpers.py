@@ -15,7 +15,6 @@ from s2g_jax.geometry import (
     candidate_edges,
     candidate_sq_distance,
     edge_lengths,
-    edge_sq_distances,
     make_camera,
     masked_mean,
     pixels_to_world,
@@ -158,19 +157,21 @@ def test_candidate_distance_to_a_subset_and_its_gradient(rng):
     want = np.take_along_axis(ref, cand, 1).min(1)
     args = jnp.asarray(p), jnp.asarray(x), jnp.asarray(edges), jnp.asarray(cand)
     np.testing.assert_allclose(np.asarray(candidate_sq_distance(*args)), want, rtol=1e-4, atol=1e-8)
-    # the gradient in x is the gradient of the distance to the nearest candidate
+    # the gradient in x against central differences of the float64 reference
     g = jax.jit(jax.grad(lambda xx: jnp.sum(candidate_sq_distance(args[0], xx, args[2], args[3]))))(
         args[1]
     )
-    best = np.take_along_axis(cand, np.take_along_axis(ref, cand, 1).argmin(1)[:, None], 1)[:, 0]
 
-    def via_best(xx):
-        d = edge_sq_distances(args[0], xx, args[2])
-        return jnp.sum(jnp.take_along_axis(d, jnp.asarray(best)[:, None], 1))
+    def energy_ref(xx):
+        return np.take_along_axis(sq_distances_reference(p, xx, edges), cand, 1).min(1).sum()
 
-    np.testing.assert_allclose(
-        np.asarray(g), np.asarray(jax.jit(jax.grad(via_best))(args[1])), atol=1e-5
-    )
+    h, fd = 1e-6, np.zeros_like(x)
+    for idx in np.ndindex(*x.shape):
+        step = np.zeros_like(x)
+        step[idx] = h
+        fd[idx] = (energy_ref(x + step) - energy_ref(x - step)) / (2 * h)
+    assert np.abs(fd).max() > 0.1  # the check has something to see
+    np.testing.assert_allclose(np.asarray(g), fd, atol=1e-5)
     with pytest.raises(ValueError, match="candidates"):
         candidate_sq_distance(args[0], args[1], args[2], args[3][:5])
 
