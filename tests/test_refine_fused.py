@@ -36,9 +36,11 @@ def _reference(args, params, num_iters, max_omega):
     )(*args)
 
 
-# the second case also sums its points 32 at a time (two chunks of its 64 slots)
+# the second case also sums its points 32 at a time (two chunks of its 64 slots); each
+# runs with the set-up in the kernel and split off into the pre-pass kernel
+@pytest.mark.parametrize("split", [False, True])
 @pytest.mark.parametrize("seed,max_omega,chunk", [(0, 512, 128), (1, 48, 32)])
-def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk):
+def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk, split):
     xr, p, pm, s, sm = _problems(3, seed)
     # masked-out points and segments in one observation, a cut Omega with max_omega 48
     pm = pm.at[1, 90:].set(False)
@@ -48,7 +50,7 @@ def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk):
     ref = _reference(args, params, 8, max_omega)
     out = refine_skeletons_fused(
         xr, SK.edges, p, pm, s, sm, params, num_iters=8, max_omega=max_omega, interpret=True,
-        chunk=chunk,
+        chunk=chunk, split_setup=split,
     )  # fmt: skip
     if max_omega < p.shape[1]:  # the cut case does cut Omega
         assert np.all(np.asarray(ref.num_omega) > max_omega)
@@ -61,7 +63,12 @@ def test_interpreted_kernel_matches_the_xla_refinement(seed, max_omega, chunk):
     off = np.abs(np.asarray(out.x - ref.x)) > 1e-6
     assert off.sum() <= 2, f"{off.sum()} coordinates more than 1e-6 m off"
     np.testing.assert_allclose(out.energy_final, ref.energy_final, rtol=1e-4)
-    np.testing.assert_allclose(out.energy_initial, ref.energy_initial, rtol=1e-6)
+    # At X~ each edge's length term |L - rest| is 0 up to rounding: the two lengths are
+    # computed at two places, which the compiler may contract differently (an ulp of L
+    # per edge, under 6e-8 m for these edges)
+    len_rounding = params.lambda_len * 6e-8
+    np.testing.assert_allclose(out.energy_initial, ref.energy_initial, rtol=1e-6,
+                               atol=len_rounding)  # fmt: skip
     for k in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
         np.testing.assert_array_equal(getattr(out, k), getattr(ref, k), err_msg=k)
 
@@ -105,7 +112,7 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     max_omega = data.draw(st.one_of(st.none(), st.integers(1, 160)))
     k = data.draw(st.integers(1, 8))
     chunk, dense = data.draw(st.sampled_from([16, 128])), data.draw(st.sampled_from([16, 64]))
-    seed = data.draw(st.integers(0, 2**16))
+    seed, split = data.draw(st.integers(0, 2**16)), data.draw(st.booleans())
     xr, p, pm, s, sm = _problems(2, seed, num_points=n_p, num_segments=n_s)
     rng = np.random.default_rng(seed)
     pm = pm & jnp.asarray(rng.random(pm.shape) < 0.8)
@@ -118,7 +125,7 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     )(xr, p, pm, s, sm)
     out = refine_skeletons_fused(
         xr, SK.edges, p, pm, s, sm, num_iters=1, num_candidates=k, max_omega=max_omega,
-        interpret=True, chunk=chunk, dense_chunk=dense,
+        interpret=True, chunk=chunk, dense_chunk=dense, split_setup=split,
     )  # fmt: skip
     for name in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
         np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)
@@ -150,14 +157,16 @@ def test_bad_rows_are_flagged_and_shapes_checked():
         refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, dense_chunk=0)
 
 
-def test_the_kernel_lowers_to_triton_for_cuda():
+@pytest.mark.parametrize("split", [False, True])
+def test_the_kernel_lowers_to_triton_for_cuda(split):
     # Without a GPU this still runs Pallas's Triton lowering: every op in the kernel
     # must have a Triton form (gathers from refs, one-hot sums, barriers, loops).
     args = _problems(2, 3, num_points=2048, num_segments=128)
     lowered = (
-        jax.jit(lambda x, *a: refine_skeletons_fused(x, SK.edges, *a))
+        jax.jit(lambda x, *a: refine_skeletons_fused(x, SK.edges, *a, split_setup=split))
         .trace(*args)
         .lower(lowering_platforms=("cuda",))
     )
     calls = re.findall(r"custom_call @([^(\s]+)", lowered.as_text())
-    assert any("triton" in c for c in calls), calls  # the kernel, as XLA's Triton call
+    # the kernel, and with the split set-up the pre-pass before it, as Triton calls
+    assert sum("triton" in c for c in calls) == 1 + split, calls

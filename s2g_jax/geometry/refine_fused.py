@@ -39,6 +39,7 @@ DENSE_CHUNK = 64  # observed points per step of the dense pass that finds Omega
 #: 50 iterations: 0.864 against 1.368 ms; the XLA loop 1.113 ms); at batch 256 the
 #: two were within 2-9 % in two runs, 4 ahead (docs/benchmarks.md).
 SMALL_BATCH = 16
+PRE_BLOCK = 64  # items (seam endpoints, then observed points) per pre-pass program
 _NPAR = 4  # lambda_seg, lambda_pcd, lambda_len / E, delta ** 2; then the schedule
 SCAN = 2048  # points (or endpoints) placed by one prefix sum in the compaction
 _ROUNDS = 4  # incident edges per vertex held in registers (the T-shirts have at most 4)
@@ -48,7 +49,87 @@ def _finite(cs):
     return jnp.isfinite(cs[0]) & jnp.isfinite(cs[1]) & jnp.isfinite(cs[2])
 
 
-def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
+def _x_tilde(xr_ref, b, n_v, vn):
+    """Vertex ids (vn,), whether X~ is finite, and X~ (3 x (vn,), zeros when not)."""
+    vid = jnp.arange(vn, dtype=jnp.int32)
+    vq = jnp.minimum(vid, n_v - 1)
+    xr = [xr_ref[b * n_v * 3 + 3 * vq + c] for c in range(3)]
+    raw_ok = jnp.min(jnp.where((vid < n_v) & ~_finite(xr), 0, 1)) > 0
+    return vid, raw_ok, [jnp.where((vid < n_v) & raw_ok, c, 0.0) for c in xr]
+
+
+def _edge_ends(e_ref, n_e, en):
+    """Edge ids (en,), which are real, and their two ends (padding: edge (0, 0))."""
+    eid = jnp.arange(en, dtype=jnp.int32)
+    ereal = eid < n_e
+    eq = jnp.minimum(eid, n_e - 1)
+    return eid, ereal, jnp.where(ereal, e_ref[2 * eq], 0), jnp.where(ereal, e_ref[2 * eq + 1], 0)
+
+
+def _dense_d2(pc, ea, eb, ereal):
+    """(m,) x 3 points against the edges (ea, eb) -> (m, en) squared distances."""
+    _, dv = _refine._soa_segments([c[:, None] for c in pc], [c[None, :] for c in ea],
+                                  [c[None, :] for c in eb])  # fmt: skip
+    return jnp.where(ereal[None, :], _refine._sq(dv), float("inf"))
+
+
+def _nearest_edges(d2, k, eid, en, n_e, e_ref):
+    """The k nearest edges per row of d2 (ties to the lower edge, as `lax.top_k`),
+    by k rounds of a minimum: k pairs of (m,) end indices."""
+    out = []
+    for _ in range(k):
+        j = jnp.min(jnp.where(d2 == jnp.min(d2, axis=1)[:, None], eid[None, :], en), 1)
+        j = jnp.minimum(j, n_e - 1)
+        out.append((e_ref[2 * j], e_ref[2 * j + 1]))
+        d2 = jnp.where(eid[None, :] == j[:, None], float("inf"), d2)
+    return out
+
+
+def _item(q, b, n, s_ref, sm_ref, p_ref, pm_ref):
+    """Item q of skeleton b (q < Q: seam endpoint q, else observed point q - Q): its
+    coordinates (3 x (m,); zeros for a masked point) and whether it is valid."""
+    n_q, n_p = n["Q"], n["Np"]
+    qe = jnp.minimum(q, n_q - 1)
+    qp = jnp.clip(q - n_q, 0, n_p - 1)
+    is_end = q < n_q
+    pe = [s_ref[(b * n_q + qe) * 3 + c] for c in range(3)]
+    pp = [p_ref[(b * n_p + qp) * 3 + c] for c in range(3)]
+    me = is_end & (sm_ref[b * (n_q // 2) + qe // 2] != 0) & _finite(pe)
+    mp = ~is_end & (q < n_q + n_p) & (pm_ref[b * n_p + qp] != 0) & _finite(pp)
+    pc = [jnp.where(is_end, e, jnp.where(mp, c, 0.0)) for e, c in zip(pe, pp, strict=True)]
+    return pc, me, mp
+
+
+def _prepass_kernel(k, n, block):
+    """The set-up's dense part, spread over a (B, items / block) grid: for each item
+    (the seam endpoints, then the observed points) whether it enters the energy (a
+    valid endpoint, or an Omega point) and its k nearest edges at X~."""
+    n_v, n_e, vn, en, rows = n["V"], n["E"], n["vn"], n["en"], n["rows"]
+
+    def kernel(xr_ref, e_ref, p_ref, pm_ref, s_ref, sm_ref, par_ref, fl_ref, ca_ref, cb_ref):
+        b, c = pl.program_id(0), pl.program_id(1)
+        _, raw_ok, _ = _x_tilde(xr_ref, b, n_v, vn)
+        eid, ereal, e0, e1 = _edge_ends(e_ref, n_e, en)
+        ea = [jnp.where(raw_ok, xr_ref[b * n_v * 3 + 3 * e0 + i], 0.0) for i in range(3)]
+        eb = [jnp.where(raw_ok, xr_ref[b * n_v * 3 + 3 * e1 + i], 0.0) for i in range(3)]
+        q = c * block + jnp.arange(block, dtype=jnp.int32)
+        pc, me, mp = _item(q, b, n, s_ref, sm_ref, p_ref, pm_ref)
+        d2 = _dense_d2(pc, ea, eb, ereal)
+        keep = me | (mp & (jnp.min(d2, axis=1) < par_ref[3]))
+        fl_ref[pl.ds(b * rows + c * block, block)] = keep.astype(jnp.int32)
+
+        def top_k(i, carry):  # only in blocks where an item is kept
+            for r, (ia, ib) in enumerate(_nearest_edges(d2, k, eid, en, n_e, e_ref)):
+                ca_ref[pl.ds((b * k + r) * rows + c * block, block)] = ia
+                cb_ref[pl.ds((b * k + r) * rows + c * block, block)] = ib
+            return carry
+
+        jax.lax.fori_loop(0, jnp.max(keep.astype(jnp.int32)), top_k, 0)
+
+    return kernel
+
+
+def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
     """The kernel for one skeleton per program; ``n`` holds the static sizes: V, E,
     Np, the endpoint count Q = 2 Ns, the kept Omega points K, their padded forms vn,
     en, npp (powers of 2) and the slot capacity sl (a power of 2 > Q + K).
@@ -59,7 +140,10 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
     `SCAN` points places them), and each slot's k nearest edges at X~ are found by k
     rounds of a minimum over all edges (ties to the lower edge, as `lax.top_k`).
     Slots, candidates, flags and coordinates live in output buffers, which the
-    program's threads share through global memory between barriers.
+    program's threads share through global memory between barriers. With ``pre``
+    the flags and every item's candidates come from `_prepass_kernel` instead; the
+    compaction then also records each slot's item, and each slot copies that item's
+    candidates.
 
     Per iteration: for each chunk of ``chunk`` slots, the nearest of its k candidate
     edges and its gradient contributions, added into one (vn, chunk) tile per
@@ -73,25 +157,20 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
     vn, en, npp, sl = n["vn"], n["en"], n["npp"], n["sl"]
     dump = sl - 1  # where the compaction sends what it does not keep: never a slot
     f32, i32 = jnp.float32, jnp.int32
-    inf = float("inf")
     scan_q, scan_p = min(SCAN, _pallas.next_pow2(n_q)), min(SCAN, npp)
 
-    def kernel(xr_ref, e_ref, p_ref, pm_ref, s_ref, sm_ref, par_ref,
-               x_ref, st_ref, sp_ref, ia_ref, ib_ref, fl_ref, nb_ref, rl_ref):  # fmt: skip
+    def kernel(*refs):
+        xr_ref, e_ref, p_ref, pm_ref, s_ref, sm_ref, par_ref = refs[:7]
+        fli_ref, cai_ref, cbi_ref = refs[7:10] if pre else (None,) * 3
+        x_ref, st_ref, sp_ref, ia_ref, ib_ref, fl_ref, nb_ref, rl_ref = refs[10 if pre else 7 :]
+        # fl_ref: the Omega flags (npp per skeleton), or with ``pre`` each slot's item
         b = pl.program_id(0)
-        xo, so, co, fo, io = b * 3 * vn, b * 3 * sl, b * k * sl, b * npp, b * en * vn
-        vid = jnp.arange(vn, dtype=i32)
-        vq = jnp.minimum(vid, n_v - 1)
-        xr = [xr_ref[b * n_v * 3 + 3 * vq + c] for c in range(3)]
-        raw_ok = jnp.min(jnp.where((vid < n_v) & ~_finite(xr), 0, 1)) > 0
-        xs0 = [jnp.where((vid < n_v) & raw_ok, c, 0.0) for c in xr]
+        xo, so, co, io = b * 3 * vn, b * 3 * sl, b * k * sl, b * en * vn
+        fo, po = b * (sl if pre else npp), b * n.get("rows", 0)
+        vid, raw_ok, xs0 = _x_tilde(xr_ref, b, n_v, vn)
         for c in range(3):
             x_ref[pl.ds(xo + c * vn, vn)] = xs0[c]
-        eid = jnp.arange(en, dtype=i32)
-        ereal = eid < n_e
-        eq = jnp.minimum(eid, n_e - 1)
-        e0 = jnp.where(ereal, e_ref[2 * eq], 0)  # padding: edge (0, 0), weight 0
-        e1 = jnp.where(ereal, e_ref[2 * eq + 1], 0)
+        eid, ereal, e0, e1 = _edge_ends(e_ref, n_e, en)  # padding: edge (0, 0), weight 0
         lam_seg, lam_pcd, lam_len, delta2 = (par_ref[i] for i in range(_NPAR))
         ew = jnp.where(ereal, lam_len, 0.0)
         barrier()
@@ -100,23 +179,26 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
         rest = jnp.sqrt(_refine._sq([u - v for u, v in zip(ea, eb, strict=True)]))
 
         def dense_d2(pc):  # (m,) x 3 points -> (m, en) squared distances at X~
-            _, dv = _refine._soa_segments([c[:, None] for c in pc], [c[None, :] for c in ea],
-                                          [c[None, :] for c in eb])  # fmt: skip
-            return jnp.where(ereal[None, :], _refine._sq(dv), inf)
+            return _dense_d2(pc, ea, eb, ereal)
 
-        def compact(dest_base, count, keep, pc):
+        def compact(dest_base, count, keep, pc, item):
             """Slots for the kept lanes, in order, after ``dest_base + count``."""
             rank = count + jnp.cumsum(keep.astype(i32)) - 1
             dest = jnp.where(keep, dest_base + rank, dump)
             for c in range(3):
                 sp_ref[so + c * sl + dest] = pc[c]
+            if pre:
+                fl_ref[fo + dest] = item
 
         def ends_step(ci, count):  # the valid seam endpoints, in order
             q = ci * scan_q + jnp.arange(scan_q, dtype=i32)
             qq = jnp.minimum(q, n_q - 1)
             pc = [s_ref[(b * n_q + qq) * 3 + c] for c in range(3)]
-            m = (q < n_q) & (sm_ref[b * (n_q // 2) + qq // 2] != 0) & _finite(pc)
-            compact(0, count, m, pc)
+            if pre:
+                m = (q < n_q) & (fli_ref[po + qq] != 0)
+            else:
+                m = (q < n_q) & (sm_ref[b * (n_q // 2) + qq // 2] != 0) & _finite(pc)
+            compact(0, count, m, pc, q)
             return count + jnp.sum(m.astype(i32))
 
         n_end = jax.lax.fori_loop(0, pl.cdiv(n_q, scan_q), ends_step, jnp.int32(0))
@@ -134,15 +216,19 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
             fl_ref[pl.ds(fo + ci * dense_chunk, dense_chunk)] = om.astype(i32)
             return carry
 
-        jax.lax.fori_loop(0, pl.cdiv(n_p, dense_chunk), flag_step, 0)
-        barrier()
+        if not pre:
+            jax.lax.fori_loop(0, pl.cdiv(n_p, dense_chunk), flag_step, 0)
+            barrier()
 
         def omega_step(ci, count):  # the first K points of Omega, in order
             q = ci * scan_p + jnp.arange(scan_p, dtype=i32)
             _, pc = observed(q)
-            om = (q < n_p) & (fl_ref[pl.ds(fo + ci * scan_p, scan_p)] != 0)
+            if pre:
+                om = (q < n_p) & (fli_ref[po + n_q + jnp.minimum(q, n_p - 1)] != 0)
+            else:
+                om = (q < n_p) & (fl_ref[pl.ds(fo + ci * scan_p, scan_p)] != 0)
             rank = count + jnp.cumsum(om.astype(i32)) - 1
-            compact(n_end, count, om & (rank < n_k), pc)
+            compact(n_end, count, om & (rank < n_k), pc, n_q + q)
             return count + jnp.sum(om.astype(i32))
 
         n_omega = jax.lax.fori_loop(0, pl.cdiv(n_p, scan_p), omega_step, jnp.int32(0))
@@ -194,13 +280,15 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret):
             pc = [jnp.where(act, sp_ref[pl.ds(so + c * sl + off, chunk)], 0.0) for c in range(3)]
             for c in range(3):  # past the last slot: zeros, not stale memory
                 sp_ref[pl.ds(so + c * sl + off, chunk)] = pc[c]
-            d2 = dense_d2(pc)
-            for r in range(k):
-                j = jnp.min(jnp.where(d2 == jnp.min(d2, axis=1)[:, None], eid[None, :], en), 1)
-                j = jnp.minimum(j, n_e - 1)
-                ia_ref[pl.ds(co + r * sl + off, chunk)] = e_ref[2 * j]
-                ib_ref[pl.ds(co + r * sl + off, chunk)] = e_ref[2 * j + 1]
-                d2 = jnp.where(eid[None, :] == j[:, None], inf, d2)
+            if pre:  # the slot's item's candidates, from the pre-pass
+                item = jnp.where(act, fl_ref[pl.ds(fo + off, chunk)], 0)
+                ends = [(cai_ref[(b * k + r) * n["rows"] + item],
+                         cbi_ref[(b * k + r) * n["rows"] + item]) for r in range(k)]  # fmt: skip
+            else:
+                ends = _nearest_edges(dense_d2(pc), k, eid, en, n_e, e_ref)
+            for r, (ia, ib) in enumerate(ends):  # past the last slot: edge (0, 0)
+                ia_ref[pl.ds(co + r * sl + off, chunk)] = jnp.where(act, ia, 0)
+                ib_ref[pl.ds(co + r * sl + off, chunk)] = jnp.where(act, ib, 0)
             return carry
 
         jax.lax.fori_loop(0, n_chunks, cand_chunk, 0)
@@ -307,10 +395,10 @@ def _schedule(learning_rate, num_iters: int) -> jax.Array:
 
 def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params,
                 num_iters, num_candidates, max_omega, interpret, num_warps=4,
-                chunk=CHUNK, dense_chunk=DENSE_CHUNK):  # fmt: skip
-    """Batched `refine._candidate_refine`, set-up included, as one Pallas kernel:
-    (x_fit (B, V, 3), raw_ok, energy at x0, energy at x_fit, n_end, n_omega, n_used
-    (B,) each)."""
+                chunk=CHUNK, dense_chunk=DENSE_CHUNK, split=False):  # fmt: skip
+    """Batched `refine._candidate_refine`, set-up included, as one Pallas kernel (two
+    with ``split``: `_prepass_kernel` first): (x_fit (B, V, 3), raw_ok, energy at x0,
+    energy at x_fit, n_end, n_omega, n_used (B,) each)."""
     n_b, n_v = x_raw.shape[0], x_raw.shape[1]
     n_e = edges.shape[0]
     f32, i32 = jnp.float32, jnp.int32
@@ -332,24 +420,7 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
                    jnp.asarray(params.delta) ** 2]).astype(f32),
         _schedule(params.learning_rate, num_iters),
     ])  # fmt: skip
-    vn, en, sl = n["vn"], n["en"], n["sl"]
-    out_shape = (
-        jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),  # coordinates, x y z blocks of vn
-        jax.ShapeDtypeStruct((n_b * 8,), f32),  # energies, counts, raw_ok
-        jax.ShapeDtypeStruct((n_b * 3 * sl,), f32),  # slot coordinates (scratch)
-        jax.ShapeDtypeStruct((n_b * k * sl,), i32),  # candidate edge ends (scratch)
-        jax.ShapeDtypeStruct((n_b * k * sl,), i32),
-        jax.ShapeDtypeStruct((n_b * n["npp"],), i32),  # Omega flags (scratch)
-        jax.ShapeDtypeStruct((n_b * en * vn,), i32),  # incident edges' other ends
-        jax.ShapeDtypeStruct((n_b * en * vn,), f32),  # their rest lengths
-    )
-    x_flat, st = pl.pallas_call(
-        _kernel(num_iters, k, n, chunk, dense_chunk, interpret),
-        out_shape=out_shape,
-        grid=(n_b,),
-        name="s2g_refine_skeletons",
-        **_pallas.call_kwargs(interpret, num_warps),
-    )(
+    inputs = (
         x_raw.astype(f32).reshape(-1),
         edges.astype(i32).reshape(-1),
         points.astype(f32).reshape(-1),
@@ -357,7 +428,37 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         segments.astype(f32).reshape(-1),
         segment_mask.astype(i32).reshape(-1),
         par,
-    )[:2]
+    )
+    if split:  # each item's flag and candidates, by blocks of PRE_BLOCK items
+        blocks = pl.cdiv(n_q + n_p, PRE_BLOCK)
+        n["rows"] = rows = blocks * PRE_BLOCK
+        inputs += tuple(pl.pallas_call(
+            _prepass_kernel(k, n, PRE_BLOCK),
+            out_shape=(jax.ShapeDtypeStruct((n_b * rows,), i32),
+                       *[jax.ShapeDtypeStruct((n_b * k * rows,), i32)] * 2),
+            grid=(n_b, blocks),
+            name="s2g_refine_prepass",
+            **_pallas.call_kwargs(interpret, 4),
+        )(*inputs))  # fmt: skip
+    vn, en, sl = n["vn"], n["en"], n["sl"]
+    out_shape = (
+        jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),  # coordinates, x y z blocks of vn
+        jax.ShapeDtypeStruct((n_b * 8,), f32),  # energies, counts, raw_ok
+        jax.ShapeDtypeStruct((n_b * 3 * sl,), f32),  # slot coordinates (scratch)
+        jax.ShapeDtypeStruct((n_b * k * sl,), i32),  # candidate edge ends (scratch)
+        jax.ShapeDtypeStruct((n_b * k * sl,), i32),
+        # Omega flags, or with the pre-pass each slot's item (scratch)
+        jax.ShapeDtypeStruct((n_b * (sl if split else n["npp"]),), i32),
+        jax.ShapeDtypeStruct((n_b * en * vn,), i32),  # incident edges' other ends
+        jax.ShapeDtypeStruct((n_b * en * vn,), f32),  # their rest lengths
+    )
+    x_flat, st = pl.pallas_call(
+        _kernel(num_iters, k, n, chunk, dense_chunk, interpret, split),
+        out_shape=out_shape,
+        grid=(n_b,),
+        name="s2g_refine_skeletons",
+        **_pallas.call_kwargs(interpret, num_warps),
+    )(*inputs)[:2]
     x_fit = jnp.swapaxes(x_flat.reshape(n_b, 3, vn)[:, :, :n_v], 1, 2)
     st = st.reshape(n_b, 8)
     return x_fit, st[:, 5] > 0.5, st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
@@ -373,6 +474,7 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         "num_warps",
         "chunk",
         "dense_chunk",
+        "split_setup",
     ),
 )
 def refine_skeletons_fused(
@@ -390,6 +492,7 @@ def refine_skeletons_fused(
     num_warps: int | None = None,
     chunk: int = CHUNK,
     dense_chunk: int = DENSE_CHUNK,
+    split_setup: bool | None = None,
 ) -> RefineResult:
     """`refine_skeleton` (candidates method) for a batch, as one GPU kernel.
 
@@ -399,8 +502,11 @@ def refine_skeletons_fused(
     ``interpret``: run the kernel in Pallas's interpreter (any backend; slow).
     ``num_warps`` (Triton warps per program; None: 8 up to `SMALL_BATCH` skeletons,
     else 4), ``chunk`` (slots per one-hot reduction) and ``dense_chunk`` (observed
-    points per step of the pass that finds Omega), powers of 2, change the speed
-    only, not the result.
+    points per step of the pass that finds Omega), powers of 2, and ``split_setup``
+    (None: up to `SMALL_BATCH` skeletons) change the speed only, not the result:
+    ``split_setup`` runs the set-up's dense part (Omega and each point's candidate
+    edges) as a first kernel over many programs, so that a small batch uses more
+    than one SM for it.
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
@@ -420,6 +526,8 @@ def refine_skeletons_fused(
     _refine._check_static(num_iters, num_candidates, max_omega)
     if num_warps is None:
         num_warps = 8 if n_b <= SMALL_BATCH else 4
+    if split_setup is None:
+        split_setup = n_b <= SMALL_BATCH
     for name, v in (("chunk", chunk), ("dense_chunk", dense_chunk), ("num_warps", num_warps)):
         if not isinstance(v, int) or v < 1 or v & (v - 1):
             raise ValueError(f"{name} must be a power of 2, got {v!r}")
@@ -428,6 +536,6 @@ def refine_skeletons_fused(
         return _refine._result(none, x_raw, x_raw, *[jnp.zeros((0,), jnp.float32)] * 5)
     x_fit, raw_ok, e0, e_fit, n_end, n_omega, n_used = _fused_core(
         x_raw, edges, points, point_mask, segments, segment_mask, params, num_iters,
-        num_candidates, max_omega, interpret, num_warps, chunk, dense_chunk,
+        num_candidates, max_omega, interpret, num_warps, chunk, dense_chunk, bool(split_setup),
     )  # fmt: skip
     return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
