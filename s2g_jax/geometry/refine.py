@@ -108,6 +108,37 @@ class RefineResult:
     num_omega_used: jax.Array
 
 
+#: (m) an edge whose length is within this of its rest length feels no length-term
+#: gradient. The term |L - rest| has its kink at rest, and at X~ every edge sits there:
+#: L and rest then differ by rounding alone, so the slope's sign (+-lambda_len / E
+#: per edge, larger than the point terms' gradients at the start) was set by how a
+#: compiler rounded two square roots. Adam's first step normalises it to a full step
+#: of the learning rate, so the refined skeleton moved by millimetres with the batch
+#: size (up to 5.9 mm between batch 16 and 32 on 2 CPU cores, 2026-12-22). With a
+#: slope of 0 at the kink the first step follows the observations only.
+LENGTH_DEADBAND = 1e-6
+
+
+def length_slope(residual: jax.Array) -> jax.Array:
+    """The slope of |r| used for the edge-length term: sign(r), 0 where |r| <=
+    `LENGTH_DEADBAND`. residual: any shape, L - rest (m)."""
+    return jnp.where(residual > LENGTH_DEADBAND, 1.0, 0.0) - jnp.where(
+        residual < -LENGTH_DEADBAND, 1.0, 0.0
+    )
+
+
+@jax.custom_jvp
+def _length_residual(r: jax.Array) -> jax.Array:
+    """|r|, differentiated with `length_slope`."""
+    return jnp.abs(r)
+
+
+@_length_residual.defjvp
+def _length_residual_jvp(primals, tangents):
+    (r,), (dr,) = primals, tangents
+    return jnp.abs(r), length_slope(r).astype(dr.dtype) * dr
+
+
 def _check_inputs(x_raw, edges, points, point_mask, segments, segment_mask, method):
     check_shape("x_raw", x_raw, ("V", 3))
     check_shape("edges", edges, (None, 2))
@@ -172,7 +203,7 @@ def _energy_fn(x_raw, edges, points, point_mask, segments, segment_mask, params,
 
     def energy(x):
         d = x[edges[:, 0]] - x[edges[:, 1]]
-        e_len = jnp.mean(jnp.abs(jnp.sqrt(jnp.sum(d * d, -1) + 1e-12) - rest))
+        e_len = jnp.mean(_length_residual(jnp.sqrt(jnp.sum(d * d, -1) + 1e-12) - rest))
         return (
             params.lambda_seg * seg_term(x)
             + params.lambda_pcd * pcd_term(x)
@@ -260,8 +291,8 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
     def grad(xs):
         ia, ib, t, dv, _ = nearest(xs)
         de, length = lengths(xs)
-        # d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0), times dL/dx
-        s = jnp.where(length >= rest, 1.0, -1.0) * lam_len / length
+        # d|L - rest|/dL (`length_slope`: 0 at the kink), times dL/dx
+        s = length_slope(length - rest) * lam_len / length
         # every contribution to a vertex in one scatter: to the closest point's two
         # edge ends, weighted (1 - t) and t, and the length term's to both ends
         idx = jnp.concatenate([ia, ib, e0, e1])

@@ -268,10 +268,10 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
 
         def edge_grad(xs, u, r, g):
             """Round (u, r)'s contribution to every vertex's length-term gradient,
-            d|L - rest|/dL as jax.grad(jnp.abs) has it (+1 at 0), times dL/dx."""
+            d|L - rest|/dL as `refine.length_slope` has it (0 at the kink), times dL/dx."""
             dx = [c - x_ref[xo + i * vn + u] for i, c in enumerate(xs)]
             length = jnp.sqrt(_refine._sq(dx) + 1e-12)
-            s = jnp.where(length >= r, 1.0, -1.0) * lam_len / length
+            s = _refine.length_slope(length - r) * lam_len / length
             return [gc + s * dc for gc, dc in zip(g, dx, strict=True)]
 
         def cand_chunk(ci, carry):  # each slot's k nearest edges at X~
