@@ -24,6 +24,7 @@ REPS = int(os.environ.get("REPS", "200"))
 # which groups of rows to run: head (XLA and the kernel at 50 and 1 iterations, batch
 # 256), dot (matrix-product forms), settings (warps and chunks), ablate
 PARTS = os.environ.get("PROBE_PARTS", "head,dot,settings,ablate").split(",")
+# also: split (the pre-pass set-up and its variants), final (the shipped defaults)
 ABLATIONS = {
     "no_dense": [("jnp.min(dense_d2(pc), axis=1) < delta2", "(q % 10) < 1")],
     "no_scan": [
@@ -126,6 +127,28 @@ def split_rows(sk, args, row, xla):
             per=256)  # fmt: skip
 
 
+def final_rows(sk, args, row, xla):
+    """The shipped defaults (k=4, set-up split off at batch 1) against the XLA loop,
+    alternated five times in one run, then 1 iteration and batch 256."""
+
+    def kern(ni=50, **kw):
+        return jax.jit(lambda *a: F.refine_skeletons_fused(
+            a[0], sk.edges, *a[1:], num_iters=ni, interpret=INTERP, **kw).x)  # fmt: skip
+
+    f, ref = kern(), xla(50)
+    dev = 1e3 * float(jnp.max(jnp.abs(f(*args) - ref(*args))))
+    print(f"default kernel vs XLA loop, 50 it: max |dx| {dev:.5f} mm", flush=True)
+    for i in range(5):
+        row(f"XLA it=50 (round {i})", ref, *args)
+        row(f"kernel default it=50 (round {i})", f, *args)
+    row("kernel one launch (no split) it=50", kern(split_setup=False), *args)
+    row("kernel default it=1", kern(1), *args)
+    row("XLA it=1", xla(1), *args)
+    ab = tuple(jnp.repeat(v, 256, 0) for v in args)
+    row("kernel default batch 256 per skeleton", f, *ab, reps=20, per=256)
+    row("XLA batch 256 per skeleton", ref, *ab, reps=20, per=256)
+
+
 def dot_variant(precision):
     src = inspect.getsource(F)
     i = src.index("        def points_chunk(ci, acc):")
@@ -197,6 +220,8 @@ def main():
 
     if "split" in PARTS:
         split_rows(sk, args, row, xla)
+    if "final" in PARTS:
+        final_rows(sk, args, row, xla)
     its = (1,) if INTERP else (50, 1)
     for ni in its if "head" in PARTS else ():  # the headline rows first
         row(f"XLA it={ni}", xla(ni), *args)

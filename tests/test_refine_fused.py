@@ -103,11 +103,11 @@ def test_high_degree_vertices_and_empty_inputs_match_the_xla_refinement(case):
 @given(st.data())
 def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     # sizes that are not powers of 2, fewer points than a dense chunk, cut or uncut
-    # Omega, few candidates, random masks and a non-finite point and endpoint. One
-    # iteration checks the set-up and the gradient: with as few as two endpoints most
-    # vertices feel only the edge-length term, which sits at its kink (|L - rest| = 0)
-    # from the start, so later iterations amplify rounding (0.8 mm after 4 iterations
-    # for 1 point and 1 segment, both forms; the other tests take many observations).
+    # Omega, few candidates, random masks and a non-finite point and endpoint, over 8
+    # iterations. With as few as two endpoints most vertices feel only the edge-length
+    # term, which starts at its kink; before its slope there was 0
+    # (`refine.LENGTH_DEADBAND`) rounding chose its sign, and the two forms were 0.8 mm
+    # apart after 4 iterations, so this test could only compare one.
     n_p, n_s = data.draw(st.integers(1, 150)), data.draw(st.integers(1, 24))
     max_omega = data.draw(st.one_of(st.none(), st.integers(1, 160)))
     k = data.draw(st.integers(1, 8))
@@ -120,11 +120,11 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     p, s = p.at[0, 0, 1].set(jnp.nan), s.at[1, 0, 1, 2].set(jnp.inf)
     ref = jax.vmap(
         lambda x, p, pm, s, sm: refine_skeleton(
-            x, SK.edges, p, pm, s, sm, num_iters=1, num_candidates=k, max_omega=max_omega
+            x, SK.edges, p, pm, s, sm, num_iters=8, num_candidates=k, max_omega=max_omega
         )
     )(xr, p, pm, s, sm)
     out = refine_skeletons_fused(
-        xr, SK.edges, p, pm, s, sm, num_iters=1, num_candidates=k, max_omega=max_omega,
+        xr, SK.edges, p, pm, s, sm, num_iters=8, num_candidates=k, max_omega=max_omega,
         interpret=True, chunk=chunk, dense_chunk=dense, split_setup=split,
     )  # fmt: skip
     for name in ("refined", "num_endpoints", "num_omega", "num_omega_used"):

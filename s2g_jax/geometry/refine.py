@@ -18,7 +18,10 @@ How D_X is evaluated inside the loop (static ``method``):
   to it at X~, fixed once like Omega, O(N k). A point's distance to an edge changes
   by at most the largest vertex displacement, so the nearest edge stays among the
   candidates unless vertices move farther than the gap to the k-th edge;
-  `experiments/bench_geometry.py` compares the result with the exact energy's.
+  `experiments/bench_geometry.py` compares the result with the exact energy's. k=4
+  (the default since 2026-12-22) and k=8 gave the same refined vertices to 0.0000
+  mm on 32 rendered and 16 synthetic states (2 CPU cores), and k=4 is faster on both
+  backends (the GPU kernel's iteration gathers half as many edges).
   This path is hand-written for speed: coordinates are kept as three (N,) arrays
   (XLA's CPU backend vectorises those, not trailing axes of size 3) and the gradient
   is written out (the closest point's envelope gradient, scattered to the two edge
@@ -28,9 +31,12 @@ How D_X is evaluated inside the loop (static ``method``):
   the nearest candidate, a one-hot sum in place of the scatter) was measured on an
   H100 and was slower (1.27 vs 0.78 ms at batch 1, 22 vs 16 us per skeleton at 256).
 
-The result is sensitive to its input at the sub-millimetre level: moving X~ by
-0.1 um changes single refined vertices by up to ~0.5 mm (the median by 0.0001 mm),
-because Adam rescales the tiny gradients along directions the energy barely
+The edge-length term has a kink at every edge's rest length, and X~ sits on all of
+them; its slope there is taken as 0 (`LENGTH_DEADBAND`), so the first Adam step is
+set by the observations and not by how two square roots rounded. A few states stay
+sensitive at the sub-millimetre level: moving X~ by 0.1 um can still move single
+refined vertices by up to ~0.9 mm (1 of 32 rendered states; the median by 0.0001
+mm), because Adam rescales the tiny gradients along directions the energy barely
 constrains (vertices sliding along their edges). Approximations are therefore
 compared with the exact method against that floor, not against zero.
 """
@@ -339,7 +345,7 @@ def refinement_energy(
     segment_mask: jax.Array,
     params: RefineParams = RefineParams(),
     method: Method = "exact",
-    num_candidates: int = 8,
+    num_candidates: int = 4,
 ) -> jax.Array:
     """E(X) of Eq. 13 for vertices x, with Omega and rest lengths taken from x_raw.
 
@@ -377,7 +383,7 @@ def refine_skeleton(
     params: RefineParams = RefineParams(),
     num_iters: int = 50,
     method: Method = "candidates",
-    num_candidates: int = 8,
+    num_candidates: int = 4,
     max_omega: int | None = 512,
     unroll: int = 1,
 ) -> RefineResult:

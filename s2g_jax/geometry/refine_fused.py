@@ -338,12 +338,10 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
             w, _, ia, ib, t, dv = nearest(ci)
             # an edge's two ends differ, so each tile entry takes at most one of them
             at_a, at_b = vcol == ia[None, :], vcol == ib[None, :]
-            out = []
-            for c in range(3):
-                gq = (-2.0 * w * dv[c])[None, :]  # dE/dq for each slot's closest point q
-                out.append(acc[c] + jnp.where(at_a, (1.0 - t[None, :]) * gq,
-                                              jnp.where(at_b, t[None, :] * gq, 0.0)))  # fmt: skip
-            return out
+            # one weight per (vertex, slot) for the three coordinates: 1 - t at the
+            # first end, t at the second; times dE/dq for the slot's closest point q
+            wt = jnp.where(at_a, 1.0 - t[None, :], jnp.where(at_b, t[None, :], 0.0))
+            return [acc[c] + wt * (-2.0 * w * dv[c])[None, :] for c in range(3)]
 
         def step(it, carry):
             xs, m, v = carry
@@ -486,7 +484,7 @@ def refine_skeletons_fused(
     segment_mask: jax.Array,
     params: RefineParams = RefineParams(),
     num_iters: int = 50,
-    num_candidates: int = 8,
+    num_candidates: int = 4,
     max_omega: int | None = 512,
     interpret: bool = False,
     num_warps: int | None = None,
