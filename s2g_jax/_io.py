@@ -3,6 +3,7 @@ an .npz archive with an error that names the file and what is wrong with it."""
 
 from __future__ import annotations
 
+import io
 import os
 import pathlib
 import secrets
@@ -41,8 +42,10 @@ class NpzError(ValueError):
         self.reason = reason
 
 
-def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Every array of the .npz archive at ``path``, read into memory.
+def read_npz(path: str | os.PathLike, data: bytes | None = None) -> dict[str, np.ndarray]:
+    """Every array of the .npz archive at ``path``, read into memory; with ``data``,
+    the archive is those bytes (already read, e.g. to check them) and ``path`` only
+    names it in errors.
 
     Raises `NpzError` (a ValueError) when the file is not a zip archive (numpy would
     try to read it as a pickle, and say so) or is damaged or cut short, and
@@ -52,12 +55,15 @@ def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
         >>> read_npz("outputs/observation.npz")["points"].shape
         (1, 2048, 3)
     """
-    with open(path, "rb") as f:
-        magic = f.read(4)
+    if data is None:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    else:
+        magic = data[:4]
     if magic != b"PK\x03\x04":
         raise NpzError(path, f"not a zip archive (.npz) of arrays; it starts with {magic!r}")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(path if data is None else io.BytesIO(data), allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     except (OSError, EOFError, ValueError, zipfile.BadZipFile) as e:
         raise NpzError(path, f"damaged or cut short ({type(e).__name__}: {e})") from e

@@ -50,6 +50,14 @@ def test_read_npz_reads_arrays_and_names_a_bad_file(tmp_path):
         with pytest.raises(NpzError, match=says) as e:
             read_npz(tmp_path / name)
         assert str(e.value).startswith(str(tmp_path / name)) and isinstance(e.value, ValueError)
+        # the same bytes handed over in memory (as a checked shard is): same error,
+        # named by the path given, which need not exist
+        with pytest.raises(NpzError, match=says) as e:
+            read_npz(tmp_path / "in-memory" / name, content)
+        assert str(e.value).startswith(str(tmp_path / "in-memory" / name))
+    from_bytes = read_npz(tmp_path / "not-read.npz", data)
+    assert sorted(from_bytes) == ["a", "b"]
+    np.testing.assert_array_equal(from_bytes["b"], got["b"])
     np.save(tmp_path / "array.npy", np.zeros(3))
     with pytest.raises(NpzError, match="not a zip archive"):
         read_npz(tmp_path / "array.npy")

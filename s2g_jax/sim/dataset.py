@@ -378,9 +378,12 @@ class Dataset:
         """Arrays of one shard; CorruptShardError (naming the file) if it is missing,
         truncated or does not match the manifest's checksum."""
         path = os.path.join(self.root, shard["file"])
-        if not os.path.exists(path):
-            raise CorruptShardError(f"{path}: shard listed in the manifest is missing")
-        digest = _sha256(path)
+        try:
+            with open(path, "rb") as f:  # read once: checked, then parsed from memory
+                data = f.read()
+        except FileNotFoundError:
+            raise CorruptShardError(f"{path}: shard listed in the manifest is missing") from None
+        digest = hashlib.sha256(data).hexdigest()
         if digest != shard["sha256"]:
             raise CorruptShardError(
                 f"{path}: checksum mismatch (file {digest[:12]}..., manifest "
@@ -388,7 +391,7 @@ class Dataset:
                 "rerun `s2g generate` with the same arguments to write it again"
             )
         try:
-            return {k: v for k, v in read_npz(path).items() if k != "meta"}
+            return {k: v for k, v in read_npz(path, data).items() if k != "meta"}
         except NpzError as e:  # a valid checksum of a bad file: report, don't guess
             raise CorruptShardError(f"{path}: cannot be read ({e.reason})") from e
 
