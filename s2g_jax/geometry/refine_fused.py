@@ -13,6 +13,11 @@ the slot chunks past the last active slot, and carries Adam's moments in registe
 It minimises the same energy from the same inputs as `refine._candidate_refine`;
 the two differ only in the order of floating-point sums.
 
+For small batches (``split_setup``) the set-up's dense part, every item's Omega flag
+and k nearest edges, runs first as a kernel of its own over many programs
+(`_prepass_kernel`), since one program on one SM spent most of the set-up there; the
+main kernel then compacts the flagged items and copies their candidates.
+
 `refine_skeletons_fused` is meant for GPUs. ``interpret=True`` runs the same kernel
 through Pallas's interpreter on any backend (slow; for tests).
 """
