@@ -72,42 +72,20 @@ _STEP_DOT = """            acc0 = jnp.zeros((vn, 16), f32)
             g = [jnp.sum(jnp.where(col == c, acc, 0.0), axis=1) for c in range(3)]"""
 
 
-# The gradient tiles with one (vn x chunk) weight per slot (1 - t at its edge's first
-# end, t at the second, else 0) shared by the three coordinates, instead of two selects
-# per coordinate (the same sums, fewer operations).
-_TILE_OLD = """            out = []
-            for c in range(3):
-                gq = (-2.0 * w * dv[c])[None, :]  # dE/dq for each slot's closest point q
-                out.append(acc[c] + jnp.where(at_a, (1.0 - t[None, :]) * gq,
-                                              jnp.where(at_b, t[None, :] * gq, 0.0)))  # fmt: skip
-            return out"""
-_TILE_NEW = """            wt = jnp.where(at_a, 1.0 - t[None, :], jnp.where(at_b, t[None, :], 0.0))
-            return [acc[c] + wt * (-2.0 * w * dv[c])[None, :] for c in range(3)]"""
-
-
-def tile_variant():
-    src = inspect.getsource(F)
-    assert _TILE_OLD in src
-    mod = types.ModuleType("refine_fused_wtile")
-    exec(compile(src.replace(_TILE_OLD, _TILE_NEW), "<wtile>", "exec"), mod.__dict__)
-    return mod
-
-
 def split_rows(sk, args, row, xla):
     """The set-up split into a pre-pass kernel against the one-kernel form, the XLA
-    loop in the same run, at 50 and 1 iterations; k=4; the shared-weight tiles."""
+    loop in the same run, at 50 and 1 iterations, k=8 and k=4. (On 2026-12-22 this
+    also timed the shared-weight gradient tiles, now the module's own form.)"""
 
     def fx(mod, ni, split, k=8, w=8):
         return jax.jit(lambda *a: mod.refine_skeletons_fused(
             a[0], sk.edges, *a[1:], num_iters=ni, num_candidates=k, num_warps=w,
             split_setup=split, interpret=INTERP).x)  # fmt: skip
 
-    wt = tile_variant()
     ref = xla(50)(*args)
     ref4 = jax.jit(jax.vmap(lambda *o: R.refine_skeleton(o[0], sk.edges, *o[1:],
                                                          num_candidates=4).x))(*args)  # fmt: skip
     for name, f, r in (("split", fx(F, 50, True), ref), ("one kernel", fx(F, 50, False), ref),
-                       ("split wtile", fx(wt, 50, True), ref),
                        ("split k=4", fx(F, 50, True, 4), ref4)):  # fmt: skip
         dev = 1e3 * float(jnp.max(jnp.abs(f(*args) - r)))
         print(f"{name}: max |dx| against the XLA loop (same k), 50 it: {dev:.5f} mm", flush=True)
@@ -116,9 +94,7 @@ def split_rows(sk, args, row, xla):
         row(f"fused one kernel w8 it={ni}", fx(F, ni, False), *args)
         row(f"fused split w8 it={ni}", fx(F, ni, True), *args)
     row("fused split w4 it=50", fx(F, 50, True, w=4), *args)
-    row("fused split wtile it=50", fx(wt, 50, True), *args)
     row("fused split k=4 it=50", fx(F, 50, True, 4), *args)
-    row("fused split wtile k=4 it=50", fx(wt, 50, True, 4), *args)
     row("fused split again it=50", fx(F, 50, True), *args)
     row("XLA again it=50", xla(50), *args)
     ab = tuple(jnp.repeat(v, 256, 0) for v in args)

@@ -24,6 +24,9 @@ def observation(seed, n_pts=256, n_seg=48, spread=0.005, noise=0.0005):
     )
 
 
+KEYS = ("points", "point_mask", "segments", "segment_mask")
+
+
 def args_of(obs):
     return SK.edges, obs["points"], obs["point_mask"], obs["segments"], obs["segment_mask"]
 
@@ -103,6 +106,27 @@ def test_gradient_matches_finite_differences_of_reference():
             )
         ) / (2 * h)
         assert abs(g[i, j] - fd) <= 2e-3 * max(np.abs(g).max(), 1e-9) + 1e-7, (i, j, g[i, j], fd)
+
+
+@pytest.mark.parametrize("method", ["exact", "candidates"])
+def test_the_length_term_has_no_slope_at_the_rest_lengths(method):
+    # At X~ every edge is at its rest length, where |L - rest| has its kink; the two
+    # lengths differ there by rounding only, which must not pick a direction. With
+    # the point terms off, nothing may move, and 1 mm away the slope is back.
+    obs = observation(3, n_pts=128, n_seg=24)
+    x_raw = perturb_skeleton(jax.random.PRNGKey(4), SK.template, 0.01, 0.003)
+    only_len = RefineParams(lambda_seg=0.0, lambda_pcd=0.0, lambda_len=1.0)
+    g = jax.grad(refinement_energy)(x_raw, x_raw, *args_of(obs), only_len, method=method)
+    np.testing.assert_array_equal(np.asarray(g), 0.0)
+    res = refine_skeleton(x_raw, *args_of(obs), only_len, num_iters=3, method=method)
+    np.testing.assert_array_equal(np.asarray(res.x), np.asarray(x_raw))
+    moved = x_raw.at[0, 0].add(1e-3)
+    e = lambda x: energy_np(x, x_raw, *[obs[k] for k in KEYS], lam=(0.0, 0.0, 1.0))  # noqa: E731
+    x64, h = np.asarray(moved, np.float64), 1e-6
+    fd = (e(x64 + h * np.eye(1, x64.size).reshape(x64.shape))
+          - e(x64 - h * np.eye(1, x64.size).reshape(x64.shape))) / (2 * h)  # fmt: skip
+    g = jax.grad(refinement_energy)(moved, x_raw, *args_of(obs), only_len, method=method)
+    assert abs(fd) > 1e-3 and abs(float(g[0, 0]) - fd) < 1e-3 * abs(fd)
 
 
 def test_refinement_lowers_energy_and_recovers_a_rigidly_moved_skeleton():

@@ -134,6 +134,18 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
         np.testing.assert_allclose(getattr(out, name), getattr(ref, name), rtol=1e-5, atol=1e-12)
 
 
+@pytest.mark.parametrize("split", [False, True])
+def test_the_kernel_takes_no_length_slope_at_the_rest_lengths(split):
+    # as `refine.length_slope`: with the point terms off, X~ (every edge at its rest
+    # length) must not move, whatever the rounding of the two lengths
+    xr, p, pm, s, sm = _problems(2, 7)
+    only_len = RefineParams(lambda_seg=0.0, lambda_pcd=0.0, lambda_len=1.0)
+    out = refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, only_len, num_iters=3,
+                                 interpret=True, split_setup=split)  # fmt: skip
+    assert bool(np.all(out.refined))
+    np.testing.assert_array_equal(np.asarray(out.x), np.asarray(xr))
+
+
 def test_bad_rows_are_flagged_and_shapes_checked():
     xr, p, pm, s, sm = _problems(3, 2)
     xr = xr.at[0, 3, 1].set(jnp.nan)  # a non-finite raw skeleton

@@ -128,9 +128,8 @@ LENGTH_DEADBAND = 1e-6
 def length_slope(residual: jax.Array) -> jax.Array:
     """The slope of |r| used for the edge-length term: sign(r), 0 where |r| <=
     `LENGTH_DEADBAND`. residual: any shape, L - rest (m)."""
-    return jnp.where(residual > LENGTH_DEADBAND, 1.0, 0.0) - jnp.where(
-        residual < -LENGTH_DEADBAND, 1.0, 0.0
-    )
+    negative = jnp.where(residual < -LENGTH_DEADBAND, -1.0, 0.0)
+    return jnp.where(residual > LENGTH_DEADBAND, 1.0, negative)
 
 
 @jax.custom_jvp

@@ -90,19 +90,30 @@ def _nearest_edges(d2, k, eid, en, n_e, e_ref):
     return out
 
 
+def _endpoint(q, b, n_q, s_ref, sm_ref):
+    """Seam endpoints q (m,) of skeleton b: whether each is valid (q < Q, its segment
+    unmasked, finite) and its coordinates (3 x (m,))."""
+    qq = jnp.minimum(q, n_q - 1)
+    pc = [s_ref[(b * n_q + qq) * 3 + c] for c in range(3)]
+    return (q < n_q) & (sm_ref[b * (n_q // 2) + qq // 2] != 0) & _finite(pc), pc
+
+
+def _observed(q, b, n_p, p_ref, pm_ref):
+    """Observed points q (m,) of skeleton b: whether each is valid (q < Np, unmasked,
+    finite) and its coordinates (3 x (m,), zeros where not valid)."""
+    qq = jnp.minimum(q, n_p - 1)
+    pc = [p_ref[(b * n_p + qq) * 3 + c] for c in range(3)]
+    m = (q < n_p) & (pm_ref[b * n_p + qq] != 0) & _finite(pc)
+    return m, [jnp.where(m, c, 0.0) for c in pc]
+
+
 def _item(q, b, n, s_ref, sm_ref, p_ref, pm_ref):
     """Item q of skeleton b (q < Q: seam endpoint q, else observed point q - Q): its
-    coordinates (3 x (m,); zeros for a masked point) and whether it is valid."""
-    n_q, n_p = n["Q"], n["Np"]
-    qe = jnp.minimum(q, n_q - 1)
-    qp = jnp.clip(q - n_q, 0, n_p - 1)
-    is_end = q < n_q
-    pe = [s_ref[(b * n_q + qe) * 3 + c] for c in range(3)]
-    pp = [p_ref[(b * n_p + qp) * 3 + c] for c in range(3)]
-    me = is_end & (sm_ref[b * (n_q // 2) + qe // 2] != 0) & _finite(pe)
-    mp = ~is_end & (q < n_q + n_p) & (pm_ref[b * n_p + qp] != 0) & _finite(pp)
-    pc = [jnp.where(is_end, e, jnp.where(mp, c, 0.0)) for e, c in zip(pe, pp, strict=True)]
-    return pc, me, mp
+    coordinates (3 x (m,)) and whether it is a valid endpoint, or a valid point."""
+    me, pe = _endpoint(q, b, n["Q"], s_ref, sm_ref)
+    mp, pp = _observed(jnp.maximum(q - n["Q"], 0), b, n["Np"], p_ref, pm_ref)
+    mp = mp & (q >= n["Q"])
+    return [jnp.where(q < n["Q"], e, c) for e, c in zip(pe, pp, strict=True)], me, mp
 
 
 def _prepass_kernel(k, n, block):
@@ -197,22 +208,16 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
 
         def ends_step(ci, count):  # the valid seam endpoints, in order
             q = ci * scan_q + jnp.arange(scan_q, dtype=i32)
-            qq = jnp.minimum(q, n_q - 1)
-            pc = [s_ref[(b * n_q + qq) * 3 + c] for c in range(3)]
-            if pre:
-                m = (q < n_q) & (fli_ref[po + qq] != 0)
-            else:
-                m = (q < n_q) & (sm_ref[b * (n_q // 2) + qq // 2] != 0) & _finite(pc)
+            m, pc = _endpoint(q, b, n_q, s_ref, sm_ref)
+            if pre:  # the pre-pass's flag: the same test
+                m = (q < n_q) & (fli_ref[po + jnp.minimum(q, n_q - 1)] != 0)
             compact(0, count, m, pc, q)
             return count + jnp.sum(m.astype(i32))
 
         n_end = jax.lax.fori_loop(0, pl.cdiv(n_q, scan_q), ends_step, jnp.int32(0))
 
         def observed(q):
-            qq = jnp.minimum(q, n_p - 1)
-            pc = [p_ref[(b * n_p + qq) * 3 + c] for c in range(3)]
-            m = (q < n_p) & (pm_ref[b * n_p + qq] != 0) & _finite(pc)
-            return m, [jnp.where(m, c, 0.0) for c in pc]
+            return _observed(q, b, n_p, p_ref, pm_ref)
 
         def flag_step(ci, carry):  # Omega: observed points within delta of X~
             q = ci * dense_chunk + jnp.arange(dense_chunk, dtype=i32)
