@@ -107,10 +107,10 @@ def main(cfg: Config) -> list[dict]:
     variants = [("exact", {"method": "exact"})]
     variants += [("candidates k=4, all Omega", {"max_omega": None})]
     variants += [
-        (f"candidates k=4, Omega<=512, unroll {u}", {"unroll": int(u)})
+        (f"candidates k=4, Omega<=256, unroll {u}", {"unroll": int(u)})
         for u in cfg.unrolls.split(",")
     ]
-    variants += [("candidates k=8, Omega<=512", {"num_candidates": 8})]
+    variants += [("candidates k=8, Omega<=256", {"num_candidates": 8})]
     fns = []
     for name, kw in variants:
 
@@ -130,7 +130,7 @@ def main(cfg: Config) -> list[dict]:
                                           chunk=chunk)  # fmt: skip
 
         fns.append((
-            f"fused kernel (Pallas), k=4, Omega<=512, {warps} warps, chunk {chunk}",
+            f"fused kernel (Pallas), k=4, Omega<=256, {warps} warps, chunk {chunk}",
             jax.jit(lambda *a, batched=batched: batched(*[v[None] for v in a]).x[0]),
             jax.jit(batched),
         ))  # fmt: skip

@@ -146,7 +146,9 @@ def test_candidates_match_exact_refinement():
     obs = observation(8, n_pts=512, n_seg=64, spread=0.01, noise=0.001)
     x_raw = perturb_skeleton(jax.random.PRNGKey(9), SK.template, 0.005, 0.002)
     a = refine_skeleton(x_raw, *args_of(obs), method="exact")
-    b = refine_skeleton(x_raw, *args_of(obs), method="candidates", num_candidates=8)
+    # every point is in Omega here; max_omega=None keeps them all (the cut is tested below)
+    b = refine_skeleton(x_raw, *args_of(obs), method="candidates", num_candidates=8,
+                        max_omega=None)  # fmt: skip
     # The refinement itself moves single vertices by up to ~0.5 mm when its input
     # moves by 0.1 um (Adam on directions the energy barely constrains), so the two
     # methods are compared against that floor: the exact method's own answer to a

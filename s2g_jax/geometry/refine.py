@@ -306,7 +306,10 @@ def _candidate_problem(x0, edges, points, point_mask, segments, segment_mask, pa
             gq = -2.0 * w * d  # dE/dq for each point's closest point q
             gl = s * q
             vals.append(jnp.concatenate([(1.0 - t) * gq, t * gq, gl, -gl]))
-        g = jax.ops.segment_sum(jnp.stack(vals, -1), idx, n_v)  # (V, 3)
+        # stacked coordinate-major, then transposed: stacking along a last axis of 3
+        # made XLA's CPU backend fuse the whole gradient into one unvectorised loop
+        # (4.5 against 2.3 ms at batch 1 on 2 CPU cores, 2026-12-22)
+        g = jax.ops.segment_sum(jnp.stack(vals, 0).T, idx, n_v)  # (V, 3)
         return [g[:, 0], g[:, 1], g[:, 2]]
 
     return energy, grad, n_end, n_omega, n_used
@@ -383,7 +386,7 @@ def refine_skeleton(
     num_iters: int = 50,
     method: Method = "candidates",
     num_candidates: int = 4,
-    max_omega: int | None = 512,
+    max_omega: int | None = 256,
     unroll: int = 1,
 ) -> RefineResult:
     """Refine a raw skeleton prediction against the observation (Eq. 13).
@@ -401,10 +404,12 @@ def refine_skeleton(
         method: static, how D_X is evaluated (module docstring).
         num_candidates: static, edges per point for ``method="candidates"``.
         max_omega: static, with ``method="candidates"``, at most this many Omega
-            points enter the energy (None: all). Omega is a thin band around the
-            edges: about 150-200 of 2048 rendered points, so 512 loses none in
-            practice and makes each iteration 3-4x cheaper; ``num_omega_used``
-            reports a cut.
+            points enter the energy (None: all). Omega is a thin band round the
+            edges: 29-133 of 2048 rendered points on 128 simulated short-sleeve
+            states and 38-99 on 32 long-sleeve ones (delta 0.01, 2026-12-22), so
+            256 loses none in practice. Each slot costs time at every iteration:
+            on 2 CPU cores 512 slots took 3.1 ms at batch 1 and 256 took 2.2 ms.
+            ``num_omega_used`` reports a cut.
         unroll: static, iterations per `lax.scan` step (more: fewer loop trips and
             kernel launches on a GPU, longer compiles).
 

@@ -495,7 +495,7 @@ def refine_skeletons_fused(
     params: RefineParams = RefineParams(),
     num_iters: int = 50,
     num_candidates: int = 4,
-    max_omega: int | None = 512,
+    max_omega: int | None = 256,
     interpret: bool = False,
     num_warps: int | None = None,
     chunk: int = CHUNK,
