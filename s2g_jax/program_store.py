@@ -159,6 +159,17 @@ def _spec(leaf) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(aval.shape, aval.dtype, weak_type=aval.weak_type)
 
 
+def _signature(leaf) -> tuple:
+    """What a call's argument contributes to the lookup of its program: shape, dtype
+    and weak type, read straight off a `jax.Array` (building a `ShapeDtypeStruct` per
+    argument took 1.5 ms a call for the estimator's 99 arguments on 2 CPU cores)."""
+    weak = getattr(leaf, "weak_type", None)  # concrete arrays have it, tracers not
+    if weak is not None and isinstance(leaf, jax.Array):
+        return (leaf.shape, leaf.dtype, weak)
+    s = _spec(leaf)
+    return (s.shape, s.dtype, s.weak_type)
+
+
 def _platform(leaves) -> str:
     """Where a jit of these arguments runs: the device of the first argument committed
     to one (`jax.device_put` with a device), else the `jax.default_device` in force
@@ -213,11 +224,12 @@ class StoredProgram:
         if folder is None or self.unstorable is not None:
             return self._jit(*args, **static)
         leaves, tree = jax.tree.flatten(args)
-        specs = tuple(_spec(leaf) for leaf in leaves)
         platform = _platform(leaves)
-        sig = (tree, specs, platform, tuple(sorted(static.items())))
+        sig = (tree, tuple(_signature(leaf) for leaf in leaves), platform,
+               tuple(sorted(static.items())))  # fmt: skip
         program = self._programs.get(sig)
         if program is None:
+            specs = tuple(_spec(leaf) for leaf in leaves)
             program = self._load_or_export(folder, tree, specs, platform, static)
             if program is None:
                 return self._jit(*args, **static)

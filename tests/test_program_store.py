@@ -105,6 +105,24 @@ def test_key_depends_on_everything_traced(store):
     assert len(list(store.iterdir())) == len(variants) + 1
 
 
+def test_one_program_object_tells_calls_apart_by_shape_dtype_and_weak_type(store):
+    fn, traces = _counting(_box_fn)
+    prog = ps.stored_jit(fn, "box")
+    calls = [
+        (Box(jnp.ones(3), 2), jnp.float32(1.0)),
+        (Box(jnp.ones(3), 2), jnp.float32(2.0)),  # same signature: no new trace
+        (Box(jnp.ones(3, jnp.int32), 2), jnp.float32(1.0)),  # dtype
+        (Box(jnp.ones(4), 2), jnp.float32(1.0)),  # shape
+        (Box(jnp.ones(3), 2), 1.0),  # a weakly typed Python scalar
+    ]
+    for i, args in enumerate(calls):
+        got, want = prog(*args), jax.jit(_box_fn)(*args)
+        for k in ("x", "n"):
+            assert got[k].dtype == want[k].dtype and got[k].shape == want[k].shape
+            np.testing.assert_array_equal(got[k], want[k])
+        assert len(traces) == max(i, 1), f"call {i}"
+
+
 def test_static_keywords_and_numpy_static_data(store):
     def f(x, *, scale):
         return x * scale
