@@ -17,7 +17,7 @@ import numpy as np
 
 from s2g_jax import program_store as ps
 from s2g_jax.assets import ESTIMATOR, asset_path
-from s2g_jax.estimator import INPUT_NAMES, _pack_inputs, load_estimator
+from s2g_jax.estimator import INPUT_NAMES, _pack_inputs, _unpack_inputs, load_estimator
 from s2g_jax.sim.batches import simulated_observations
 
 REPS = int(os.environ.get("REPS", "300"))
@@ -50,22 +50,40 @@ def main() -> None:
         ps.enable_program_store(d)
         est_store = load_estimator(asset_path(ESTIMATOR))
         est_store(*args)
+        run = est._call._fn  # f(weights, *inputs) -> outputs, as the artifact runs it
+        n_pts, n_seg = est.header["num_points"], est.header["num_segments"]
+        dev_args = jax.device_put(args)
+        host_buf = _pack_inputs(args)
+
+        def out_packed(w, *a):
+            outs = run(w, *a)
+            return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
+
+        variants = {
+            "raw program (5 inputs, tuple out)": (jax.jit(run), dev_args),
+            "packed input only": (
+                jax.jit(lambda w, b: run(w, *_unpack_inputs(b, n_pts, n_seg))),
+                [buf],
+            ),
+            "packed output only": (jax.jit(out_packed), dev_args),
+            "packed both, fresh jit": (jax.jit(packed._fn), [buf]),
+            "packed both, the estimator's": (packed, [buf]),
+        }
         rows = {
             "est(*numpy) (the deployed call)": lambda: est(*args),
             "est(*numpy), program store on": lambda: est_store(*args),
             "pack + device_put (blocking)": lambda: jax.device_put(
                 _pack_inputs(args)
             ).block_until_ready(),
-            "program on device buffer": lambda: jax.block_until_ready(packed(est._weights, buf)),
+            "device_put of the packed buffer": lambda: jax.device_put(host_buf).block_until_ready(),
+            "device_put of the 5 arrays": lambda: jax.block_until_ready(jax.device_put(args)),
             "device_get of the output": lambda: np.asarray(jax.device_get(out)),
-            "put + program + get": lambda: np.asarray(
-                jax.device_get(packed(est._weights, jax.device_put(_pack_inputs(args))))
-            ),
             "flat weights: program on device": lambda: jax.block_until_ready(flat(wflat, buf)),
-            "flat weights: put + program + get": lambda: np.asarray(
-                jax.device_get(flat(wflat, jax.device_put(_pack_inputs(args))))
-            ),
         }
+        for name, (fn, a) in variants.items():
+            rows["on device: " + name] = lambda fn=fn, a=a: jax.block_until_ready(
+                fn(est._weights, *a)
+            )
         times = {k: [] for k in rows}
         for f in rows.values():
             f()
