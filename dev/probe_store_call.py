@@ -1,37 +1,71 @@
-"""Dev probe (not shipped): an instrumented program-store call of the deployed estimator's packed program (time per step)."""
-import tempfile, time
-import jax, numpy as np
+"""Dev probe (not shipped): a program-store call of the deployed estimator's packed
+program taken apart step by step (flatten, platform, signature, lookup, dispatch,
+wait), alternated with the store's resolved program called directly and with the
+store's own call. Prints the median of each step in ms.
+
+    python dev/probe_store_call.py
+"""
+
+import tempfile
+import time
+
+import jax
+import numpy as np
+
 from s2g_jax import program_store as ps
 from s2g_jax.assets import ESTIMATOR, asset_path
 from s2g_jax.estimator import INPUT_NAMES, _pack_inputs, load_estimator
 from s2g_jax.sim.batches import simulated_observations
+
 DT = (np.float32, bool, np.float32, np.int32, bool)
-ps.enable_program_store(tempfile.mkdtemp())
-est = load_estimator(asset_path(ESTIMATOR))
-obs = simulated_observations(2, 0, num_segments=int(est.header["num_segments"]))
-args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in zip(INPUT_NAMES, DT)]
-buf = jax.device_put(_pack_inputs(args))
-w, sp = est._weights, est._packed_call
-jax.block_until_ready(sp(w, buf))
-T = {k: [] for k in "flatten platform sig lookup call unflatten block total".split()}
-def timed(args):
-    t0 = time.perf_counter()
-    leaves, tree = jax.tree.flatten(args); t1 = time.perf_counter()
-    platform = ps._platform(leaves); t2 = time.perf_counter()
-    sig = (tree, tuple(ps._signature(l) for l in leaves), platform, ()); t3 = time.perf_counter()
-    call, out_tree = sp._programs.get(sig); t4 = time.perf_counter()
-    out = call(*leaves); t5 = time.perf_counter()
-    res = jax.tree.unflatten(out_tree, out); t6 = time.perf_counter()
-    jax.block_until_ready(res); t7 = time.perf_counter()
-    for k, a, b in zip(T, (t0, t1, t2, t3, t4, t5, t6, t0), (t1, t2, t3, t4, t5, t6, t7, t7)):
-        T[k].append(b - a)
-((call0, _),) = sp._programs.values()
-leaves0 = jax.tree.leaves((w, buf))
-D = []
-S = []
-for _ in range(300):
-    timed((w, buf))
-    t = time.perf_counter(); jax.block_until_ready(call0(*leaves0)); D.append(time.perf_counter() - t)
-    t = time.perf_counter(); jax.block_until_ready(sp(w, buf)); S.append(time.perf_counter() - t)
-for k, v in T.items(): print(f"{k:10s} {np.median(v)*1e3:.3f} ms")
-print("direct", np.median(D)*1e3, "store", np.median(S)*1e3)
+STEPS = ("flatten", "platform", "signature", "lookup", "dispatch", "unflatten", "wait")
+
+
+def main() -> None:
+    ps.enable_program_store(tempfile.mkdtemp())
+    est = load_estimator(asset_path(ESTIMATOR))
+    obs = simulated_observations(2, 0, num_segments=int(est.header["num_segments"]))
+    args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in zip(INPUT_NAMES, DT, strict=True)]
+    buf = jax.device_put(_pack_inputs(args))
+    w, sp = est._weights, est._packed_call
+    jax.block_until_ready(sp(w, buf))
+    ((direct, _),) = sp._programs.values()
+    direct_leaves = jax.tree.leaves((w, buf))
+    steps = {k: [] for k in (*STEPS, "total", "direct", "store")}
+
+    def taken_apart():
+        t = [time.perf_counter()]
+        leaves, tree = jax.tree.flatten((w, buf))
+        t.append(time.perf_counter())
+        platform = ps._platform(leaves)
+        t.append(time.perf_counter())
+        sig = (tree, tuple(ps._signature(x) for x in leaves), platform, ())
+        t.append(time.perf_counter())
+        call, out_tree = sp._programs[sig]
+        t.append(time.perf_counter())
+        out = call(*leaves)
+        t.append(time.perf_counter())
+        res = jax.tree.unflatten(out_tree, out)
+        t.append(time.perf_counter())
+        jax.block_until_ready(res)
+        t.append(time.perf_counter())
+        for k, a, b in zip(STEPS, t[:-1], t[1:], strict=True):
+            steps[k].append(b - a)
+        steps["total"].append(t[-1] - t[0])
+
+    def timed(name, f):
+        t = time.perf_counter()
+        jax.block_until_ready(f())
+        steps[name].append(time.perf_counter() - t)
+
+    for _ in range(300):
+        taken_apart()
+        timed("direct", lambda: direct(*direct_leaves))
+        timed("store", lambda: sp(w, buf))
+    print("device", jax.devices()[0].device_kind, jax.__version__, est.program)
+    for k, v in steps.items():
+        print(f"{k:10s} {np.median(v) * 1e3:.3f} ms")
+
+
+if __name__ == "__main__":
+    main()
