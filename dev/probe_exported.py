@@ -1,6 +1,7 @@
 """Dev probe (not shipped): the deployed estimator's packed program at batch 1 on
 device inputs, called three ways (through the program store, the store's resolved
-program directly, a fresh jit), and host-to-device copies of its packed input."""
+program directly, a fresh jit), with its packed input as numpy (copied by the call)
+or put on the device first, and host-to-device copies of that input."""
 
 import tempfile
 import time
@@ -29,11 +30,15 @@ def main() -> None:
     ((call, _),) = sp._programs.values()
     leaves = jax.tree.leaves((w, buf))
     fresh = jax.jit(sp._fn)
+    jax.block_until_ready(fresh(w, host))
     dev = jax.devices()[0]
     rows = {
         "through the store": lambda: sp(w, buf),
         "store's program, direct": lambda: call(*leaves),
         "fresh jit": lambda: fresh(w, buf),
+        "fresh jit, numpy input": lambda: fresh(w, host),
+        "through the store, numpy input": lambda: sp(w, host),
+        "fresh jit, device_put input": lambda: fresh(w, jax.device_put(host)),
         "est(*numpy)": lambda: est(*args),
         "device_put(numpy)": lambda: jax.device_put(host),
         "device_put(numpy, device)": lambda: jax.device_put(host, dev),
