@@ -24,7 +24,8 @@ REPS = int(os.environ.get("REPS", "200"))
 # which groups of rows to run: head (XLA and the kernel at 50 and 1 iterations, batch
 # 256), dot (matrix-product forms), settings (warps and chunks), ablate
 PARTS = os.environ.get("PROBE_PARTS", "head,dot,settings,ablate").split(",")
-# also: split (the pre-pass set-up and its variants), final (the shipped defaults)
+# also: split (the pre-pass set-up and its variants), final (the shipped defaults),
+# chunkred (the per-chunk reduction variant)
 ABLATIONS = {
     "no_dense": [("jnp.min(dense_d2(pc), axis=1) < delta2", "(q % 10) < 1")],
     "no_scan": [
@@ -101,6 +102,61 @@ def split_rows(sk, args, row, xla):
     for sp in (False, True):
         row(f"fused batch 256 split={sp} per skeleton", fx(F, 50, sp, w=4), *ab, reps=20,
             per=256)  # fmt: skip
+
+
+# Per-chunk reduction (correct results): each chunk of slots sums its one-hot tile
+# into the (vn,) vertex gradient at once, so no (vn, chunk) tiles are carried through
+# the chunk loop; fewer live registers, which may let one chunk of 256 slots replace
+# two of 128 (one round of gathers per iteration instead of two in sequence).
+_CHUNK_RED = [
+    (
+        "            return [acc[c] + wt * (-2.0 * w * dv[c])[None, :] for c in range(3)]",
+        "            return [acc[c] + jnp.sum(wt * (-2.0 * w * dv[c])[None, :], axis=1)\n"
+        "                    for c in range(3)]",
+    ),
+    (
+        "            acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)\n"
+        "            g = [jnp.sum(a, axis=1) for a in acc]",
+        "            g = jax.lax.fori_loop(0, n_chunks, points_chunk, [jnp.zeros((vn,), f32)] * 3)",
+    ),
+]
+
+
+def chunkred_rows(sk, args, row, xla):
+    """The per-chunk reduction variant at chunks of 128 and 256 (8 and 16 warps)
+    against the shipped kernel and the XLA loop, alternated, batch 1, 50 iterations;
+    then batch 256."""
+    src = inspect.getsource(F)
+    for a, b in _CHUNK_RED:
+        assert a in src, a
+        src = src.replace(a, b)
+    mod = types.ModuleType("refine_fused_chunkred")
+    exec(compile(src, "<chunkred>", "exec"), mod.__dict__)
+
+    def kern(m, **kw):
+        return jax.jit(lambda *a: m.refine_skeletons_fused(a[0], sk.edges, *a[1:],
+                                                           interpret=INTERP, **kw).x)  # fmt: skip
+
+    ref = xla(50)
+    fs = {"XLA loop": ref, "kernel default": kern(F)}
+    for w, c in ((8, 128), (8, 256), (16, 256), (4, 256)):
+        fs[f"chunk-reduced w{w} c{c}"] = kern(mod, num_warps=w, chunk=c)
+    r = ref(*args)
+    for name, f in fs.items():
+        try:
+            print(f"{name}: max |dx| vs XLA {1e3 * float(jnp.max(jnp.abs(f(*args) - r))):.5f} mm",
+                  flush=True)  # fmt: skip
+        except Exception as e:
+            print(name, "failed:", str(e)[:300], flush=True)
+    for i in range(3):
+        for name, f in fs.items():
+            row(f"{name} it=50 (round {i})", f, *args)
+    ab = tuple(jnp.repeat(v, 256, 0) for v in args)
+    row("kernel default batch 256 per skeleton", fs["kernel default"], *ab, reps=20, per=256)
+    row("chunk-reduced w4 c256 batch 256 per skeleton", fs["chunk-reduced w4 c256"], *ab,
+        reps=20, per=256)  # fmt: skip
+    row("chunk-reduced w4 c128 batch 256 per skeleton", kern(mod, num_warps=4, chunk=128), *ab,
+        reps=20, per=256)  # fmt: skip
 
 
 def final_rows(sk, args, row, xla):
@@ -198,6 +254,8 @@ def main():
         split_rows(sk, args, row, xla)
     if "final" in PARTS:
         final_rows(sk, args, row, xla)
+    if "chunkred" in PARTS:
+        chunkred_rows(sk, args, row, xla)
     its = (1,) if INTERP else (50, 1)
     for ni in its if "head" in PARTS else ():  # the headline rows first
         row(f"XLA it={ni}", xla(ni), *args)
@@ -224,4 +282,5 @@ def main():
         row(f"{name} it=1", fused(variant(name), 1), *args)
 
 
-main()
+if __name__ == "__main__":
+    main()
