@@ -22,7 +22,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   probe_call) run probe_call python3 dev/probe_call.py ;;
   probe_rest) run probe_rest env PROBE_PARTS=dot,settings,ablate python3 dev/probe_refine.py ;;
   ncu) NCU=$(command -v ncu || ls /usr/local/cuda*/bin/ncu 2>/dev/null | head -1)
-       if [ -n "$NCU" ]; then run ncu "$NCU" -k regex:s2g_refine -s 1 -c 1 --set full \
+       if [ -n "$NCU" ]; then run ncu "$NCU" -k regex:s2g_refine_skeletons -s 1 -c 1 --set full \
            --print-details all python3 dev/ncu_refine.py
        else log "no ncu on this machine"; fi ;;
   long) run long python3 experiments/perception_ablation.py --data /tmp/dsl --out $R/perc_long \
