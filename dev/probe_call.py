@@ -1,8 +1,18 @@
-"""Dev probe (not shipped): where a deployed estimator call's time goes at batch 1
-(host-side checks and packing, the transfers, the program) and whether handing the
-98 weight arrays over as one buffer shortens the call. Prints a table and a profile.
+"""Dev probe (not shipped): where a deployed estimator call's time goes at batch 1.
+Each part prints a table of medians (ms); rows of one part alternate in one loop, so
+compare rows only within a part (on a GPU a row's time moved up to 2x with what ran
+beside it).
 
-    python dev/probe_call.py            # REPS=300 by default
+- ``rows``: the whole call, host-to-device copies of the packed input, the download,
+  the artifact's program with packed or unpacked inputs and outputs, and with the 98
+  weight arrays passed as one buffer (split inside the program); then a profile.
+- ``store``: the packed program through the program store, the store's resolved
+  program called directly, a fresh jit of the same function; the packed input as
+  numpy (copied by the call) or put on the device first.
+- ``steps``: one store call taken apart (flatten, platform, signature, lookup,
+  dispatch, wait), alternated with the direct and the store call.
+
+    PROBE_PARTS=rows,store,steps REPS=300 python dev/probe_call.py
 """
 
 import cProfile
@@ -21,87 +31,138 @@ from s2g_jax.estimator import INPUT_NAMES, _pack_inputs, _unpack_inputs, load_es
 from s2g_jax.sim.batches import simulated_observations
 
 REPS = int(os.environ.get("REPS", "300"))
+PARTS = os.environ.get("PROBE_PARTS", "rows,store,steps").split(",")
 DTYPES = (np.float32, bool, np.float32, np.int32, bool)
 
 
-def main() -> None:
-    est = load_estimator(asset_path(ESTIMATOR))
-    print("device", jax.devices()[0].device_kind, jax.__version__, "program", est.program)
-    obs = simulated_observations(2, 0, num_segments=int(est.header["num_segments"]))
-    args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in zip(INPUT_NAMES, DTYPES, strict=True)]
-    buf = jax.device_put(_pack_inputs(args))
-    packed = est._packed_call
-    out = jax.block_until_ready(packed(est._weights, buf))
+def alternate(rows: dict, title: str, extra: dict | None = None) -> None:
+    """Time the zero-argument calls in ``rows`` (each blocked on), alternated REPS
+    times; ``extra`` holds lists of times filled by a row itself."""
+    times = {k: [] for k in rows}
+    for f in rows.values():
+        jax.block_until_ready(f())
+    for _ in range(REPS):
+        for k, f in rows.items():
+            t = time.perf_counter()
+            jax.block_until_ready(f())
+            times[k].append(time.perf_counter() - t)
+    print(f"-- {title}")
+    for k, v in {**times, **(extra or {})}.items():
+        print(f"{k:42s} {np.median(v) * 1e3:8.3f} ms   p10 {np.percentile(v, 10) * 1e3:8.3f}")
 
-    # the weights as one flat buffer, split back inside the program
-    shapes = [w.shape for w in est._weights]
+
+def rows_part(est, args, host, buf) -> None:
+    packed, w = est._packed_call, est._weights
+    run = est._call._fn  # f(weights, *inputs) -> outputs, as the artifact runs it
+    n_pts, n_seg = est.header["num_points"], est.header["num_segments"]
+    shapes = [a.shape for a in w]
     sizes = [int(np.prod(s)) for s in shapes]
-    wflat = jax.device_put(np.concatenate([np.asarray(w).ravel() for w in est._weights]))
+    wflat = jax.device_put(np.concatenate([np.asarray(a).ravel() for a in w]))
 
-    def flat_fn(wf, b):
+    def flat_fn(wf, b):  # the weights as one flat buffer, split back inside
         parts = jnp.split(wf, np.cumsum(sizes)[:-1])
         return packed._fn([p.reshape(s) for p, s in zip(parts, shapes, strict=True)], b)
 
-    flat = jax.jit(flat_fn)
-    same = np.array_equal(np.asarray(flat(wflat, buf)), np.asarray(out))
-    print("flat-weights program gives the same output:", same)
+    def out_packed(w, *a):
+        outs = run(w, *a)
+        return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
 
-    with tempfile.TemporaryDirectory() as d:
-        ps.enable_program_store(d)
-        est_store = load_estimator(asset_path(ESTIMATOR))
-        est_store(*args)
-        run = est._call._fn  # f(weights, *inputs) -> outputs, as the artifact runs it
-        n_pts, n_seg = est.header["num_points"], est.header["num_segments"]
-        dev_args = jax.device_put(args)
-        host_buf = _pack_inputs(args)
-
-        def out_packed(w, *a):
-            outs = run(w, *a)
-            return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
-
-        variants = {
-            "raw program (5 inputs, tuple out)": (jax.jit(run), dev_args),
-            "packed input only": (
-                jax.jit(lambda w, b: run(w, *_unpack_inputs(b, n_pts, n_seg))),
-                [buf],
-            ),
-            "packed output only": (jax.jit(out_packed), dev_args),
-            "packed both, fresh jit": (jax.jit(packed._fn), [buf]),
-            "packed both, the estimator's": (packed, [buf]),
-        }
-        rows = {
-            "est(*numpy) (the deployed call)": lambda: est(*args),
-            "est(*numpy), program store on": lambda: est_store(*args),
-            "pack + device_put (blocking)": lambda: jax.device_put(
-                _pack_inputs(args)
-            ).block_until_ready(),
-            "device_put of the packed buffer": lambda: jax.device_put(host_buf).block_until_ready(),
-            "device_put of the 5 arrays": lambda: jax.block_until_ready(jax.device_put(args)),
-            "device_get of the output": lambda: np.asarray(jax.device_get(out)),
-            "flat weights: program on device": lambda: jax.block_until_ready(flat(wflat, buf)),
-        }
-        for name, (fn, a) in variants.items():
-            rows["on device: " + name] = lambda fn=fn, a=a: jax.block_until_ready(
-                fn(est._weights, *a)
-            )
-        times = {k: [] for k in rows}
-        for f in rows.values():
-            f()
-        for _ in range(REPS):
-            for k, f in rows.items():
-                t = time.perf_counter()
-                f()
-                times[k].append(time.perf_counter() - t)
-        for k, v in times.items():
-            print(f"{k:40s} {np.median(v) * 1e3:8.3f} ms   p10 {np.percentile(v, 10) * 1e3:8.3f}")
-        ps.enable_program_store(None)
-
+    flat, out = jax.jit(flat_fn), packed(w, buf)
+    dev_args = jax.device_put(args)
+    on_device = {
+        "raw program (5 inputs, tuple out)": (jax.jit(run), dev_args),
+        "packed input only": (
+            jax.jit(lambda w, b: run(w, *_unpack_inputs(b, n_pts, n_seg))),
+            [buf],
+        ),
+        "packed output only": (jax.jit(out_packed), dev_args),
+        "packed both, fresh jit": (jax.jit(packed._fn), [buf]),
+    }
+    rows = {
+        "est(*numpy) (the deployed call)": lambda: est(*args),
+        "pack + device_put": lambda: jax.device_put(_pack_inputs(args)),
+        "device_put of the packed buffer": lambda: jax.device_put(host),
+        "device_put of the 5 arrays": lambda: jax.device_put(args),
+        "device_get of the output": lambda: np.asarray(jax.device_get(out)),
+        "flat weights: program on device": lambda: flat(wflat, buf),
+    }
+    for name, (fn, a) in on_device.items():
+        rows["on device: " + name] = lambda fn=fn, a=a: fn(w, *a)
+    alternate(rows, "rows")
     pr = cProfile.Profile()
     pr.enable()
     for _ in range(200):
         est(*args)
     pr.disable()
     pstats.Stats(pr).sort_stats("tottime").print_stats(18)
+
+
+def store_part(est, args, host, buf) -> None:
+    w, sp = est._weights, est._packed_call
+    ((direct, _),) = sp._programs.values()
+    leaves = jax.tree.leaves((w, buf))
+    fresh, dev = jax.jit(sp._fn), jax.devices()[0]
+    rows = {
+        "through the store": lambda: sp(w, buf),
+        "store's program, direct": lambda: direct(*leaves),
+        "fresh jit": lambda: fresh(w, buf),
+        "fresh jit, numpy input": lambda: fresh(w, host),
+        "through the store, numpy input": lambda: sp(w, host),
+        "fresh jit, device_put input": lambda: fresh(w, jax.device_put(host)),
+        "est(*numpy)": lambda: est(*args),
+        "device_put(numpy)": lambda: jax.device_put(host),
+        "device_put(numpy, device)": lambda: jax.device_put(host, dev),
+        "jnp.asarray(numpy)": lambda: jnp.asarray(host),
+    }
+    alternate(rows, "store")
+
+
+STEPS = ("flatten", "platform", "signature", "lookup", "dispatch", "unflatten", "wait")
+
+
+def steps_part(est, args, host, buf) -> None:
+    w, sp = est._weights, est._packed_call
+    ((direct, _),) = sp._programs.values()
+    direct_leaves = jax.tree.leaves((w, buf))
+    steps = {k: [] for k in (*STEPS, "total")}
+
+    def taken_apart():
+        t = [time.perf_counter()]
+        leaves, tree = jax.tree.flatten((w, buf))
+        t.append(time.perf_counter())
+        platform = ps._platform(leaves)
+        t.append(time.perf_counter())
+        sig = (tree, tuple(ps._signature(x) for x in leaves), platform, ())
+        t.append(time.perf_counter())
+        call, out_tree = sp._programs[sig]
+        t.append(time.perf_counter())
+        out = call(*leaves)
+        t.append(time.perf_counter())
+        res = jax.tree.unflatten(out_tree, out)
+        t.append(time.perf_counter())
+        jax.block_until_ready(res)
+        t.append(time.perf_counter())
+        for k, a, b in zip(STEPS, t[:-1], t[1:], strict=True):
+            steps[k].append(b - a)
+        steps["total"].append(t[-1] - t[0])
+
+    rows = {"taken apart": taken_apart, "direct": lambda: direct(*direct_leaves),
+            "store": lambda: sp(w, buf)}  # fmt: skip
+    alternate(rows, "steps", steps)
+
+
+def main() -> None:
+    ps.enable_program_store(tempfile.mkdtemp())  # as `s2g estimate` and the demo run
+    est = load_estimator(asset_path(ESTIMATOR))
+    print("device", jax.devices()[0].device_kind, jax.__version__, "program", est.program)
+    obs = simulated_observations(2, 0, num_segments=int(est.header["num_segments"]))
+    args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in zip(INPUT_NAMES, DTYPES, strict=True)]
+    host = _pack_inputs(args)
+    buf = jax.device_put(host)
+    jax.block_until_ready(est._packed_call(est._weights, buf))  # resolves the stored program
+    for name, part in (("rows", rows_part), ("store", store_part), ("steps", steps_part)):
+        if name in PARTS:
+            part(est, args, host, buf)
 
 
 if __name__ == "__main__":

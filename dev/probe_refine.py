@@ -126,12 +126,7 @@ def chunkred_rows(sk, args, row, xla):
     """The per-chunk reduction variant at chunks of 128 and 256 (8 and 16 warps)
     against the shipped kernel and the XLA loop, alternated, batch 1, 50 iterations;
     then batch 256."""
-    src = inspect.getsource(F)
-    for a, b in _CHUNK_RED:
-        assert a in src, a
-        src = src.replace(a, b)
-    mod = types.ModuleType("refine_fused_chunkred")
-    exec(compile(src, "<chunkred>", "exec"), mod.__dict__)
+    mod = edited("chunkred", _CHUNK_RED)
 
     def kern(m, **kw):
         return jax.jit(lambda *a: m.refine_skeletons_fused(a[0], sk.edges, *a[1:],
@@ -181,27 +176,30 @@ def final_rows(sk, args, row, xla):
     row("XLA batch 256 per skeleton", ref, *ab, reps=20, per=256)
 
 
+def edited(name, pairs, **names):
+    """`refine_fused` with each (old, new) text of ``pairs`` replaced (every old text
+    must be there), compiled as module ``name``; ``names`` are set in it first."""
+    src = inspect.getsource(F)
+    for a, b in pairs:
+        assert a in src, (name, a)
+        src = src.replace(a, b)
+    mod = types.ModuleType(f"refine_fused_{name}")
+    mod.__dict__.update(names)
+    exec(compile(src, f"<{name}>", "exec"), mod.__dict__)
+    return mod
+
+
 def dot_variant(precision):
     src = inspect.getsource(F)
     i = src.index("        def points_chunk(ci, acc):")
     j = src.index("        def step(it, carry):") + len("        def step(it, carry):")
-    src = src[:i] + _DOT_DEF + src[j:]
-    assert _STEP_OLD in src
-    src = src.replace(_STEP_OLD, _STEP_DOT)
-    mod = types.ModuleType(f"refine_fused_dot_{precision}")
-    mod.__dict__["PRECISION"] = getattr(jax.lax.DotAlgorithmPreset, precision)
-    exec(compile(src, f"<dot {precision}>", "exec"), mod.__dict__)
-    return mod
+    preset = getattr(jax.lax.DotAlgorithmPreset, precision)
+    return edited(f"dot_{precision}", [(src[i:j], _DOT_DEF), (_STEP_OLD, _STEP_DOT)],
+                  PRECISION=preset)  # fmt: skip
 
 
 def variant(name):
-    src = inspect.getsource(F)
-    for a, b in ABLATIONS[name]:
-        assert a in src, (name, a)
-        src = src.replace(a, b)
-    mod = types.ModuleType(f"refine_fused_{name}")
-    exec(compile(src, f"<{name}>", "exec"), mod.__dict__)
-    return mod
+    return edited(name, ABLATIONS[name])
 
 
 def timeit(f, *a, reps=None):

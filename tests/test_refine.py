@@ -123,8 +123,9 @@ def test_the_length_term_has_no_slope_at_the_rest_lengths(method):
     moved = x_raw.at[0, 0].add(1e-3)
     e = lambda x: energy_np(x, x_raw, *[obs[k] for k in KEYS], lam=(0.0, 0.0, 1.0))  # noqa: E731
     x64, h = np.asarray(moved, np.float64), 1e-6
-    fd = (e(x64 + h * np.eye(1, x64.size).reshape(x64.shape))
-          - e(x64 - h * np.eye(1, x64.size).reshape(x64.shape))) / (2 * h)  # fmt: skip
+    step = np.zeros_like(x64)
+    step[0, 0] = h
+    fd = (e(x64 + step) - e(x64 - step)) / (2 * h)
     g = jax.grad(refinement_energy)(moved, x_raw, *args_of(obs), only_len, method=method)
     assert abs(fd) > 1e-3 and abs(float(g[0, 0]) - fd) < 1e-3 * abs(fd)
 
