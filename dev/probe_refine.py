@@ -25,7 +25,7 @@ REPS = int(os.environ.get("REPS", "200"))
 # 256), dot (matrix-product forms), settings (warps and chunks), ablate
 PARTS = os.environ.get("PROBE_PARTS", "head,dot,settings,ablate").split(",")
 # also: split (the pre-pass set-up and its variants), final (the shipped defaults),
-# chunkred (the per-chunk reduction variant)
+# chunkred (the per-chunk reduction variant), held (slot data kept in registers)
 ABLATIONS = {
     "no_dense": [("jnp.min(dense_d2(pc), axis=1) < delta2", "(q % 10) < 1")],
     "no_scan": [
@@ -176,6 +176,32 @@ def final_rows(sk, args, row, xla):
     row("XLA batch 256 per skeleton", ref, *ab, reps=20, per=256)
 
 
+def held_rows(sk, args, row, xla):
+    """Slot data held in registers for the first 0 (the code before), 1, 2 (the
+    default) or 3 chunks, against the XLA loop, alternated, batch 1, 50 iterations;
+    then batch 256 at 4 warps, held 0 and 2."""
+
+    def kern(ni=50, **kw):
+        return jax.jit(lambda *a: F.refine_skeletons_fused(
+            a[0], sk.edges, *a[1:], num_iters=ni, interpret=INTERP, **kw).x)  # fmt: skip
+
+    ref = xla(50)
+    fs = {"XLA loop": ref, **{f"kernel held={h}": kern(held_chunks=h) for h in (0, 1, 2, 3)}}
+    r = ref(*args)
+    for name, f in fs.items():
+        dev = 1e3 * float(jnp.max(jnp.abs(f(*args) - r)))
+        print(f"{name}: max |dx| vs XLA {dev:.5f} mm", flush=True)
+    for i in range(4):
+        for name, f in fs.items():
+            row(f"{name} it=50 (round {i})", f, *args)
+    row("kernel held=0 it=1", kern(1, held_chunks=0), *args)
+    row("kernel held=2 it=1", kern(1, held_chunks=2), *args)
+    ab = tuple(jnp.repeat(v, 256, 0) for v in args)
+    for h in (0, 2, 0, 2):
+        row(f"kernel held={h} w4 batch 256 per skeleton", kern(held_chunks=h), *ab, reps=20,
+            per=256)  # fmt: skip
+
+
 def edited(name, pairs, **names):
     """`refine_fused` with each (old, new) text of ``pairs`` replaced (every old text
     must be there), compiled as module ``name``; ``names`` are set in it first."""
@@ -252,6 +278,8 @@ def main():
         split_rows(sk, args, row, xla)
     if "final" in PARTS:
         final_rows(sk, args, row, xla)
+    if "held" in PARTS:
+        held_rows(sk, args, row, xla)
     if "chunkred" in PARTS:
         chunkred_rows(sk, args, row, xla)
     its = (1,) if INTERP else (50, 1)

@@ -113,6 +113,7 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     k = data.draw(st.integers(1, 8))
     chunk, dense = data.draw(st.sampled_from([16, 128])), data.draw(st.sampled_from([16, 64]))
     seed, split = data.draw(st.integers(0, 2**16)), data.draw(st.booleans())
+    held = data.draw(st.sampled_from([0, 1, 3]))  # chunks of slot data kept in registers
     xr, p, pm, s, sm = _problems(2, seed, num_points=n_p, num_segments=n_s)
     rng = np.random.default_rng(seed)
     pm = pm & jnp.asarray(rng.random(pm.shape) < 0.8)
@@ -125,7 +126,7 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     )(xr, p, pm, s, sm)
     out = refine_skeletons_fused(
         xr, SK.edges, p, pm, s, sm, num_iters=8, num_candidates=k, max_omega=max_omega,
-        interpret=True, chunk=chunk, dense_chunk=dense, split_setup=split,
+        interpret=True, chunk=chunk, dense_chunk=dense, split_setup=split, held_chunks=held,
     )  # fmt: skip
     for name in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
         np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)

@@ -47,6 +47,9 @@ SMALL_BATCH = 16
 PRE_BLOCK = 64  # items (seam endpoints, then observed points) per pre-pass program
 _NPAR = 4  # lambda_seg, lambda_pcd, lambda_len / E, delta ** 2; then the schedule
 SCAN = 2048  # points (or endpoints) placed by one prefix sum in the compaction
+#: chunks of slots whose data stay in registers through the loop at small batches
+#: (2 chunks of 128 hold the T-shirts' usual 150-230 slots)
+HELD_CHUNKS = 2
 _ROUNDS = 4  # incident edges per vertex held in registers (the T-shirts have at most 4)
 
 
@@ -145,7 +148,7 @@ def _prepass_kernel(k, n, block):
     return kernel
 
 
-def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
+def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0):
     """The kernel for one skeleton per program; ``n`` holds the static sizes: V, E,
     Np, the endpoint count Q = 2 Ns, the kept Omega points K, their padded forms vn,
     en, npp (powers of 2) and the slot capacity sl (a power of 2 > Q + K).
@@ -301,20 +304,28 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
                 ib_ref[pl.ds(co + r * sl + off, chunk)] = jnp.where(act, ib, 0)
             return carry
 
-        jax.lax.fori_loop(0, n_chunks, cand_chunk, 0)
+        # the held chunks too, so that their slots past the last are zeros and edge (0, 0)
+        jax.lax.fori_loop(0, jnp.maximum(n_chunks, held), cand_chunk, 0)
         barrier()
         tile0 = jnp.zeros((vn, chunk), f32)
 
-        def nearest(ci):
-            """Per slot of chunk ci: weight, nearest candidate's ends, t, p - q, d^2."""
+        def slots(ci):
+            """Chunk ci's slots: weights (chunk,), coordinates 3 x (chunk,) and the k
+            candidates' end pairs; fixed for the whole loop."""
             off = ci * chunk
             slot = off + jnp.arange(chunk, dtype=i32)
             w = jnp.where(slot < n_end, w_end, jnp.where(slot < n_act, w_pts, 0.0))
             px = [sp_ref[pl.ds(so + c * sl + off, chunk)] for c in range(3)]
+            cands = [(ia_ref[pl.ds(co + j * sl + off, chunk)],
+                      ib_ref[pl.ds(co + j * sl + off, chunk)]) for j in range(k)]  # fmt: skip
+            return w, px, cands
+
+        def nearest(ci, data=None):
+            """Per slot of chunk ci (or of chunk data read before, ``data``): weight,
+            nearest candidate's ends, t, p - q, d^2."""
+            w, px, cands = slots(ci) if data is None else data
             best = None
-            for j in range(k):
-                ia = ia_ref[pl.ds(co + j * sl + off, chunk)]
-                ib = ib_ref[pl.ds(co + j * sl + off, chunk)]
+            for ia, ib in cands:
                 a = [x_ref[xo + c * vn + ia] for c in range(3)]
                 bb = [x_ref[xo + c * vn + ib] for c in range(3)]
                 t, dv = _refine._soa_segments(px, a, bb)
@@ -344,8 +355,8 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
 
         e_init = energy()
 
-        def points_chunk(ci, acc):
-            w, _, ia, ib, t, dv = nearest(ci)
+        def add_chunk(acc, near):
+            w, _, ia, ib, t, dv = near
             # an edge's two ends differ, so each tile entry takes at most one of them
             at_a, at_b = vcol == ia[None, :], vcol == ib[None, :]
             # one weight per (vertex, slot) for the three coordinates: 1 - t at the
@@ -353,10 +364,20 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre):
             wt = jnp.where(at_a, 1.0 - t[None, :], jnp.where(at_b, t[None, :], 0.0))
             return [acc[c] + wt * (-2.0 * w * dv[c])[None, :] for c in range(3)]
 
+        def points_chunk(ci, acc):
+            return add_chunk(acc, nearest(ci))
+
+        # the first ``held`` chunks' slot data, read once and kept in registers for
+        # every iteration (chunks past the last active slot have weight 0: they add 0)
+        held_data = [slots(ci) for ci in range(held)]
+
         def step(it, carry):
             xs, m, v = carry
             barrier()  # this iteration's coordinates visible to every thread
-            acc = jax.lax.fori_loop(0, n_chunks, points_chunk, [tile0] * 3)
+            acc = [tile0] * 3
+            for data in held_data:
+                acc = add_chunk(acc, nearest(None, data))
+            acc = jax.lax.fori_loop(held, jnp.maximum(n_chunks, held), points_chunk, acc)
             g = [jnp.sum(a, axis=1) for a in acc]
             for u, r in rounds:
                 g = edge_grad(xs, u, r, g)
@@ -403,7 +424,7 @@ def _schedule(learning_rate, num_iters: int) -> jax.Array:
 
 def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params,
                 num_iters, num_candidates, max_omega, interpret, num_warps=4,
-                chunk=CHUNK, dense_chunk=DENSE_CHUNK, split=False):  # fmt: skip
+                chunk=CHUNK, dense_chunk=DENSE_CHUNK, split=False, held=0):  # fmt: skip
     """Batched `refine._candidate_refine`, set-up included, as one Pallas kernel (two
     with ``split``: `_prepass_kernel` first): (x_fit (B, V, 3), raw_ok, energy at x0,
     energy at x_fit, n_end, n_omega, n_used (B,) each)."""
@@ -461,7 +482,7 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         jax.ShapeDtypeStruct((n_b * en * vn,), f32),  # their rest lengths
     )
     x_flat, st = pl.pallas_call(
-        _kernel(num_iters, k, n, chunk, dense_chunk, interpret, split),
+        _kernel(num_iters, k, n, chunk, dense_chunk, interpret, split, min(held, sl // chunk)),
         out_shape=out_shape,
         grid=(n_b,),
         name="s2g_refine_skeletons",
@@ -483,6 +504,7 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         "chunk",
         "dense_chunk",
         "split_setup",
+        "held_chunks",
     ),
 )
 def refine_skeletons_fused(
@@ -501,6 +523,7 @@ def refine_skeletons_fused(
     chunk: int = CHUNK,
     dense_chunk: int = DENSE_CHUNK,
     split_setup: bool | None = None,
+    held_chunks: int | None = None,
 ) -> RefineResult:
     """`refine_skeleton` (candidates method) for a batch, as one GPU kernel.
 
@@ -514,7 +537,11 @@ def refine_skeletons_fused(
     (None: up to `SMALL_BATCH` skeletons) change the speed only, not the result:
     ``split_setup`` runs the set-up's dense part (Omega and each point's candidate
     edges) as a first kernel over many programs, so that a small batch uses more
-    than one SM for it.
+    than one SM for it. ``held_chunks`` (None: `HELD_CHUNKS` up to `SMALL_BATCH`
+    skeletons, else 0) is how many chunks of slots have their data (coordinates,
+    candidate edges) read once before the loop and kept in registers, so that an
+    iteration reads only the vertex coordinates for them; later chunks read theirs
+    every iteration.
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
@@ -536,6 +563,10 @@ def refine_skeletons_fused(
         num_warps = 8 if n_b <= SMALL_BATCH else 4
     if split_setup is None:
         split_setup = n_b <= SMALL_BATCH
+    if held_chunks is None:
+        held_chunks = HELD_CHUNKS if n_b <= SMALL_BATCH else 0
+    if not isinstance(held_chunks, int) or held_chunks < 0:
+        raise ValueError(f"held_chunks must be an int >= 0, got {held_chunks!r}")
     for name, v in (("chunk", chunk), ("dense_chunk", dense_chunk), ("num_warps", num_warps)):
         if not isinstance(v, int) or v < 1 or v & (v - 1):
             raise ValueError(f"{name} must be a power of 2, got {v!r}")
@@ -545,5 +576,6 @@ def refine_skeletons_fused(
     x_fit, raw_ok, e0, e_fit, n_end, n_omega, n_used = _fused_core(
         x_raw, edges, points, point_mask, segments, segment_mask, params, num_iters,
         num_candidates, max_omega, interpret, num_warps, chunk, dense_chunk, bool(split_setup),
+        held_chunks,
     )  # fmt: skip
     return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
