@@ -25,7 +25,8 @@ REPS = int(os.environ.get("REPS", "200"))
 # 256), dot (matrix-product forms), settings (warps and chunks), ablate
 PARTS = os.environ.get("PROBE_PARTS", "head,dot,settings,ablate").split(",")
 # also: split (the pre-pass set-up and its variants), final (the shipped defaults),
-# chunkred (the per-chunk reduction variant), held (slot data kept in registers)
+# chunkred (the per-chunk reduction variant), held (slot data kept in registers),
+# combos (warps / chunk / held chunks, PROBE_SETTINGS)
 ABLATIONS = {
     "no_dense": [("jnp.min(dense_d2(pc), axis=1) < delta2", "(q % 10) < 1")],
     "no_scan": [
@@ -202,6 +203,26 @@ def held_rows(sk, args, row, xla):
             per=256)  # fmt: skip
 
 
+def settings_rows(sk, args, row, xla):
+    """Warps / chunk / held chunks combinations (PROBE_SETTINGS, "w/c/h" items),
+    alternated with the XLA loop, batch 1, 50 iterations."""
+    items = os.environ.get("PROBE_SETTINGS", "8/128/0,8/128/2,8/64/4,16/128/2,16/64/4,4/64/4")
+    fs = {"XLA loop": xla(50)}
+    for item in items.split(","):
+        w, c, h = (int(v) for v in item.split("/"))
+        kw = {"num_warps": w, "chunk": c, "held_chunks": h, "interpret": INTERP}
+        fs[f"kernel w{w} c{c} held{h}"] = jax.jit(
+            lambda *a, kw=kw: F.refine_skeletons_fused(a[0], sk.edges, *a[1:], **kw).x
+        )
+    r = fs["XLA loop"](*args)
+    for name, f in fs.items():
+        dev = 1e3 * float(jnp.max(jnp.abs(f(*args) - r)))
+        print(f"{name}: max |dx| vs XLA {dev:.5f} mm", flush=True)
+    for i in range(4):
+        for name, f in fs.items():
+            row(f"{name} it=50 (round {i})", f, *args)
+
+
 def edited(name, pairs, **names):
     """`refine_fused` with each (old, new) text of ``pairs`` replaced (every old text
     must be there), compiled as module ``name``; ``names`` are set in it first."""
@@ -278,6 +299,8 @@ def main():
         split_rows(sk, args, row, xla)
     if "final" in PARTS:
         final_rows(sk, args, row, xla)
+    if "combos" in PARTS:
+        settings_rows(sk, args, row, xla)
     if "held" in PARTS:
         held_rows(sk, args, row, xla)
     if "chunkred" in PARTS:
