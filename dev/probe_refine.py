@@ -177,6 +177,18 @@ def final_rows(sk, args, row, xla):
     row("XLA batch 256 per skeleton", ref, *ab, reps=20, per=256)
 
 
+def alternate(fs, args, row):
+    """Each of ``fs`` (its first entry the reference) against the first, then four
+    alternating rounds of all of them, batch 1, 50 iterations."""
+    r = next(iter(fs.values()))(*args)
+    for name, f in fs.items():
+        dev = 1e3 * float(jnp.max(jnp.abs(f(*args) - r)))
+        print(f"{name}: max |dx| vs XLA {dev:.5f} mm", flush=True)
+    for i in range(4):
+        for name, f in fs.items():
+            row(f"{name} it=50 (round {i})", f, *args)
+
+
 def held_rows(sk, args, row, xla):
     """Slot data held in registers for the first 0 (the code before), 1, 2 (the
     default) or 3 chunks, against the XLA loop, alternated, batch 1, 50 iterations;
@@ -188,13 +200,7 @@ def held_rows(sk, args, row, xla):
 
     ref = xla(50)
     fs = {"XLA loop": ref, **{f"kernel held={h}": kern(held_chunks=h) for h in (0, 1, 2, 3)}}
-    r = ref(*args)
-    for name, f in fs.items():
-        dev = 1e3 * float(jnp.max(jnp.abs(f(*args) - r)))
-        print(f"{name}: max |dx| vs XLA {dev:.5f} mm", flush=True)
-    for i in range(4):
-        for name, f in fs.items():
-            row(f"{name} it=50 (round {i})", f, *args)
+    alternate(fs, args, row)
     row("kernel held=0 it=1", kern(1, held_chunks=0), *args)
     row("kernel held=2 it=1", kern(1, held_chunks=2), *args)
     ab = tuple(jnp.repeat(v, 256, 0) for v in args)
@@ -214,13 +220,7 @@ def settings_rows(sk, args, row, xla):
         fs[f"kernel w{w} c{c} held{h}"] = jax.jit(
             lambda *a, kw=kw: F.refine_skeletons_fused(a[0], sk.edges, *a[1:], **kw).x
         )
-    r = fs["XLA loop"](*args)
-    for name, f in fs.items():
-        dev = 1e3 * float(jnp.max(jnp.abs(f(*args) - r)))
-        print(f"{name}: max |dx| vs XLA {dev:.5f} mm", flush=True)
-    for i in range(4):
-        for name, f in fs.items():
-            row(f"{name} it=50 (round {i})", f, *args)
+    alternate(fs, args, row)
 
 
 def edited(name, pairs, **names):
