@@ -113,7 +113,7 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     k = data.draw(st.integers(1, 8))
     chunk, dense = data.draw(st.sampled_from([16, 128])), data.draw(st.sampled_from([16, 64]))
     seed, split = data.draw(st.integers(0, 2**16)), data.draw(st.booleans())
-    held = data.draw(st.sampled_from([0, 1, 3]))  # chunks of slot data kept in registers
+    held = data.draw(st.sampled_from([0, 1, 3, 4]))  # chunks of slot data kept in registers
     xr, p, pm, s, sm = _problems(2, seed, num_points=n_p, num_segments=n_s)
     rng = np.random.default_rng(seed)
     pm = pm & jnp.asarray(rng.random(pm.shape) < 0.8)

@@ -37,19 +37,21 @@ from s2g_jax.geometry import refine as _refine
 from s2g_jax.geometry.refine import RefineParams, RefineResult
 
 _B1, _B2, _EPS = 0.9, 0.999, 1e-8  # optax.adam's defaults, as `refine` uses them
-CHUNK = 128  # points per one-hot reduction (a (V, CHUNK) tile per coordinate)
+CHUNK = 128  # slots per one-hot reduction (a (V, CHUNK) tile per coordinate), batch > 16
 DENSE_CHUNK = 64  # observed points per step of the dense pass that finds Omega
-#: batches up to this size run 8 warps per program by default, larger ones 4. At
-#: batch 1 a skeleton is one program on one SM and 8 warps cut its time (H200,
-#: 50 iterations: 0.864 against 1.368 ms; the XLA loop 1.113 ms); at batch 256 the
-#: two were within 2-9 % in two runs, 4 ahead (docs/benchmarks.md).
+#: batches up to this size run the small-batch settings below by default (the kernel
+#: then has one program per skeleton on an SM of its own, so its latency is the time)
 SMALL_BATCH = 16
+#: small-batch defaults: slots per chunk, and chunks of slots whose data stay in
+#: registers through the loop (4 chunks of 64 hold the T-shirts' usual 150-230
+#: slots). One H100, batch 1, 50 iterations, 4 alternating rounds: 4 warps / chunk 64
+#: / 4 held 0.51-0.55 ms, 8 warps / 128 / 2 held 0.57-0.63, 16 warps 0.66-0.77, the
+#: XLA loop 0.85-0.92 (docs/benchmarks.md). Larger batches: 4 warps, CHUNK, none held.
+SMALL_CHUNK = 64
+HELD_CHUNKS = 4
 PRE_BLOCK = 64  # items (seam endpoints, then observed points) per pre-pass program
 _NPAR = 4  # lambda_seg, lambda_pcd, lambda_len / E, delta ** 2; then the schedule
 SCAN = 2048  # points (or endpoints) placed by one prefix sum in the compaction
-#: chunks of slots whose data stay in registers through the loop at small batches
-#: (2 chunks of 128 hold the T-shirts' usual 150-230 slots)
-HELD_CHUNKS = 2
 _ROUNDS = 4  # incident edges per vertex held in registers (the T-shirts have at most 4)
 
 
@@ -519,8 +521,8 @@ def refine_skeletons_fused(
     num_candidates: int = 4,
     max_omega: int | None = 256,
     interpret: bool = False,
-    num_warps: int | None = None,
-    chunk: int = CHUNK,
+    num_warps: int = 4,
+    chunk: int | None = None,
     dense_chunk: int = DENSE_CHUNK,
     split_setup: bool | None = None,
     held_chunks: int | None = None,
@@ -531,16 +533,17 @@ def refine_skeletons_fused(
     points (B, Np, 3), point_mask (B, Np), segments (B, Ns, 2, 3) and segment_mask
     (B, Ns); ``edges`` (E, 2) and the traced ``params`` are shared by the batch.
     ``interpret``: run the kernel in Pallas's interpreter (any backend; slow).
-    ``num_warps`` (Triton warps per program; None: 8 up to `SMALL_BATCH` skeletons,
-    else 4), ``chunk`` (slots per one-hot reduction) and ``dense_chunk`` (observed
-    points per step of the pass that finds Omega), powers of 2, and ``split_setup``
-    (None: up to `SMALL_BATCH` skeletons) change the speed only, not the result:
-    ``split_setup`` runs the set-up's dense part (Omega and each point's candidate
-    edges) as a first kernel over many programs, so that a small batch uses more
-    than one SM for it. ``held_chunks`` (None: `HELD_CHUNKS` up to `SMALL_BATCH`
-    skeletons, else 0) is how many chunks of slots have their data (coordinates,
-    candidate edges) read once before the loop and kept in registers, so that an
-    iteration reads only the vertex coordinates for them; later chunks read theirs
+    ``num_warps`` (Triton warps per program), ``chunk`` (slots per one-hot
+    reduction; None: `SMALL_CHUNK` up to `SMALL_BATCH` skeletons, else `CHUNK`) and
+    ``dense_chunk`` (observed points per step of the pass that finds Omega), powers
+    of 2, and ``split_setup`` (None: up to `SMALL_BATCH` skeletons) change the speed
+    only, not the result: ``split_setup`` runs the set-up's dense part (Omega and
+    each point's candidate edges) as a first kernel over many programs, so that a
+    small batch uses more than one SM for it. ``held_chunks`` (None: `HELD_CHUNKS`
+    up to `SMALL_BATCH` skeletons, else 0) is how many chunks of slots have their
+    data (coordinates, candidate edges) read once before the loop and kept in
+    registers, so that an iteration reads only the vertex coordinates for them;
+    later chunks read theirs
     every iteration.
 
     Returns:
@@ -559,8 +562,8 @@ def refine_skeletons_fused(
     check_shape("segment_mask", segment_mask, (n_b, n_s))
     check_shape("edges", edges, (None, 2))
     _refine._check_static(num_iters, num_candidates, max_omega)
-    if num_warps is None:
-        num_warps = 8 if n_b <= SMALL_BATCH else 4
+    if chunk is None:
+        chunk = SMALL_CHUNK if n_b <= SMALL_BATCH else CHUNK
     if split_setup is None:
         split_setup = n_b <= SMALL_BATCH
     if held_chunks is None:
