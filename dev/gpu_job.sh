@@ -48,7 +48,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   geo_iters) for n in ${GEO_ITERS:-1 10}; do
           run geo_iters$n python3 experiments/bench_geometry.py --batch 256 --repeats 10 --unrolls 1 \
-            --fused on --fused-settings ${FUSED_SETTINGS:-8/128,4/128} --num-iters $n
+            --fused on --fused-settings ${FUSED_SETTINGS:-default,8/128} --num-iters $n
         done ;;
   fused_geo) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1 ;;
   fused_tune) run fused_tune python3 experiments/bench_geometry.py --batch 256 --repeats 10 --unrolls 1 \

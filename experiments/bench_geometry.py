@@ -16,9 +16,11 @@ The deviation columns compare each variant's refined vertices with the exact
 method's. The "floor" row is the exact method against itself with its input moved by
 0.1 um: the refinement is that sensitive (see `s2g_jax.geometry.refine`), so a
 variant is as good as exact when its deviation sits at the floor. All ratios come
-from one run; runs on the default JAX backend. On a GPU a last row times the same
-candidate refinement as one Pallas kernel (`s2g_jax.geometry.refine_fused`);
-``--fused on`` runs it in Pallas's interpreter elsewhere (a check, not a timing).
+from one run; runs on the default JAX backend. On a GPU the last rows time the same
+candidate refinement as one Pallas kernel (`s2g_jax.geometry.refine_fused`), one row
+per ``--fused-settings`` item: ``default`` (the library's choice per batch size) or
+``warps/chunk[/held_chunks]``; ``--fused on`` runs it in Pallas's interpreter
+elsewhere (a check, not a timing).
 """
 
 from __future__ import annotations
@@ -46,8 +48,9 @@ class Config:
     repeats: int = 5
     unrolls: str = "1"  # comma-separated lax.scan unroll factors for the default variant
     fused: str = "auto"  # the one-kernel form: auto (on a GPU), on (interpreted off a GPU), off
-    # the kernel's launch settings, one row each: "warps/chunk" pairs, comma-separated
-    fused_settings: str = "4/128"
+    # the kernel's launch settings, one row each, comma-separated: "default" (the
+    # library's choice for each batch size), "warps/chunk" or "warps/chunk/held_chunks"
+    fused_settings: str = "default"
     seed: int = 0
 
 
@@ -81,13 +84,25 @@ def _percentiles_mm(a, b) -> tuple[float, float, float]:
     return float(d.max()), float(np.percentile(d, 99)), float(np.median(d))
 
 
-def _settings(text: str) -> list[tuple[int, int]]:
-    """ "4/128,8/32" -> [(4, 128), (8, 32)] (warps, chunk) for the fused rows."""
-    try:
-        return [(int(w), int(c)) for w, c in (s.split("/") for s in text.split(","))]
-    except ValueError:
-        msg = f"--fused-settings {text!r}: give warps/chunk pairs, e.g. 4/128,8/32"
-        raise SystemExit(msg) from None
+def _settings(text: str) -> list[dict]:
+    """ "default,8/32,4/64/4" -> [{}, {num_warps: 8, chunk: 32}, {.., held_chunks: 4}]:
+    the fused rows' keyword arguments ({} keeps the library's defaults)."""
+    out = []
+    for item in text.split(","):
+        if item == "default":
+            out.append({})
+            continue
+        try:
+            vals = [int(v) for v in item.split("/")]
+        except ValueError:
+            vals = []
+        if len(vals) not in (2, 3):
+            msg = (f"--fused-settings {text!r}: give 'default' or warps/chunk[/held_chunks] "
+                   "items, e.g. default,4/128,4/64/4")  # fmt: skip
+            raise SystemExit(msg)
+        keys = ("num_warps", "chunk", "held_chunks")[: len(vals)]
+        out.append(dict(zip(keys, vals, strict=True)))
+    return out
 
 
 def main(cfg: Config) -> list[dict]:
@@ -122,15 +137,15 @@ def main(cfg: Config) -> list[dict]:
     fused = cfg.fused == "on" or (cfg.fused == "auto" and dev.platform == "gpu")
     for setting in settings if fused else []:
         # one Pallas kernel (s2g_jax.geometry.refine_fused); Triton needs a GPU
-        warps, chunk = setting
 
-        def batched(*a, warps=warps, chunk=chunk):
+        def batched(*a, setting=setting):
             return refine_skeletons_fused(a[0], sk.edges, *a[1:], num_iters=cfg.num_iters,
-                                          interpret=dev.platform != "gpu", num_warps=warps,
-                                          chunk=chunk)  # fmt: skip
+                                          interpret=dev.platform != "gpu", **setting)  # fmt: skip
 
+        words = {"num_warps": "{} warps", "chunk": "chunk {}", "held_chunks": "held {}"}
+        label = ", ".join(words[k].format(v) for k, v in setting.items()) or "defaults"
         fns.append((
-            f"fused kernel (Pallas), k=4, Omega<=256, {warps} warps, chunk {chunk}",
+            f"fused kernel (Pallas), {label}",
             jax.jit(lambda *a, batched=batched: batched(*[v[None] for v in a]).x[0]),
             jax.jit(batched),
         ))  # fmt: skip
