@@ -189,24 +189,28 @@ def alternate(fs, args, row):
             row(f"{name} it=50 (round {i})", f, *args)
 
 
+def kernel_fn(sk, ni=50, **kw):
+    """The kernel's refined x at batch shape, jitted, ``kw`` its settings."""
+    return jax.jit(lambda *a: F.refine_skeletons_fused(
+        a[0], sk.edges, *a[1:], num_iters=ni, interpret=INTERP, **kw).x)  # fmt: skip
+
+
 def held_rows(sk, args, row, xla):
-    """Slot data held in registers for the first 0 (the code before), 1, 2 (the
-    default) or 3 chunks, against the XLA loop, alternated, batch 1, 50 iterations;
-    then batch 256 at 4 warps, held 0 and 2."""
+    """Slot data held in registers for the first 0 (the code before fd34182), 1, 2 or
+    3 chunks at 8 warps and chunks of 128 (the twentieth session's probe), against the
+    XLA loop, alternated, batch 1, 50 iterations; then batch 256 at 4 warps."""
 
     def kern(ni=50, **kw):
-        return jax.jit(lambda *a: F.refine_skeletons_fused(
-            a[0], sk.edges, *a[1:], num_iters=ni, interpret=INTERP, **kw).x)  # fmt: skip
+        return kernel_fn(sk, ni, num_warps=8, chunk=128, **kw)
 
-    ref = xla(50)
-    fs = {"XLA loop": ref, **{f"kernel held={h}": kern(held_chunks=h) for h in (0, 1, 2, 3)}}
+    fs = {"XLA loop": xla(50), **{f"kernel held={h}": kern(held_chunks=h) for h in (0, 1, 2, 3)}}
     alternate(fs, args, row)
     row("kernel held=0 it=1", kern(1, held_chunks=0), *args)
     row("kernel held=2 it=1", kern(1, held_chunks=2), *args)
     ab = tuple(jnp.repeat(v, 256, 0) for v in args)
     for h in (0, 2, 0, 2):
-        row(f"kernel held={h} w4 batch 256 per skeleton", kern(held_chunks=h), *ab, reps=20,
-            per=256)  # fmt: skip
+        f = kernel_fn(sk, num_warps=4, chunk=128, held_chunks=h)
+        row(f"kernel held={h} w4 batch 256 per skeleton", f, *ab, reps=20, per=256)
 
 
 def settings_rows(sk, args, row, xla):
@@ -216,10 +220,7 @@ def settings_rows(sk, args, row, xla):
     fs = {"XLA loop": xla(50)}
     for item in items.split(","):
         w, c, h = (int(v) for v in item.split("/"))
-        kw = {"num_warps": w, "chunk": c, "held_chunks": h, "interpret": INTERP}
-        fs[f"kernel w{w} c{c} held{h}"] = jax.jit(
-            lambda *a, kw=kw: F.refine_skeletons_fused(a[0], sk.edges, *a[1:], **kw).x
-        )
+        fs[f"kernel w{w} c{c} held{h}"] = kernel_fn(sk, num_warps=w, chunk=c, held_chunks=h)
     alternate(fs, args, row)
 
 

@@ -84,6 +84,9 @@ def _percentiles_mm(a, b) -> tuple[float, float, float]:
     return float(d.max()), float(np.percentile(d, 99)), float(np.median(d))
 
 
+_SETTING_WORDS = {"num_warps": "{} warps", "chunk": "chunk {}", "held_chunks": "held {}"}
+
+
 def _settings(text: str) -> list[dict]:
     """ "default,8/32,4/64/4" -> [{}, {num_warps: 8, chunk: 32}, {.., held_chunks: 4}]:
     the fused rows' keyword arguments ({} keeps the library's defaults)."""
@@ -142,8 +145,7 @@ def main(cfg: Config) -> list[dict]:
             return refine_skeletons_fused(a[0], sk.edges, *a[1:], num_iters=cfg.num_iters,
                                           interpret=dev.platform != "gpu", **setting)  # fmt: skip
 
-        words = {"num_warps": "{} warps", "chunk": "chunk {}", "held_chunks": "held {}"}
-        label = ", ".join(words[k].format(v) for k, v in setting.items()) or "defaults"
+        label = ", ".join(_SETTING_WORDS[k].format(v) for k, v in setting.items()) or "defaults"
         fns.append((
             f"fused kernel (Pallas), {label}",
             jax.jit(lambda *a, batched=batched: batched(*[v[None] for v in a]).x[0]),

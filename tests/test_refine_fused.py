@@ -168,6 +168,8 @@ def test_bad_rows_are_flagged_and_shapes_checked():
         refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, chunk=48)
     with pytest.raises(ValueError, match="dense_chunk must be a power of 2"):
         refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, dense_chunk=0)
+    with pytest.raises(ValueError, match="held_chunks must be an int >= 0"):
+        refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, held_chunks=-1)
 
 
 @pytest.mark.parametrize("split", [False, True])

@@ -543,8 +543,7 @@ def refine_skeletons_fused(
     up to `SMALL_BATCH` skeletons, else 0) is how many chunks of slots have their
     data (coordinates, candidate edges) read once before the loop and kept in
     registers, so that an iteration reads only the vertex coordinates for them;
-    later chunks read theirs
-    every iteration.
+    later chunks read theirs every iteration.
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
