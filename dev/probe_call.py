@@ -11,8 +11,13 @@ beside it).
   numpy (copied by the call) or put on the device first.
 - ``steps``: one store call taken apart (flatten, platform, signature, lookup,
   dispatch, wait), alternated with the direct and the store call.
+- ``pinned``: the packed input through page-locked host memory (``pinned_host``)
+  and moved onto the device inside the program, against the plain `jax.device_put`;
+  the output left in pinned host memory by the program, against `jax.device_get`;
+  each alone and end to end (numpy in, numpy out; also numpy passed to the jitted
+  program, which copies it itself).
 
-    PROBE_PARTS=rows,store,steps REPS=300 python dev/probe_call.py
+    PROBE_PARTS=rows,store,steps,pinned REPS=300 python dev/probe_call.py
 """
 
 import cProfile
@@ -151,6 +156,47 @@ def steps_part(est, args, host, buf) -> None:
     alternate(rows, "steps", steps)
 
 
+def pinned_part(est, args, host, buf) -> None:
+    from jax.sharding import SingleDeviceSharding
+
+    w, fn, dev = est._weights, est._packed_call._fn, jax.devices()[0]
+    kinds = [m.kind for m in dev.addressable_memories()]
+    if "pinned_host" not in kinds:
+        print(f"-- pinned: no pinned_host memory on {dev} ({kinds})")
+        return
+    on_dev = SingleDeviceSharding(dev, memory_kind="device")
+    pinned = SingleDeviceSharding(dev, memory_kind="pinned_host")
+    plain = jax.jit(fn)
+    moved_in = jax.jit(lambda w, b: fn(w, jax.device_put(b, on_dev)))
+    pinned_out = jax.jit(fn, out_shardings=pinned)
+    both = jax.jit(lambda w, b: fn(w, jax.device_put(b, on_dev)), out_shardings=pinned)
+    b_pin, out_dev = jax.device_put(host, pinned), plain(w, buf)
+    ref = np.asarray(out_dev)
+    for name, f in (("in", lambda: moved_in(w, b_pin)), ("out", lambda: pinned_out(w, buf)),
+                    ("both", lambda: both(w, b_pin))):  # fmt: skip
+        print(
+            f"pinned {name}: max |diff| against the plain program",
+            float(np.max(np.abs(np.asarray(f()) - ref))),
+        )
+    rows = {
+        "est(*numpy) (the deployed call)": lambda: est(*args),
+        "device_put(numpy)": lambda: jax.device_put(host),
+        "device_put(numpy, pinned_host)": lambda: jax.device_put(host, pinned),
+        "program, device buffer in": lambda: plain(w, buf),
+        "program, pinned buffer in (moved inside)": lambda: moved_in(w, b_pin),
+        "program, pinned output": lambda: pinned_out(w, buf),
+        "device_get(device output)": lambda: np.asarray(jax.device_get(out_dev)),
+        "whole: device_put, program, device_get": lambda: np.asarray(
+            plain(w, jax.device_put(host))
+        ),
+        "whole: numpy into the jitted program": lambda: np.asarray(plain(w, host)),
+        "whole: pinned in": lambda: np.asarray(moved_in(w, jax.device_put(host, pinned))),
+        "whole: pinned out": lambda: np.asarray(pinned_out(w, jax.device_put(host))),
+        "whole: pinned in and out": lambda: np.asarray(both(w, jax.device_put(host, pinned))),
+    }
+    alternate(rows, "pinned")
+
+
 def main() -> None:
     ps.enable_program_store(tempfile.mkdtemp())  # as `s2g estimate` and the demo run
     est = load_estimator(asset_path(ESTIMATOR))
@@ -160,7 +206,13 @@ def main() -> None:
     host = _pack_inputs(args)
     buf = jax.device_put(host)
     jax.block_until_ready(est._packed_call(est._weights, buf))  # resolves the stored program
-    for name, part in (("rows", rows_part), ("store", store_part), ("steps", steps_part)):
+    parts = (
+        ("rows", rows_part),
+        ("store", store_part),
+        ("steps", steps_part),
+        ("pinned", pinned_part),
+    )
+    for name, part in parts:
         if name in PARTS:
             part(est, args, host, buf)
 
