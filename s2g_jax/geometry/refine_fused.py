@@ -46,7 +46,8 @@ SMALL_BATCH = 16
 #: registers through the loop (4 chunks of 64 hold the T-shirts' usual 150-230
 #: slots). One H100, batch 1, 50 iterations, 4 alternating rounds: 4 warps / chunk 64
 #: / 4 held 0.51-0.55 ms, 8 warps / 128 / 2 held 0.57-0.63, 16 warps 0.66-0.77, the
-#: XLA loop 0.85-0.92 (docs/benchmarks.md). Larger batches: 4 warps, CHUNK, none held.
+#: XLA loop 0.85-0.92; a second H100: 0.64-0.68, 0.72-0.74 and 0.92-0.97 ms
+#: (docs/benchmarks.md). Larger batches: 4 warps, CHUNK, none held.
 SMALL_CHUNK = 64
 HELD_CHUNKS = 4
 PRE_BLOCK = 64  # items (seam endpoints, then observed points) per pre-pass program
