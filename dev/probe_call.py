@@ -12,10 +12,10 @@ beside it).
 - ``steps``: one store call taken apart (flatten, platform, signature, lookup,
   dispatch, wait), alternated with the direct and the store call.
 - ``pinned``: the packed input through page-locked host memory (``pinned_host``)
-  and moved onto the device inside the program, against the plain `jax.device_put`;
-  the output left in pinned host memory by the program, against `jax.device_get`;
-  each alone and end to end (numpy in, numpy out; also numpy passed to the jitted
-  program, which copies it itself).
+  and moved onto the device inside the program, against the plain `jax.device_put`
+  and against numpy passed to the jitted program (which copies it itself); then the
+  output left in pinned host memory by the program, against `jax.device_get`; each
+  alone and end to end (numpy in, numpy out).
 
     PROBE_PARTS=rows,store,steps,pinned REPS=300 python dev/probe_call.py
 """
@@ -157,6 +157,9 @@ def steps_part(est, args, host, buf) -> None:
 
 
 def pinned_part(est, args, host, buf) -> None:
+    """Input side first, then output side, each in its own table, so that a program
+    that compiles slowly or hangs (the pinned-output one did not finish within about
+    100 s on an H200, 2026-12-23) leaves the earlier table printed."""
     from jax.sharding import SingleDeviceSharding
 
     w, fn, dev = est._weights, est._packed_call._fn, jax.devices()[0]
@@ -167,34 +170,42 @@ def pinned_part(est, args, host, buf) -> None:
     on_dev = SingleDeviceSharding(dev, memory_kind="device")
     pinned = SingleDeviceSharding(dev, memory_kind="pinned_host")
     plain = jax.jit(fn)
-    moved_in = jax.jit(lambda w, b: fn(w, jax.device_put(b, on_dev)))
-    pinned_out = jax.jit(fn, out_shardings=pinned)
-    both = jax.jit(lambda w, b: fn(w, jax.device_put(b, on_dev)), out_shardings=pinned)
     b_pin, out_dev = jax.device_put(host, pinned), plain(w, buf)
     ref = np.asarray(out_dev)
-    for name, f in (("in", lambda: moved_in(w, b_pin)), ("out", lambda: pinned_out(w, buf)),
-                    ("both", lambda: both(w, b_pin))):  # fmt: skip
-        print(
-            f"pinned {name}: max |diff| against the plain program",
-            float(np.max(np.abs(np.asarray(f()) - ref))),
-        )
+
+    def checked(name, f, *a):
+        t = time.perf_counter()
+        print(f"compiling {name} ...", flush=True)
+        diff = float(np.max(np.abs(np.asarray(f(w, *a)) - ref)))
+        print(f"{name}: {time.perf_counter() - t:.1f} s, max |diff| against the plain "
+              f"program {diff}", flush=True)  # fmt: skip
+        return f
+
+    moved_in = checked("pinned in", jax.jit(lambda w, b: fn(w, jax.device_put(b, on_dev))), b_pin)
     rows = {
         "est(*numpy) (the deployed call)": lambda: est(*args),
         "device_put(numpy)": lambda: jax.device_put(host),
         "device_put(numpy, pinned_host)": lambda: jax.device_put(host, pinned),
         "program, device buffer in": lambda: plain(w, buf),
         "program, pinned buffer in (moved inside)": lambda: moved_in(w, b_pin),
-        "program, pinned output": lambda: pinned_out(w, buf),
         "device_get(device output)": lambda: np.asarray(jax.device_get(out_dev)),
         "whole: device_put, program, device_get": lambda: np.asarray(
             plain(w, jax.device_put(host))
         ),
         "whole: numpy into the jitted program": lambda: np.asarray(plain(w, host)),
         "whole: pinned in": lambda: np.asarray(moved_in(w, jax.device_put(host, pinned))),
-        "whole: pinned out": lambda: np.asarray(pinned_out(w, jax.device_put(host))),
-        "whole: pinned in and out": lambda: np.asarray(both(w, jax.device_put(host, pinned))),
     }
-    alternate(rows, "pinned")
+    alternate(rows, "pinned: input side")
+    pinned_out = checked("pinned out", jax.jit(fn, out_shardings=pinned), buf)
+    rows = {
+        "program, device output": lambda: plain(w, buf),
+        "program, pinned output": lambda: pinned_out(w, buf),
+        "whole: device_put, program, device_get": lambda: np.asarray(
+            plain(w, jax.device_put(host))
+        ),
+        "whole: pinned out": lambda: np.asarray(pinned_out(w, jax.device_put(host))),
+    }
+    alternate(rows, "pinned: output side")
 
 
 def main() -> None:
