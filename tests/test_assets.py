@@ -1,5 +1,9 @@
 """The shipped files: tuned gains load; the shipped estimator loads, checks its
-checksum, and beats the template on a freshly simulated, unseen dressed state."""
+checksum, agrees with its training record and Table I file, and beats the template
+on a freshly simulated, unseen dressed state."""
+
+import json
+import os
 
 import jax
 import numpy as np
@@ -19,6 +23,31 @@ from s2g_jax.skeleton import tshirt_skeleton
 def test_shipped_gains_load():
     g = load_gains(asset_path(SERVO_GAINS))
     assert 0 < float(g.k_min) <= float(g.k_max)
+
+
+@pytest.mark.parametrize("long_sleeve", [False, True])
+def test_shipped_estimator_matches_its_training_record_and_table(long_sleeve):
+    """The ``.train.json`` beside an artifact is how its weights are reproduced, and
+    ``.table1.json`` what they scored; both must describe the model that ships."""
+    path = estimator_asset(long_sleeve)
+    header = load_estimator(path).header
+    stem = os.path.splitext(path)[0]
+    with open(stem + ".train.json") as f:
+        record = json.load(f)
+    with open(stem + ".table1.json") as f:
+        table = json.load(f)
+    assert record["long_sleeve"] is long_sleeve
+    for key in ("num_points", "num_segments"):
+        assert record[key] == header[key], key
+    assert record["steps"] == header["step"]
+    assert "perception_ablation.py" in record["command"] and record["card"]
+    config = table["config"]
+    budget = config.get("segments", config.get("stored_segments"))
+    assert budget == header["num_segments"]
+    assert config["sleeves"] == ("long" if long_sleeve else "short")
+    assert config["steps"] == header["step"]
+    full = table["results"]["full"]["test"]
+    assert full["L_vtx"] < table["results"]["wo_s"]["test"]["L_vtx"]
 
 
 @pytest.mark.parametrize("long_sleeve", [False, True])
