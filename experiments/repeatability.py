@@ -10,6 +10,7 @@ estimators (e.g. Full, W/o S, W/o P). Writes ``repeatability.json`` and boxplots
     python experiments/repeatability.py --frames 100 --out outputs/repeatability
     python experiments/repeatability.py --estimators full.s2g,wo_s.s2g,wo_p.s2g \
         --labels Full,W/o-S,W/o-P
+    python experiments/repeatability.py --long-sleeve   # the M long shirt and model
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import jax
 import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
-from s2g_jax.assets import ESTIMATOR, asset_path
+from s2g_jax.assets import estimator_asset
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.estimator import INPUT_NAMES, load_estimator
 from s2g_jax.geometry import mean_seam_distance
@@ -41,6 +42,7 @@ METRICS = ("vertex_rmse_to_mean_mm", "rotation_drift_mrad", "translation_drift_m
 @dataclasses.dataclass
 class Config:
     estimators: str = ""  # comma-separated artifacts; empty: the shipped Full model
+    long_sleeve: bool = False  # the long-sleeve shirt (its estimators: 50 vertices)
     labels: str = ""  # comma-separated names for them (default: file names)
     size: str = "M"
     frames: int = 100
@@ -86,15 +88,23 @@ def metrics(x: np.ndarray, truth: np.ndarray, edges, obs: dict) -> dict:
 
 
 def main(cfg: Config) -> dict:
-    paths = [p for p in cfg.estimators.split(",") if p] or [asset_path(ESTIMATOR)]
+    paths = [p for p in cfg.estimators.split(",") if p] or [estimator_asset(cfg.long_sleeve)]
     labels = [n for n in cfg.labels.split(",") if n] or [
         os.path.splitext(os.path.basename(p))[0] for p in paths
     ]
     if len(labels) != len(paths):
         raise SystemExit(f"{len(paths)} estimators but {len(labels)} labels")
     ests = [load_estimator(p) for p in paths]
-    mesh = tshirt_mesh(cfg.size, spacing=cfg.spacing)
-    edges = tshirt_skeleton(cfg.size).edges
+    sk = tshirt_skeleton(cfg.size, long_sleeve=cfg.long_sleeve)
+    for p, est in zip(paths, ests, strict=True):
+        if est.header["num_vertices"] != sk.num_vertices:
+            sleeves = "long" if cfg.long_sleeve else "short"
+            raise SystemExit(
+                f"{p}: a {est.header['num_vertices']}-vertex estimator, but the {sleeves}-"
+                f"sleeve skeleton has {sk.num_vertices} (--long-sleeve picks the shirt)"
+            )
+    mesh = tshirt_mesh(cfg.size, cfg.long_sleeve, spacing=cfg.spacing)
+    edges = sk.edges
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
     offset = np.array([0.015, 0.01, 0.03], np.float32)
     state, _, tool = jax.jit(
@@ -109,7 +119,7 @@ def main(cfg: Config) -> dict:
     rig, solids = make_rig(scale=0.5), gripper_solids(cell_solids(), tool)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.frames)
     truth = np.asarray(state.x)[mesh.skeleton_ids]
-    report: dict = {"frames": cfg.frames, "rows": {}}
+    report: dict = {"frames": cfg.frames, "long_sleeve": cfg.long_sleeve, "rows": {}}
     for label, est in zip(labels, ests, strict=True):
         h = est.header
         observe = jax.jit(jax.vmap(
