@@ -4,6 +4,10 @@ two-sided Welch t-tests between the groups' final feature RMSE, and boxplots.
 
     python experiments/grasp_offsets.py --trials 30 --out outputs/grasp_offsets
     python experiments/grasp_offsets.py --quick
+    python experiments/grasp_offsets.py --estimator s2g_jax/assets/tshirt_short_full.s2g
+
+By default the servo sees the true skeleton plus noise; ``--estimator`` puts an
+exported estimator in the loop instead (rendered views, seams, network, Eq. 13).
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ class Config:
     ticks: int = 40
     steps_per_tick: int = 180
     gains: str = ""
+    estimator: str = ""  # an exported .s2g in the loop; empty: truth + noise
     out: str = "outputs/grasp_offsets"
     quick: bool = False
 
@@ -43,6 +48,11 @@ def main(cfg: Config) -> dict:
     if cfg.quick:
         cfg = dataclasses.replace(cfg, trials=3, batch_size=3)
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
+    est = None
+    if cfg.estimator:
+        from s2g_jax.estimator import load_estimator
+
+        est = load_estimator(cfg.estimator)
     offsets = [float(v) for v in cfg.offsets_cm.split(",")]
     rmse = {}
     for off in offsets:
@@ -56,9 +66,12 @@ def main(cfg: Config) -> dict:
             steps_per_tick=cfg.steps_per_tick,
         )
         setup = setup.quick() if cfg.quick else setup
-        res = run_alignment(setup, cfg.trials, cfg.batch_size, cfg.seed, params, TrialConfig())
+        res = run_alignment(
+            setup, cfg.trials, cfg.batch_size, cfg.seed, params, TrialConfig(), estimator=est
+        )
         rmse[off] = res["rmse"] * 1000
-    print(f"\n{cfg.garment}, {cfg.trials} trials per offset; final feature RMSE (mm)")
+    seen = f"estimator {os.path.basename(cfg.estimator)}" if est is not None else "truth + noise"
+    print(f"\n{cfg.garment}, {seen}, {cfg.trials} trials per offset; final feature RMSE (mm)")
     for off, r in rmse.items():
         print(
             f"  {off:g} cm: median {np.median(r):.2f}  mean {np.mean(r):.2f}"
