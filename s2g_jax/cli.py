@@ -320,10 +320,23 @@ def _observations_from_file(path: str, header: dict):
     return arrays
 
 
+#: `s2g estimate --artifact` names for the estimators shipped in `s2g_jax.assets`
+SHIPPED_ESTIMATORS = {"shipped": False, "shipped-long": True}
+
+
 def _cmd_estimate(a) -> int:
+    from s2g_jax.assets import estimator_asset
     from s2g_jax.estimator import load_estimator
 
-    est = load_estimator(a.artifact, refinement=a.refinement)
+    path = a.artifact
+    if path in SHIPPED_ESTIMATORS:
+        path = estimator_asset(long_sleeve=SHIPPED_ESTIMATORS[path])
+    elif not os.path.exists(path):
+        raise FileNotFoundError(
+            f"{path}: no estimator artifact (make one with `s2g export`, or pass "
+            "`--artifact shipped` / `shipped-long` for the shipped short- / long-sleeve model)"
+        )
+    est = load_estimator(path, refinement=a.refinement)
     results = []
     for path in a.inputs:
         out = est(*_observations_from_file(path, est.header))
@@ -424,7 +437,12 @@ def main(argv: list[str] | None = None) -> int:
         "recording: depth (K,H,W), mask, segments_uv (K,J,2,2), segment_category, "
         "segment_mask, K (K,3,3), R, t.",
     )
-    m.add_argument("--artifact", default="outputs/estimator.s2g")
+    m.add_argument(
+        "--artifact", default="outputs/estimator.s2g",
+        help="the exported estimator (.s2g; default: what `s2g export` writes), or "
+        "'shipped' / 'shipped-long' for the trained short- / long-sleeve model that "
+        "comes with the package",
+    )  # fmt: skip
     m.add_argument(
         "--refinement", choices=("auto", "exported", "fused"), default="auto",
         help="exported: the artifact's own program (any machine); fused: its network, "

@@ -135,7 +135,8 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
         assert np.asarray(r["x"]).shape == (1, 46, 3) and np.all(np.isfinite(r["x"]))
     assert out[1]["num_points"] == [64] and out[1]["num_segments"][0] > 0
     assert main(["estimate", "--artifact", str(tmp_path / "none.s2g"), obs]) == 2
-    assert "s2g export" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "s2g export" in err and "--artifact shipped" in err
     assert main(["estimate", "--artifact", art, "--refinement", "fused", obs]) == 2
     assert "needs a GPU" in capsys.readouterr().err  # the tests run on the CPU
     np.savez(tmp_path / "bad.npz", points=np.zeros((3, 3)))
@@ -155,11 +156,8 @@ def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(t
     import json
     import subprocess
     import sys
-    from pathlib import Path
 
     import numpy as np
-
-    import s2g_jax
 
     rng = np.random.default_rng(1)
     obs = tmp_path / "obs.npz"
@@ -169,11 +167,10 @@ def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(t
         segment_category=np.zeros(4, np.int32), segment_mask=np.ones(4, bool),
     )  # fmt: skip
     frames = _write_frames(tmp_path / "frames.npz")
-    art = Path(s2g_jax.__file__).parent / "assets" / "tshirt_short_full.s2g"
-    code = (
+    code = (  # 'shipped-long': the long-sleeve model in s2g_jax/assets, by name
         "import sys\n"
         "from s2g_jax.cli import main\n"
-        f"rc = main(['estimate', '--artifact', {str(art)!r}, {str(obs)!r}, {str(frames)!r}])\n"
+        f"rc = main(['estimate', '--artifact', 'shipped-long', {str(obs)!r}, {str(frames)!r}])\n"
         "top = {m.split('.')[0] for m in sys.modules}\n"
         "heavy = {'mujoco', 'flax', 'optax', 'orbax'}\n"
         "sys.stderr.write('\\nLOADED=' + ','.join(sorted(top & heavy)))\n"
@@ -182,7 +179,7 @@ def test_estimate_writes_only_json_to_stdout_and_loads_no_training_or_sim_code(t
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     out = json.loads(done.stdout)
-    assert [np.asarray(r["x"]).shape for r in out] == [(1, 46, 3)] * 2
+    assert [np.asarray(r["x"]).shape for r in out] == [(1, 50, 3)] * 2
     assert out[1]["num_points"][0] > 0  # the frames went through Eq. 2-4
     assert done.stderr.rsplit("LOADED=", 1)[1].strip() == ""
 
