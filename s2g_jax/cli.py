@@ -331,11 +331,6 @@ def _cmd_estimate(a) -> int:
     path = a.artifact
     if path in SHIPPED_ESTIMATORS:
         path = estimator_asset(long_sleeve=SHIPPED_ESTIMATORS[path])
-    elif not os.path.exists(path):
-        raise FileNotFoundError(
-            f"{path}: no estimator artifact (make one with `s2g export`, or pass "
-            "`--artifact shipped` / `shipped-long` for the shipped short- / long-sleeve model)"
-        )
     est = load_estimator(path, refinement=a.refinement)
     results = []
     for path in a.inputs:

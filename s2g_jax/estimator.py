@@ -503,7 +503,11 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
             f"backend is {jax.default_backend()!r} (interpret=True runs it here, slowly)"
         )
     if not os.path.exists(path):
-        raise FileNotFoundError(f"{path}: no estimator artifact (make one with `s2g export`)")
+        raise FileNotFoundError(
+            f"{path}: no estimator artifact (make one with `s2g export`; the shipped models "
+            "are `s2g_jax.assets.estimator_asset()`, `--artifact shipped` / `shipped-long` "
+            "for `s2g estimate`)"
+        )
     try:
         z = read_npz(path)
     except NpzError as e:

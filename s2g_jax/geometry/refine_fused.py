@@ -328,11 +328,10 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
                       ib_ref[pl.ds(co + j * sl + off, chunk)]) for j in range(k)]  # fmt: skip
             return w, px, cands
 
-        def nearest(ci, data=None, xb=xo):
-            """Per slot of chunk ci (or of chunk data read before, ``data``): weight,
-            nearest candidate's ends, t, p - q, d^2, at the coordinates stored at
-            buffer offset xb."""
-            w, px, cands = slots(ci) if data is None else data
+        def nearest(data, xb):
+            """Per slot of one chunk's ``slots`` data: weight, nearest candidate's ends,
+            t, p - q, d^2, at the coordinates stored at buffer offset xb."""
+            w, px, cands = data
             best = None
             for ia, ib in cands:
                 a = [x_ref[xb + c * vn + ia] for c in range(3)]
@@ -352,9 +351,9 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
                     )
             return w, *best
 
-        def energy(xb=xo):
+        def energy(xb):
             def chunk_energy(ci, acc):
-                w, d2 = nearest(ci, None, xb)[:2]
+                w, d2 = nearest(slots(ci), xb)[:2]
                 return acc + jnp.sum(w * d2)
 
             e_pts = jax.lax.fori_loop(0, n_chunks, chunk_energy, jnp.float32(0.0))
@@ -362,7 +361,7 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
             length = jnp.sqrt(_refine._sq(de) + 1e-12)
             return e_pts + jnp.sum(ew * jnp.abs(length - rest))
 
-        e_init = energy()
+        e_init = energy(xo)  # X~, in the first buffer
 
         def add_chunk(acc, near):
             w, _, ia, ib, t, dv = near
@@ -386,10 +385,10 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
             xb = buffer(it)
             acc = [tile0] * 3
             for data in held_data:
-                acc = add_chunk(acc, nearest(None, data, xb))
+                acc = add_chunk(acc, nearest(data, xb))
             acc = jax.lax.fori_loop(
                 held, jnp.maximum(n_chunks, held),
-                lambda ci, acc: add_chunk(acc, nearest(ci, None, xb)), acc,
+                lambda ci, acc: add_chunk(acc, nearest(slots(ci), xb)), acc,
             )  # fmt: skip
             g = [jnp.sum(a, axis=1) for a in acc]
             for u, r in rounds:
