@@ -43,7 +43,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   long128) run long128 python3 experiments/perception_ablation.py --data /tmp/dsl128 --out $R/perc_long128 \
         --sleeves long --data-sleeves long --shard-size 250 --train 17500 --test 1000 --unseen 500 \
         --steps 10000 --batch-size 256 --stored --segments 128 --variants ${VARIANTS:-full,wo_s,wo_p} ;;
-  align128) run align128 bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g,models/tshirt_short_full_seg64.s2g --labels truth,Full,WoS,Full64 --trials 100 --batch-size 100 --gains ../s2g_jax/assets/servo_gains.json --out $R/align128" ;;
+  align128) run align128 bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical --regions board --estimators ${ALIGN_EST:-truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g,models/tshirt_short_full_seg64.s2g} --labels ${ALIGN_LABELS:-truth,Full,WoS,Full64} --trials ${ALIGN_TRIALS:-100} --batch-size 100 --gains ../s2g_jax/assets/servo_gains.json --out $R/align128" ;;
   fused) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1
         run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 20 ;;
   geo_iters) for n in ${GEO_ITERS:-1 10}; do
