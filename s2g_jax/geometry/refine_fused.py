@@ -565,7 +565,8 @@ def refine_skeletons_fused(
     registers, so that an iteration reads only the vertex coordinates for them;
     later chunks read theirs every iteration. ``double_buffer`` keeps the vertex
     coordinates in two buffers, read and written in turn, which saves one of an
-    iteration's two barriers (off by default until it is timed on a GPU).
+    iteration's two barriers; off by default, since on one H100 it was level with
+    one buffer (within 0.025 ms at batch 1; docs/benchmarks.md).
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
