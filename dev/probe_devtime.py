@@ -1,8 +1,9 @@
 """Dev probe (not shipped): the refinement's time on the device against the wall time
 of a call, at batch 1, from a `jax.profiler` trace (its Perfetto JSON).
 
-For the one-kernel refinement (shipped defaults), the XLA loop and (part ``est``) the
-shipped estimator's deployed call, REPS calls run inside a trace. Per call the probe
+For a trivial program (the floor of a call on this host), the one-kernel refinement
+(shipped defaults), the XLA loop and (part ``est``) the shipped estimator's deployed
+call, REPS calls run inside a trace. Per call the probe
 reports the wall time (perf_counter around a blocked call) and, from the trace, the
 device events of that call: the sum of their durations ("busy") and the span from
 the first one's start to the last one's end. On a GPU those events are the kernels
@@ -110,7 +111,12 @@ def main() -> None:
     xla = jax.jit(jax.vmap(lambda *o: R.refine_skeleton(o[0], sk.edges, *o[1:]).x))
     d = float(np.max(np.abs(np.asarray(kernel(*args)) - np.asarray(xla(*args)))))
     print(f"kernel vs XLA loop: max |dx| {1e3 * d:.5f} mm")
-    rows = {"kernel (defaults), 50 it": (kernel, args), "XLA loop, 50 it": (xla, args)}
+    one = jax.device_put(np.float32(1.0))
+    rows = {
+        "floor: jit(x + 1), one float": (jax.jit(lambda x: x + 1), (one,)),
+        "kernel (defaults), 50 it": (kernel, args),
+        "XLA loop, 50 it": (xla, args),
+    }
     if "est" in PARTS:  # the shipped estimator's deployed call (numpy in, numpy out)
         est = load_estimator(asset_path(ESTIMATOR))
         o = simulated_observations(2, 0, num_segments=int(est.header["num_segments"]))
