@@ -130,7 +130,7 @@ def main(cfg: Config) -> dict:
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
     estimators = _estimators(cfg)
     os.makedirs(cfg.out, exist_ok=True)
-    table, rmse = {}, {}
+    table, rmse, bound, est_err = {}, {}, {}, {}
     for g in garments:
         for m in methods:
             setup = AlignmentSetup(
@@ -160,6 +160,9 @@ def main(cfg: Config) -> dict:
                 key = f"{g}/{m}" if label == "truth" else f"{g}/{m}/{label}"
                 table[key] = summarize(res, servo_skeleton(setup).region_names)
                 rmse[key] = (res["rmse"] * 1000).tolist()
+                bound[key] = (res["skeleton_bound"] * 1000).tolist()
+                if "estimate_error_mm" in res:
+                    est_err[key] = np.asarray(res["estimate_error_mm"]).tolist()
     print(
         f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm);"
         " floor: the final RMSE left after the best rigid in-plane fit (median);"
@@ -179,7 +182,10 @@ def main(cfg: Config) -> dict:
             f"{s['failures']:5d} {s['trials_per_min']:11.1f} "
             + (f"{s['estimate_error_mm']:8.1f}" if s["estimate_error_mm"] is not None else "")
         )
-    doc = {"config": dataclasses.asdict(cfg), "table": table, "rmse_mm": rmse}
+    # per trial (the same order in every row): final feature RMSE, skeleton bound and,
+    # for estimator rows, the median estimate error over the trial's ticks
+    doc = {"config": dataclasses.asdict(cfg), "table": table, "rmse_mm": rmse,
+           "skeleton_bound_mm": bound, "estimate_error_mm": est_err}  # fmt: skip
     with open(os.path.join(cfg.out, "alignment.json"), "w") as f:
         json.dump(doc, f, indent=1)
     boxplot(rmse, garments, os.path.join(cfg.out, "alignment.png"))
