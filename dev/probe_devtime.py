@@ -12,8 +12,9 @@ says so.
 
     REPS=200 python dev/probe_devtime.py          # INTERP=1 on a CPU (slow, tiny REPS)
 
-A call whose device events have gaps over GAP_US (the XLA loop's) counts as several
-calls, so its busy and span figures are per group, below the call's own.
+A call whose device events have gaps over `_timing.CALL_GAP_US` (the XLA loop's)
+counts as several calls, so its busy and span figures are per group, below the
+call's own.
 """
 
 import glob
@@ -28,6 +29,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, "experiments")
+from _timing import device_events, per_call
 from bench_geometry import KEYS, rendered_inputs
 
 from s2g_jax.assets import ESTIMATOR, asset_path
@@ -40,38 +42,6 @@ from s2g_jax.skeleton import tshirt_skeleton
 INTERP = bool(int(os.environ.get("INTERP", "0")))
 REPS = int(os.environ.get("REPS", "200"))
 PARTS = os.environ.get("PROBE_PARTS", "refine,est").split(",")
-GAP_US = 50.0  # device events further apart than this belong to different calls
-
-
-def device_events(trace: dict) -> list[tuple[float, float]]:
-    """(start, duration) in us of the complete events on device tracks (a process
-    named /device:...); on a CPU-only trace, none."""
-    ev = trace["traceEvents"] if isinstance(trace, dict) else trace
-    dev_pids = {
-        e["pid"]
-        for e in ev
-        if e.get("ph") == "M"
-        and e.get("name") == "process_name"
-        and "/device:" in str(e.get("args", {}).get("name", ""))
-    }
-    out = [(float(e["ts"]), float(e["dur"])) for e in ev
-           if e.get("ph") == "X" and e.get("pid") in dev_pids and "dur" in e]  # fmt: skip
-    return sorted(out)
-
-
-def per_call(events: list[tuple[float, float]], gap_us: float = GAP_US):
-    """Group device events into calls by gaps longer than ``gap_us``: (busy, span) in
-    us per group."""
-    groups, cur, end = [], [], -np.inf
-    for ts, dur in events:
-        if cur and ts - end > gap_us:
-            groups.append(cur)
-            cur = []
-        cur.append((ts, dur))
-        end = max(end, ts + dur)
-    if cur:
-        groups.append(cur)
-    return [(sum(d for _, d in g), max(t + d for t, d in g) - g[0][0]) for g in groups]
 
 
 def traced(name: str, f, args) -> None:

@@ -40,3 +40,68 @@ def parse_config(config_cls, doc: str | None):
             p.add_argument(flag, type=type(f.default), default=f.default)
     args = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(p.parse_args()).items()}
     return config_cls(**args)
+
+
+#: device events of one call further apart than this (us) start the next call
+CALL_GAP_US = 50.0
+
+
+def device_events(trace: dict | list) -> list[tuple[float, float]]:
+    """(start, duration) in us, sorted, of the complete events on the device tracks (a
+    process named ``/device:...``) of a Perfetto/Chrome trace; [] when there are none
+    (a CPU-only trace has only ``/host:CPU``)."""
+    ev = trace["traceEvents"] if isinstance(trace, dict) else trace
+    dev_pids = {
+        e["pid"]
+        for e in ev
+        if e.get("ph") == "M"
+        and e.get("name") == "process_name"
+        and "/device:" in str(e.get("args", {}).get("name", ""))
+    }
+    out = [(float(e["ts"]), float(e["dur"])) for e in ev
+           if e.get("ph") == "X" and e.get("pid") in dev_pids and "dur" in e]  # fmt: skip
+    return sorted(out)
+
+
+def per_call(events: list[tuple[float, float]], gap_us: float = CALL_GAP_US):
+    """Device events grouped into calls (a gap over ``gap_us`` starts the next one):
+    (busy, span) in us per call, busy the sum of durations, span first start to last
+    end."""
+    groups, cur, end = [], [], -np.inf
+    for ts, dur in events:
+        if cur and ts - end > gap_us:
+            groups.append(cur)
+            cur = []
+        cur.append((ts, dur))
+        end = max(end, ts + dur)
+    if cur:
+        groups.append(cur)
+    return [(sum(d for _, d in g), max(t + d for t, d in g) - g[0][0]) for g in groups]
+
+
+def device_time(fn, *args, repeats: int) -> tuple[float | None, int]:
+    """Median device-busy seconds per call of ``fn(*args)`` from a `jax.profiler`
+    trace of ``repeats`` blocked calls 2 ms apart, and how many calls the trace's
+    gaps gave (a program with long pauses between its kernels shows as more calls than
+    ``repeats``, each part counted alone). (None, 0) where the trace has no device
+    track (the CPU). The wall time of a call, `median_time`, adds the host's dispatch
+    and wait."""
+    import glob
+    import gzip
+    import json
+    import tempfile
+
+    jax.block_until_ready(fn(*args))
+    folder = tempfile.mkdtemp()
+    with jax.profiler.trace(folder, create_perfetto_trace=True):
+        for _ in range(repeats):
+            jax.block_until_ready(fn(*args))
+            time.sleep(0.002)
+    paths = glob.glob(f"{folder}/**/perfetto_trace.json.gz", recursive=True)
+    if not paths:
+        return None, 0
+    with gzip.open(paths[0]) as f:
+        calls = per_call(device_events(json.load(f)))
+    if not calls:
+        return None, 0
+    return 1e-6 * float(np.median([busy for busy, _ in calls])), len(calls)

@@ -20,7 +20,9 @@ from one run; runs on the default JAX backend. On a GPU the last rows time the s
 candidate refinement as one Pallas kernel (`s2g_jax.geometry.refine_fused`), one row
 per ``--fused-settings`` item: ``default`` (the library's choice per batch size) or
 ``warps/chunk[/held_chunks]``; ``--fused on`` runs it in Pallas's interpreter
-elsewhere (a check, not a timing).
+elsewhere (a check, not a timing). On a GPU the "on device" column is batch 1 on the
+device alone (the busy time of a call's kernels in a `jax.profiler` trace); "batch 1
+ms" is the wall time of a call, which adds the host's dispatch and wait.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import median_time, parse_config  # experiments/_timing.py
+from _timing import device_time, median_time, parse_config  # experiments/_timing.py
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import refine_skeleton
@@ -53,6 +55,8 @@ class Config:
     # "/d" after any of them adds two coordinate buffers (`double_buffer`)
     fused_settings: str = "default"
     seed: int = 0
+    # batch 1 on the device alone, from a jax.profiler trace (a GPU; "-" elsewhere)
+    device_time: bool = True
 
 
 def synthetic_inputs(n: int, seed: int = 0):
@@ -115,6 +119,10 @@ def _settings(text: str) -> list[dict]:
     return out
 
 
+def _ms(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
 def main(cfg: Config) -> list[dict]:
     settings = _settings(cfg.fused_settings)  # before the inputs: a typo fails at once
     sk = tshirt_skeleton("M")
@@ -170,6 +178,10 @@ def main(cfg: Config) -> list[dict]:
         tb = median_time(lambda *a, fb=fb: fb(*a).x, *argsb, repeats=max(1, cfg.repeats // 2))
         res = fb(*argsb)
         row = {"variant": name, "batch1_ms": t1 * 1e3, "batch_ms": tb * 1e3 / cfg.batch}
+        d1 = None
+        if cfg.device_time and dev.platform == "gpu":
+            d1, _ = device_time(f1, *args1, repeats=max(cfg.repeats, 20))
+        row["batch1_device_ms"] = None if d1 is None else d1 * 1e3
         row["omega"] = float(np.mean(np.asarray(res.num_omega)))
         row["omega_used"] = float(np.mean(np.asarray(res.num_omega_used)))
         if exact is None:
@@ -185,16 +197,19 @@ def main(cfg: Config) -> list[dict]:
         rows.append(row)
     w = 40
     print(
-        f"{'variant':<{w}}{'batch 1 ms':>11}{f'b{cfg.batch} ms/skel':>14}{'Omega':>7}{'used':>6}"
+        f"{'variant':<{w}}{'batch 1 ms':>11}{'on device':>10}{f'b{cfg.batch} ms/skel':>14}"
+        f"{'Omega':>7}{'used':>6}"
         f"{'dev max mm':>11}{'p99':>8}{'median':>9}{'dE/E med':>10}"
     )
     for r in rows:
         print(
-            f"{r['variant']:<{w}}{r['batch1_ms']:>11.3f}{r['batch_ms']:>14.4f}{r['omega']:>7.0f}"
+            f"{r['variant']:<{w}}{r['batch1_ms']:>11.3f}{_ms(r['batch1_device_ms']):>10}"
+            f"{r['batch_ms']:>14.4f}{r['omega']:>7.0f}"
             f"{r['omega_used']:>6.0f}{r['dev_mm'][0]:>11.4f}{r['dev_mm'][1]:>8.4f}"
             f"{r['dev_mm'][2]:>9.5f}{r['energy_rel']:>10.1e}"
         )
     print("exact row's deviation: the floor (exact vs exact with the input moved 0.1 um)")
+    print("on device: batch 1, the device's busy time per call in a profiler trace (GPU)")
     base = rows[0]
     for r in rows[1:]:
         one, many = base["batch1_ms"] / r["batch1_ms"], base["batch_ms"] / r["batch_ms"]

@@ -29,3 +29,32 @@ def test_script_help(script, monkeypatch):
     assert "usage:" in text, text[:200]
     text = text[text.index("usage:") :]
     assert "--" in text and len(text.splitlines()) > 3  # options, explained
+
+
+def test_device_time_reads_device_tracks_only_and_groups_calls_by_gaps(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import _timing
+
+    trace = {
+        "traceEvents": [
+            {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/host:CPU"}},
+            {"ph": "M", "name": "process_name", "pid": 7, "args": {"name": "/device:GPU:0"}},
+            {"ph": "X", "pid": 1, "ts": 0.0, "dur": 500.0},  # host: not counted
+            {"ph": "X", "pid": 7, "ts": 1012.0, "dur": 5.0},
+            {"ph": "X", "pid": 7, "ts": 1000.0, "dur": 10.0},  # out of order on purpose
+            {"ph": "X", "pid": 7, "ts": 1020.0, "dur": 3.0},
+            {"ph": "X", "pid": 7, "ts": 3000.0, "dur": 7.0},  # a gap: the next call
+            {"ph": "i", "pid": 7, "ts": 3001.0},  # an instant, no duration
+        ]
+    }
+    events = _timing.device_events(trace)
+    assert events == [(1000.0, 10.0), (1012.0, 5.0), (1020.0, 3.0), (3000.0, 7.0)]
+    assert _timing.per_call(events) == [(18.0, 23.0), (7.0, 7.0)]
+    assert _timing.per_call(events, gap_us=5000.0) == [(25.0, 2007.0)]
+    assert _timing.per_call([]) == []
+    # a CPU-only machine: the trace has no device track
+    import jax
+    import jax.numpy as jnp
+
+    if jax.default_backend() == "cpu":
+        assert _timing.device_time(jax.jit(lambda x: x + 1), jnp.ones(3), repeats=2) == (None, 0)
