@@ -21,7 +21,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import median_time  # experiments/_timing.py
+from _timing import device_time, median_time  # experiments/_timing.py
 
 from s2g_jax.assets import ESTIMATOR, asset_path
 from s2g_jax.estimator import load_estimator
@@ -101,12 +101,12 @@ def main(cfg: Config) -> list[dict]:
     if cfg.train == "on":
         rows.append(train_row(cfg, tcfg, model, state, sk))
     print(f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}")
-    print(f"{'what':22s} {'batch':>6s} {'ms/call':>10s} {'frames/s':>12s}")
+    print(f"{'what':30s} {'batch':>6s} {'ms/call':>10s} {'frames/s':>12s}")
     for r in rows:
         if "note" in r:
-            print(f"{r['what']:22s} {r['note']}")
+            print(f"{r['what']:30s} {r['note']}")
             continue
-        print(f"{r['what']:22s} {r['batch']:6d} {r['ms']:10.2f} {r['frames_s']:12.1f}")
+        print(f"{r['what']:30s} {r['batch']:6d} {r['ms']:10.2f} {r['frames_s']:12.1f}")
     return rows
 
 
@@ -143,7 +143,9 @@ def breakdown_rows(cfg: Config, path: str, obs_by_budget: dict, gpu: bool) -> li
     """The artifact's programs jitted and called on inputs already on the device: the
     whole exported program, its network program alone and (GPU) the network followed
     by the fused refinement. Set against the deployed rows, the difference is what
-    the call's host work and transfers cost."""
+    the call's host work and transfers cost. On a GPU, the ", busy" rows are batch 1 on
+    the device alone (the busy time of a call's kernels and copies in a profiler
+    trace), for each program and for the deployed call."""
     from s2g_jax.estimator import _fused_program
 
     est = load_estimator(path, refinement="exported")
@@ -162,7 +164,19 @@ def breakdown_rows(cfg: Config, path: str, obs_by_budget: dict, gpu: bool) -> li
             args = jax.device_put([np.asarray(obs[k][:n]).astype(dt) for k, dt in dtypes])
             t = median_time(fj, w, *args, repeats=cfg.repeats)
             rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+            if gpu and n == 1:
+                rows += _device_row(f"{what}, busy", fj, w, *args, repeats=cfg.repeats)
+    if gpu:  # the deployed call as the default loads it (transfers included)
+        auto = load_estimator(path)
+        args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in dtypes]
+        rows += _device_row(f"deployed ({auto.program}), busy", auto, *args, repeats=cfg.repeats)
     return rows
+
+
+def _device_row(what: str, fn, *args, repeats: int) -> list[dict]:
+    """Batch 1 on the device alone (`_timing.device_time`), as a row."""
+    t, _ = device_time(fn, *args, repeats=max(repeats, 20))
+    return [] if t is None else [{"what": what, "batch": 1, "ms": 1e3 * t, "frames_s": 1 / t}]
 
 
 def _timed_rows(what: str, est, obs: dict, cfg: Config) -> list[dict]:
