@@ -80,28 +80,31 @@ def per_call(events: list[tuple[float, float]], gap_us: float = CALL_GAP_US):
 
 
 def device_time(fn, *args, repeats: int) -> tuple[float | None, int]:
-    """Median device-busy seconds per call of ``fn(*args)`` from a `jax.profiler`
-    trace of ``repeats`` blocked calls 2 ms apart, and how many calls the trace's
-    gaps gave (a program with long pauses between its kernels shows as more calls than
-    ``repeats``, each part counted alone). (None, 0) where the trace has no device
-    track (the CPU). The wall time of a call, `median_time`, adds the host's dispatch
-    and wait."""
+    """Device-busy seconds per call of ``fn(*args)``: the durations of every device
+    event (kernels, copies) in a `jax.profiler` trace of ``repeats`` blocked calls 2 ms
+    apart, summed and divided by ``repeats``; and how many calls `per_call` tells
+    apart in the trace (``repeats`` when the calls' events separate cleanly). (None,
+    0) where the trace has no device track (the CPU) or the profiler fails (the reason
+    is printed). `median_time`, the wall time of a call, adds the host's dispatch and
+    wait to this."""
     import glob
     import gzip
     import json
     import tempfile
 
     jax.block_until_ready(fn(*args))
-    folder = tempfile.mkdtemp()
-    with jax.profiler.trace(folder, create_perfetto_trace=True):
-        for _ in range(repeats):
-            jax.block_until_ready(fn(*args))
-            time.sleep(0.002)
-    paths = glob.glob(f"{folder}/**/perfetto_trace.json.gz", recursive=True)
-    if not paths:
+    with tempfile.TemporaryDirectory() as folder:
+        try:
+            with jax.profiler.trace(folder, create_perfetto_trace=True):
+                for _ in range(repeats):
+                    jax.block_until_ready(fn(*args))
+                    time.sleep(0.002)
+            paths = glob.glob(f"{folder}/**/perfetto_trace.json.gz", recursive=True)
+            with gzip.open(paths[0]) as f:
+                events = device_events(json.load(f))
+        except Exception as e:  # no profiler here: the wall times still stand
+            print(f"device time: no trace ({type(e).__name__}: {str(e)[:200]})")
+            return None, 0
+    if not events:
         return None, 0
-    with gzip.open(paths[0]) as f:
-        calls = per_call(device_events(json.load(f)))
-    if not calls:
-        return None, 0
-    return 1e-6 * float(np.median([busy for busy, _ in calls])), len(calls)
+    return 1e-6 * sum(d for _, d in events) / repeats, len(per_call(events))

@@ -53,8 +53,32 @@ def test_device_time_reads_device_tracks_only_and_groups_calls_by_gaps(monkeypat
     assert _timing.per_call(events, gap_us=5000.0) == [(25.0, 2007.0)]
     assert _timing.per_call([]) == []
     # a CPU-only machine: the trace has no device track
+    import gzip
+    import json
+
     import jax
     import jax.numpy as jnp
 
+    f = jax.jit(lambda x: x + 1)
     if jax.default_backend() == "cpu":
-        assert _timing.device_time(jax.jit(lambda x: x + 1), jnp.ones(3), repeats=2) == (None, 0)
+        assert _timing.device_time(f, jnp.ones(3), repeats=2) == (None, 0)
+
+    # a GPU-like trace, written where the profiler writes its Perfetto file: the busy
+    # time is every device event's duration, summed, per call
+    @contextlib.contextmanager
+    def fake_trace(folder, create_perfetto_trace=False):
+        yield
+        path = pathlib.Path(folder, "plugins", "profile", "run", "perfetto_trace.json.gz")
+        path.parent.mkdir(parents=True)
+        with gzip.open(path, "wt") as fh:
+            json.dump(trace, fh)
+
+    monkeypatch.setattr(jax.profiler, "trace", fake_trace)
+    busy, calls = _timing.device_time(f, jnp.ones(3), repeats=2)
+    assert calls == 2 and abs(busy - 25e-6 / 2) < 1e-12
+
+    def broken_trace(folder, create_perfetto_trace=False):
+        raise RuntimeError("no profiler on this machine")
+
+    monkeypatch.setattr(jax.profiler, "trace", broken_trace)
+    assert _timing.device_time(f, jnp.ones(3), repeats=2) == (None, 0)
