@@ -36,6 +36,7 @@ from s2g_jax.sim.closed_loop import (
     run_alignment,
 )
 from s2g_jax.sim.control_regions import servo_skeleton
+from s2g_jax.stats import paired_t_test, spearman_rho, welch_t_test
 
 
 @dataclasses.dataclass
@@ -59,8 +60,48 @@ class Config:
     # and/or exported artifacts (.s2g), named by --labels (default: file stems).
     estimators: str = "truth"
     labels: str = ""
+    # the row each garment/method's other rows are tested against (a label; "" the
+    # first of --estimators)
+    reference: str = ""
     out: str = "outputs/alignment"
     quick: bool = False
+
+
+def _label(key: str) -> str:
+    parts = key.split("/")
+    return parts[2] if len(parts) > 2 else "truth"
+
+
+def comparisons(rmse: dict, est_err: dict, reference: str) -> list[dict]:
+    """Each row against its garment/method's reference row (``reference`` label, or
+    the first row): Welch's and the paired t-test on the final RMSE (the rows share
+    their trial starts), the median per-trial difference; and for estimator rows
+    Spearman's rho between a trial's estimate error and its final RMSE. Trials whose
+    final RMSE is not finite in either row are left out of that pair."""
+    out = []
+    groups: dict[str, list[str]] = {}
+    for key in rmse:
+        groups.setdefault("/".join(key.split("/")[:2]), []).append(key)
+    for keys in groups.values():
+        ref = next((k for k in keys if _label(k) == reference), keys[0])
+        for key in keys:
+            a, b = np.asarray(rmse[key]), np.asarray(rmse[ref])
+            row = {"row": key, "reference": ref}
+            ok = np.isfinite(a) & np.isfinite(b)
+            if key != ref and ok.sum() >= 2:
+                row["welch_p"] = welch_t_test(a[ok], b[ok]).p
+                row["paired_p"] = paired_t_test(a[ok], b[ok]).p
+                row["median_diff_mm"] = float(np.median(a[ok] - b[ok]))
+            e = np.asarray(est_err.get(key, []))
+            fin = np.isfinite(a) & np.isfinite(e) if e.size == a.size else np.zeros(0, bool)
+            if fin.sum() >= 3:
+                row["spearman_est_final"], row["spearman_p"] = spearman_rho(e[fin], a[fin])
+            out.append(row)
+    return out
+
+
+def _fmt(v, spec: str) -> str:
+    return "-" if v is None or not np.isfinite(v) else format(v, spec)
 
 
 def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
@@ -182,10 +223,25 @@ def main(cfg: Config) -> dict:
             f"{s['failures']:5d} {s['trials_per_min']:11.1f} "
             + (f"{s['estimate_error_mm']:8.1f}" if s["estimate_error_mm"] is not None else "")
         )
+    tests = comparisons(rmse, est_err, cfg.reference)
+    print(
+        "\nagainst the reference row of each garment/method (the same trial starts): "
+        "Welch and paired t-test p, median per-trial difference of the final RMSE; "
+        "rho: Spearman between a trial's estimate error and its final RMSE"
+    )
+    print(f"{'row':30s} {'reference':26s} {'Welch p':>8s} {'paired p':>9s} "
+          f"{'diff mm':>8s} {'rho':>6s} {'rho p':>7s}")  # fmt: skip
+    for t in tests:
+        print(
+            f"{t['row']:30s} {t['reference']:26s} {_fmt(t.get('welch_p'), '8.2g')} "
+            f"{_fmt(t.get('paired_p'), '9.2g')} {_fmt(t.get('median_diff_mm'), '8.2f')} "
+            f"{_fmt(t.get('spearman_est_final'), '6.2f')} {_fmt(t.get('spearman_p'), '7.2g')}"
+        )
     # per trial (the same order in every row): final feature RMSE, skeleton bound and,
     # for estimator rows, the median estimate error over the trial's ticks
     doc = {"config": dataclasses.asdict(cfg), "table": table, "rmse_mm": rmse,
-           "skeleton_bound_mm": bound, "estimate_error_mm": est_err}  # fmt: skip
+           "skeleton_bound_mm": bound, "estimate_error_mm": est_err,
+           "comparisons": tests}  # fmt: skip
     with open(os.path.join(cfg.out, "alignment.json"), "w") as f:
         json.dump(doc, f, indent=1)
     boxplot(rmse, garments, os.path.join(cfg.out, "alignment.png"))

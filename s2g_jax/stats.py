@@ -1,8 +1,9 @@
-"""Small statistics for experiment reports: Welch's two-sample t-test and the
-temporal drift of a sequence of skeleton estimates.
+"""Small statistics for experiment reports: Welch's two-sample t-test, the paired
+t-test, Spearman's rank correlation and the temporal drift of a sequence of skeleton
+estimates.
 
-NumPy float64 only (no SciPy at run time); the tests check the t-test against
-``scipy.stats.ttest_ind(equal_var=False)``.
+NumPy float64 only (no SciPy at run time); the tests check them against
+``scipy.stats.ttest_ind(equal_var=False)``, ``ttest_rel`` and ``spearmanr``.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import numpy as np
 
 
 class WelchResult(NamedTuple):
-    """t statistic, Welch-Satterthwaite degrees of freedom and two-sided p-value."""
+    """t statistic, degrees of freedom (Welch-Satterthwaite for `welch_t_test`, n - 1
+    for `paired_t_test`) and two-sided p-value."""
 
     t: float
     df: float
@@ -58,6 +60,19 @@ def regularized_beta(a: float, b: float, x: float) -> float:
     return 1.0 - math.exp(log_front) * _betacf(b, a, 1.0 - x) / b
 
 
+def _finite_sample(name: str, s: np.ndarray, least: int) -> np.ndarray:
+    if not np.all(np.isfinite(s)):
+        raise ValueError(f"sample {name} has non-finite values")
+    if s.size < least:
+        raise ValueError(f"sample {name} needs at least {least} values, got {s.size}")
+    return s
+
+
+def _two_sided_t(t: float, df: float) -> float:
+    """Two-sided p-value of Student's t with ``df`` degrees of freedom."""
+    return min(1.0, regularized_beta(df / 2.0, 0.5, df / (df + t * t)))
+
+
 def welch_t_test(a: np.ndarray, b: np.ndarray) -> WelchResult:
     """Two-sided Welch t-test of equal means for samples a (n,) and b (m,).
 
@@ -70,21 +85,77 @@ def welch_t_test(a: np.ndarray, b: np.ndarray) -> WelchResult:
         >>> round(r.p, 3)
         0.28
     """
-    x = np.asarray(a, np.float64).ravel()
-    y = np.asarray(b, np.float64).ravel()
-    for name, s in (("a", x), ("b", y)):
-        if not np.all(np.isfinite(s)):
-            raise ValueError(f"sample {name} has non-finite values")
-        if s.size < 2:
-            raise ValueError(f"sample {name} needs at least 2 values, got {s.size}")
+    x = _finite_sample("a", np.asarray(a, np.float64).ravel(), 2)
+    y = _finite_sample("b", np.asarray(b, np.float64).ravel(), 2)
     va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
     se2 = va + vb
     if se2 == 0.0:
         return WelchResult(math.nan, math.nan, math.nan)
     t = float((x.mean() - y.mean()) / math.sqrt(se2))
     df = float(se2**2 / (va**2 / (x.size - 1) + vb**2 / (y.size - 1)))
-    p = regularized_beta(df / 2.0, 0.5, df / (df + t * t))
-    return WelchResult(t, df, min(1.0, p))
+    return WelchResult(t, df, _two_sided_t(t, df))
+
+
+def paired_t_test(a: np.ndarray, b: np.ndarray) -> WelchResult:
+    """Two-sided paired t-test of a zero mean difference a - b, for samples a (n,) and
+    b (n,) taken in pairs (e.g. two methods on the same trial starts).
+
+    Raises ValueError on samples of different sizes, fewer than 2 pairs or non-finite
+    values. When every difference is the same the test is undefined: t and p are NaN.
+
+    Example:
+        >>> r = paired_t_test(np.array([1.0, 2.0, 3.0]), np.array([1.5, 2.1, 3.9]))
+        >>> round(r.p, 3)
+        0.163
+    """
+    x = _finite_sample("a", np.asarray(a, np.float64).ravel(), 2)
+    y = _finite_sample("b", np.asarray(b, np.float64).ravel(), 2)
+    if x.size != y.size:
+        raise ValueError(f"paired samples need the same size, got {x.size} and {y.size}")
+    d = x - y
+    se = math.sqrt(d.var(ddof=1) / d.size)
+    if se == 0.0:
+        return WelchResult(math.nan, math.nan, math.nan)
+    t, df = float(d.mean() / se), float(d.size - 1)
+    return WelchResult(t, df, _two_sided_t(t, df))
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 1..n, ties given the mean of the ranks they span."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(x.size)
+    ranks[order] = np.arange(1, x.size + 1)
+    xs = np.sort(x)
+    for v in np.unique(xs[1:][np.diff(xs) == 0]):  # each value that occurs more than once
+        ranks[x == v] = ranks[x == v].mean()
+    return ranks
+
+
+def spearman_rho(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Spearman's rank correlation of paired samples a (n,) and b (n,), and its
+    two-sided p-value by the t approximation (n - 2 degrees of freedom).
+
+    Raises ValueError on samples of different sizes, fewer than 3 pairs or non-finite
+    values. A sample whose values are all equal has no ranks to correlate: NaN, NaN.
+
+    Example:
+        >>> rho, p = spearman_rho(np.array([1.0, 2.0, 3.0, 4.0]), np.array([2.0, 1.0, 4.0, 3.0]))
+        >>> round(rho, 2)
+        0.6
+    """
+    x = _finite_sample("a", np.asarray(a, np.float64).ravel(), 3)
+    y = _finite_sample("b", np.asarray(b, np.float64).ravel(), 3)
+    if x.size != y.size:
+        raise ValueError(f"paired samples need the same size, got {x.size} and {y.size}")
+    rx, ry = _ranks(x) - (x.size + 1) / 2, _ranks(y) - (y.size + 1) / 2
+    den = math.sqrt(float(np.sum(rx * rx) * np.sum(ry * ry)))
+    if den == 0.0:
+        return math.nan, math.nan
+    rho = float(np.clip(np.sum(rx * ry) / den, -1.0, 1.0))
+    df = x.size - 2.0
+    if abs(rho) == 1.0:
+        return rho, 0.0
+    return rho, _two_sided_t(rho * math.sqrt(df / (1.0 - rho * rho)), df)
 
 
 def _rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -82,3 +82,34 @@ def test_device_time_reads_device_tracks_only_and_groups_calls_by_gaps(monkeypat
 
     monkeypatch.setattr(jax.profiler, "trace", broken_trace)
     assert _timing.device_time(f, jnp.ones(3), repeats=2) == (None, 0)
+
+
+def test_alignment_compares_each_row_with_its_groups_reference(monkeypatch):
+    import numpy as np
+    import scipy.stats
+
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import alignment
+
+    rng = np.random.default_rng(0)
+    full, wos, truth = rng.normal(18, 5, 12), rng.normal(20, 5, 12), rng.normal(24, 5, 12)
+    wos[3] = np.nan  # a failed trial: left out of its pair only
+    err = rng.normal(20, 3, 12)
+    rmse = {"M/global": truth.tolist(), "M/global/Full": full.tolist(),
+            "M/global/WoS": wos.tolist(), "M/hier/Full": (full + 9).tolist()}  # fmt: skip
+    est = {"M/global/Full": err.tolist(), "M/global/WoS": err.tolist()}
+    rows = {r["row"]: r for r in alignment.comparisons(rmse, est, "Full")}
+    assert {r["reference"] for r in rows.values()} == {"M/global/Full", "M/hier/Full"}
+    ok = np.isfinite(wos)
+    r = rows["M/global/WoS"]
+    want = scipy.stats.ttest_ind(wos[ok], full[ok], equal_var=False).pvalue
+    assert np.isclose(r["welch_p"], want, rtol=1e-6)
+    assert np.isclose(r["paired_p"], scipy.stats.ttest_rel(wos[ok], full[ok]).pvalue, rtol=1e-6)
+    assert np.isclose(r["median_diff_mm"], np.median(wos[ok] - full[ok]))
+    rho = scipy.stats.spearmanr(err[ok], wos[ok]).statistic
+    assert np.isclose(r["spearman_est_final"], rho)
+    assert "welch_p" not in rows["M/global/Full"]  # the reference itself
+    assert "spearman_est_final" not in rows["M/global"]  # truth: no estimate error
+    # no reference label given: the first row of each group
+    first = {r["row"]: r["reference"] for r in alignment.comparisons(rmse, est, "")}
+    assert first["M/global/WoS"] == "M/global" and first["M/hier/Full"] == "M/hier/Full"

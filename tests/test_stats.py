@@ -1,4 +1,4 @@
-"""Welch's t-test against SciPy on random samples."""
+"""Welch's and the paired t-test and Spearman's rho against SciPy on random samples."""
 
 import math
 
@@ -9,7 +9,7 @@ import scipy.stats
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from s2g_jax.stats import regularized_beta, welch_t_test
+from s2g_jax.stats import paired_t_test, regularized_beta, spearman_rho, welch_t_test
 
 
 @settings(max_examples=60, deadline=None)
@@ -43,6 +43,48 @@ def test_bad_samples_get_clear_errors():
         welch_t_test(np.array([1.0, np.nan]), np.array([1.0, 2.0]))
     r = welch_t_test(np.ones(3), np.ones(4))
     assert math.isnan(r.t) and math.isnan(r.p)
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(2, 40), shift=st.floats(-2, 2), noise=st.floats(0.01, 3),
+       seed=st.integers(0, 2**31 - 1))  # fmt: skip
+def test_paired_t_test_matches_scipy(n, shift, noise, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0.0, 1.0, n)
+    b = a + shift + rng.normal(0.0, noise, n)
+    got = paired_t_test(a, b)
+    ref = scipy.stats.ttest_rel(a, b)
+    assert got.df == n - 1
+    assert math.isclose(got.t, ref.statistic, rel_tol=1e-9, abs_tol=1e-12)
+    assert math.isclose(got.p, ref.pvalue, rel_tol=1e-6, abs_tol=1e-12)
+
+
+@settings(max_examples=80, deadline=None)
+@given(n=st.integers(3, 40), coupling=st.floats(-2, 2), levels=st.integers(2, 50),
+       seed=st.integers(0, 2**31 - 1))  # fmt: skip
+def test_spearman_matches_scipy_with_and_without_ties(n, coupling, levels, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, levels, n).astype(float)  # few levels: many ties
+    b = coupling * a + rng.normal(0.0, 1.0, n)
+    if np.all(a == a[0]):
+        assert all(math.isnan(v) for v in spearman_rho(a, b))
+        return
+    rho, p = spearman_rho(a, b)
+    ref = scipy.stats.spearmanr(a, b)
+    assert math.isclose(rho, ref.statistic, rel_tol=1e-9, abs_tol=1e-12)
+    assert math.isclose(p, ref.pvalue, rel_tol=1e-6, abs_tol=1e-9)
+
+
+def test_paired_and_rank_tests_refuse_bad_samples():
+    with pytest.raises(ValueError, match="same size"):
+        paired_t_test(np.ones(3), np.ones(4))
+    with pytest.raises(ValueError, match="at least 3"):
+        spearman_rho(np.array([1.0, 2.0]), np.array([2.0, 1.0]))
+    with pytest.raises(ValueError, match="non-finite"):
+        spearman_rho(np.array([1.0, 2.0, np.inf]), np.array([2.0, 1.0, 0.0]))
+    r = paired_t_test(np.arange(4.0), np.arange(4.0) + 1)  # every difference the same
+    assert math.isnan(r.t) and math.isnan(r.p)
+    assert spearman_rho(np.arange(5.0), 2 * np.arange(5.0)) == (1.0, 0.0)
 
 
 def _rot(axis, angle):
