@@ -101,7 +101,10 @@ def comparisons(rmse: dict, est_err: dict, reference: str) -> list[dict]:
 
 
 def _fmt(v, spec: str) -> str:
-    return "-" if v is None or not np.isfinite(v) else format(v, spec)
+    """``v`` formatted by ``spec`` ("8.2g"), or "-" in the same width when missing."""
+    if v is None or not np.isfinite(v):
+        return "-".rjust(int(spec.split(".")[0]))
+    return format(v, spec)
 
 
 def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
