@@ -131,6 +131,10 @@ def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
         "estimate_error_mm": float(np.median(res["estimate_error_mm"]))
         if "estimate_error_mm" in res
         else None,
+        # the bound with the servo's view: the last estimate aligned onto the goal's
+        "estimate_bound_mm": float(np.nanmedian(res["estimate_bound"] * 1000))
+        if "estimate_bound" in res
+        else None,
         "first_batch_s": float(res["seconds"][0]),
         "median_mm_per_tick": np.median(res["rmse_per_tick"] * 1000, axis=0).round(2).tolist(),
         # per region: median over trials of its translation error (mm) at each tick,
@@ -174,7 +178,7 @@ def main(cfg: Config) -> dict:
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
     estimators = _estimators(cfg)
     os.makedirs(cfg.out, exist_ok=True)
-    table, rmse, bound, est_err = {}, {}, {}, {}
+    table, rmse, bound, est_err, est_bound = {}, {}, {}, {}, {}
     for g in garments:
         for m in methods:
             setup = AlignmentSetup(
@@ -207,16 +211,18 @@ def main(cfg: Config) -> dict:
                 bound[key] = (res["skeleton_bound"] * 1000).tolist()
                 if "estimate_error_mm" in res:
                     est_err[key] = np.asarray(res["estimate_error_mm"]).tolist()
+                    est_bound[key] = (res["estimate_bound"] * 1000).tolist()
     print(
         f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm);"
         " floor: the final RMSE left after the best rigid in-plane fit (median);"
         " bound: the final RMSE left if the true skeleton were moved exactly onto the"
-        " taught one (median)"
+        " taught one (median); est bound: the same for the servo's last estimate and"
+        " its goal"
     )
     head = f"{'garment/method':26s} {'start':>6s} {'median':>7s} {'p95':>6s} {'max':>6s} "
     head += f"{'floor':>6s} {'bound':>6s} {'loops':>6s} {'aligned':>8s} {'fail':>5s} "
     head += f"{'trials/min':>11s} "
-    print(head + f"{'est err':>8s}")
+    print(head + f"{'est err':>8s} {'est bound':>9s}")
     for k, s in table.items():
         print(
             f"{k:26s} {s['start_median_mm']:6.1f} {s['median_mm']:7.2f} {s['p95_mm']:6.2f} "
@@ -224,7 +230,9 @@ def main(cfg: Config) -> dict:
             f"{s['mean_loops']:6.2f} "
             f"{100 * s['aligned_share']:7.0f}% "
             f"{s['failures']:5d} {s['trials_per_min']:11.1f} "
-            + (f"{s['estimate_error_mm']:8.1f}" if s["estimate_error_mm"] is not None else "")
+            + _fmt(s["estimate_error_mm"], "8.1f")
+            + " "
+            + _fmt(s["estimate_bound_mm"], "9.1f")
         )
     tests = comparisons(rmse, est_err, cfg.reference)
     print(
@@ -241,9 +249,11 @@ def main(cfg: Config) -> dict:
             f"{_fmt(t.get('spearman_est_final'), '6.2f')} {_fmt(t.get('spearman_p'), '7.2g')}"
         )
     # per trial (the same order in every row): final feature RMSE, skeleton bound and,
-    # for estimator rows, the median estimate error over the trial's ticks
+    # for estimator rows, the median estimate error over the trial's ticks and the
+    # bound with the last estimate
     doc = {"config": dataclasses.asdict(cfg), "table": table, "rmse_mm": rmse,
            "skeleton_bound_mm": bound, "estimate_error_mm": est_err,
+           "estimate_bound_mm": est_bound,
            "comparisons": tests}  # fmt: skip
     with open(os.path.join(cfg.out, "alignment.json"), "w") as f:
         json.dump(doc, f, indent=1)

@@ -123,6 +123,16 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     assert res["skeleton_bound"].shape == (2,) and np.all(np.isfinite(res["skeleton_bound"]))
     for k in ("initial_rmse", "rmse", "rmse_per_tick", "loops", "skeleton_bound"):
         np.testing.assert_allclose(swapped[k][::-1], res[k], rtol=0, atol=1e-6, err_msg=k)
+    # The bound with the servo's own view: the last estimate aligned onto the goal.
+    from s2g_jax.sim.closed_loop import skeleton_bound_xy
+    from s2g_jax.sim.control_regions import bound_vertices
+
+    ids, mask = bound_vertices(setup)
+    for i in range(2):
+        want = skeleton_bound_xy(res["estimates"][i, -1], res["features"][i, -1],
+                                 res["desired"], res["desired_features"], ids, mask,
+                                 run.platen)  # fmt: skip
+        assert abs(float(want) - res["estimate_bound"][i]) < 1e-6
     # One trial as a LoopRecord (what `estimated_servo_loop` returns).
     rec = loop_record(run, res, 0)
     n = len(rec.reasons) + 1

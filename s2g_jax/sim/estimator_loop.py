@@ -188,7 +188,9 @@ def estimated_trials(
     ``initial_rmse``, ``rmse_per_tick`` (N, T), ``errors_per_tick`` (N, T, R, 3),
     ``region_per_tick``, ``loops``, ``ticks``, ``aligned``, ``reason``; T = ticks run)
     plus ``estimate_error_mm`` (N,), the median vertex error of the estimates, and
-    ``skeleton_bound`` (N,) (`closed_loop.skeleton_bound_xy` of the true skeletons). With
+    ``skeleton_bound`` (N,) (`closed_loop.skeleton_bound_xy` of the true skeletons),
+    ``estimate_bound`` (N,) (the same for the last estimate against the estimated
+    goal: the print error left if the servo's view were aligned exactly). With
     ``keep_states`` also the records of the S = ``ticks_run`` + 1 observed states:
     ``x`` (N, S, Nv, 3), ``features``, ``estimates``, ``truth`` (N, S, V, 3),
     ``valid`` (N, S), and ``desired`` (V, 3), ``desired_features``, ``taught_truth``.
@@ -302,12 +304,19 @@ def estimated_trials(
             taught_truth["skeleton"][0], goal_f,
             bound_ids, bound_mask, cell.platen,
         )  # fmt: skip
+        # the same with the servo's own view: the last estimate aligned exactly onto
+        # the estimated goal (how well the estimate stands in for the print)
+        est_bounds = _skeleton_bounds(
+            out["estimates"][:, -1], out["features"][:, -1], desired, goal_f,
+            bound_ids, bound_mask, cell.platen,
+        )  # fmt: skip
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
             "rigid_floor": np.asarray(_rigid_floors(out["features"][:, -1], goal_f)),
             "initial_rigid_floor": np.asarray(_rigid_floors(out["features"][:, 0], goal_f)),
             "skeleton_bound": np.asarray(bounds),
+            "estimate_bound": np.asarray(est_bounds),
             "loops": np.asarray(servo.regional_loops),
             "aligned": done & (stop == ALIGNED),
             "reason": np.where(done, stop, MOVING),
