@@ -4,8 +4,13 @@ For each garment, N trials start from random dressed states (the same starts for
 every method) and servo toward the taught state (the medoid of 16 dressings within
 2 mm of offset 0, `closed_loop.dress_taught`). Reported per garment and method: the
 feature points' final RMSE in the xy-plane (median, p95, max), the
-start RMSE, regional loops, the share of trials that stopped aligned, failures
-(non-finite result), and trials per minute. Writes ``alignment.json`` and a boxplot.
+start RMSE, the rigid floor, the skeleton bound (the print error exact alignment of
+the true skeleton would leave; "est bound" the same for the servo's estimate),
+regional loops, the share of trials that stopped aligned, failures (non-finite
+result), and trials per minute. Then each row against its garment/method's reference
+row (`comparisons`: Welch and paired t-tests on the same starts, and how well a
+trial's estimate error predicts its final error). Writes ``alignment.json`` (per-trial
+records too) and boxplots.
 
 The estimate is ground truth plus noise ("truth"), or an exported estimator run in
 the loop on rendered observations (rows ``garment/method/label``, with the median
