@@ -280,6 +280,7 @@ def closed_loop(args, est, gains) -> dict:
         "final_rmse_mm": round(float(rec.rmse[-1] * 1000), 1),
         # what would be left if the true skeleton were moved exactly onto the taught one
         "skeleton_bound_mm": round(rec.skeleton_bound * 1000, 1),
+        "estimate_bound_mm": round(rec.estimate_bound * 1000, 1),
         "rmse_per_tick_mm": np.round(rec.rmse * 1000, 1).tolist(),
         "regional_loops": rec.loops,
         "ticks": len(rec.reasons),
@@ -302,9 +303,11 @@ def plot_closed_loop(rec, out: pathlib.Path) -> None:
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.plot(rec.rmse * 1000, "o-", label="print points")
-    # where exact alignment of the final true skeleton would leave the print: the
-    # servo sees only the skeleton, so it cannot do better than this line
+    # where exact alignment of the final skeleton would leave the print, for the true
+    # skeleton and for the servo's own estimate: the servo sees only the skeleton, so
+    # it ends near these lines (not a strict floor: docs/paper_results.md)
     ax.axhline(rec.skeleton_bound * 1000, ls="--", c="gray", label="skeleton bound")
+    ax.axhline(rec.estimate_bound * 1000, ls=":", c="gray", label="estimate bound")
     ax.set_ylim(bottom=0)
     ax.legend()
     ax.set_xlabel("servo tick")

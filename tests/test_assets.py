@@ -141,6 +141,7 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     assert rec.reasons[0] == "moving"  # a 2 cm offset is out of tolerance
     assert rec.rmse[0] == res["initial_rmse"][0] and rec.unfolded.shape == (3, 46, 2)
     assert rec.skeleton_bound == res["skeleton_bound"][0]
+    assert rec.estimate_bound == res["estimate_bound"][0]
     # every phase of the loop was timed
     assert set(rec.seconds) == {"taught", "start", "sense", "estimate", "tick"}
     assert all(v > 0 for v in rec.seconds.values()), rec.seconds

@@ -62,7 +62,8 @@ class LoopRecord:
             ``unfolded`` (3, V, 2). loops: regional loops used. valid: (T+1,) flags.
         region_vertices: list of index arrays of the control regions.
         skeleton_bound: the final feature RMSE (m) that exact alignment of the true
-            skeleton would leave (`closed_loop.skeleton_bound_xy`).
+            skeleton would leave (`closed_loop.skeleton_bound_xy`); estimate_bound:
+            the same for the last estimate aligned onto the estimated goal.
         seconds: wall-clock seconds per phase of the run, compiles included
             (`estimated_trials`' ``run.seconds``).
     """
@@ -82,6 +83,7 @@ class LoopRecord:
     region_vertices: list
     faces: np.ndarray
     skeleton_bound: float
+    estimate_bound: float
     seconds: dict
 
 
@@ -397,5 +399,6 @@ def loop_record(run, results: dict, i: int) -> LoopRecord:
         region_vertices=[sk.region(n) for n in sk.region_names],
         faces=np.asarray(run.mesh.faces),
         skeleton_bound=float(r["skeleton_bound"][i]),
+        estimate_bound=float(r["estimate_bound"][i]),
         seconds={k: round(v, 2) for k, v in run.seconds.items()},
     )
