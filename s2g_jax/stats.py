@@ -60,12 +60,20 @@ def regularized_beta(a: float, b: float, x: float) -> float:
     return 1.0 - math.exp(log_front) * _betacf(b, a, 1.0 - x) / b
 
 
-def _finite_sample(name: str, s: np.ndarray, least: int) -> np.ndarray:
-    if not np.all(np.isfinite(s)):
-        raise ValueError(f"sample {name} has non-finite values")
-    if s.size < least:
-        raise ValueError(f"sample {name} needs at least {least} values, got {s.size}")
-    return s
+def _samples(a, b, least: int, paired: bool) -> tuple[np.ndarray, np.ndarray]:
+    """a and b as flat float64 arrays, each finite with at least ``least`` values (and
+    of one size when ``paired``); ValueError naming the sample otherwise."""
+    out = []
+    for name, v in (("a", a), ("b", b)):
+        s = np.asarray(v, np.float64).ravel()
+        if not np.all(np.isfinite(s)):
+            raise ValueError(f"sample {name} has non-finite values")
+        if s.size < least:
+            raise ValueError(f"sample {name} needs at least {least} values, got {s.size}")
+        out.append(s)
+    if paired and out[0].size != out[1].size:
+        raise ValueError(f"paired samples need the same size, got {out[0].size} and {out[1].size}")
+    return out[0], out[1]
 
 
 def _two_sided_t(t: float, df: float) -> float:
@@ -85,8 +93,7 @@ def welch_t_test(a: np.ndarray, b: np.ndarray) -> WelchResult:
         >>> round(r.p, 3)
         0.28
     """
-    x = _finite_sample("a", np.asarray(a, np.float64).ravel(), 2)
-    y = _finite_sample("b", np.asarray(b, np.float64).ravel(), 2)
+    x, y = _samples(a, b, 2, paired=False)
     va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
     se2 = va + vb
     if se2 == 0.0:
@@ -108,10 +115,7 @@ def paired_t_test(a: np.ndarray, b: np.ndarray) -> WelchResult:
         >>> round(r.p, 3)
         0.163
     """
-    x = _finite_sample("a", np.asarray(a, np.float64).ravel(), 2)
-    y = _finite_sample("b", np.asarray(b, np.float64).ravel(), 2)
-    if x.size != y.size:
-        raise ValueError(f"paired samples need the same size, got {x.size} and {y.size}")
+    x, y = _samples(a, b, 2, paired=True)
     d = x - y
     se = math.sqrt(d.var(ddof=1) / d.size)
     if se == 0.0:
@@ -143,10 +147,7 @@ def spearman_rho(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
         >>> round(rho, 2)
         0.6
     """
-    x = _finite_sample("a", np.asarray(a, np.float64).ravel(), 3)
-    y = _finite_sample("b", np.asarray(b, np.float64).ravel(), 3)
-    if x.size != y.size:
-        raise ValueError(f"paired samples need the same size, got {x.size} and {y.size}")
+    x, y = _samples(a, b, 3, paired=True)
     rx, ry = _ranks(x) - (x.size + 1) / 2, _ranks(y) - (y.size + 1) / 2
     den = math.sqrt(float(np.sum(rx * rx) * np.sum(ry * ry)))
     if den == 0.0:
