@@ -214,17 +214,13 @@ def held_rows(sk, args, row, xla):
 
 
 def settings_rows(sk, args, row, xla):
-    """Warps / chunk / held chunks combinations (PROBE_SETTINGS, "w/c/h" items, or
-    "w/c/h/d" for two coordinate buffers, `double_buffer`), alternated with the XLA
-    loop, batch 1, 50 iterations."""
+    """Warps / chunk / held chunks combinations (PROBE_SETTINGS, "w/c/h" items),
+    alternated with the XLA loop, batch 1, 50 iterations."""
     items = os.environ.get("PROBE_SETTINGS", "8/128/0,8/128/2,8/64/4,16/128/2,16/64/4,4/64/4")
     fs = {"XLA loop": xla(50)}
     for item in items.split(","):
-        w, c, h, *d = item.split("/")
-        double = d == ["d"]
-        fs[f"kernel w{w} c{c} held{h}{' 2buf' if double else ''}"] = kernel_fn(
-            sk, num_warps=int(w), chunk=int(c), held_chunks=int(h), double_buffer=double
-        )
+        w, c, h = (int(v) for v in item.split("/"))
+        fs[f"kernel w{w} c{c} held{h}"] = kernel_fn(sk, num_warps=w, chunk=c, held_chunks=h)
     alternate(fs, args, row)
 
 

@@ -73,7 +73,9 @@ class Config:
 
 
 def _label(key: str) -> str:
-    parts = key.split("/")
+    """A row key's estimator label: ``garment/method`` is the truth row,
+    ``garment/method/label`` an estimator's (a label may hold "/" itself)."""
+    parts = key.split("/", 2)
     return parts[2] if len(parts) > 2 else "truth"
 
 
@@ -86,7 +88,7 @@ def comparisons(rmse: dict, est_err: dict, reference: str) -> list[dict]:
     out = []
     groups: dict[str, list[str]] = {}
     for key in rmse:
-        groups.setdefault("/".join(key.split("/")[:2]), []).append(key)
+        groups.setdefault("/".join(key.split("/", 2)[:2]), []).append(key)
     for keys in groups.values():
         ref = next((k for k in keys if _label(k) == reference), keys[0])
         for key in keys:
@@ -214,8 +216,9 @@ def main(cfg: Config) -> dict:
                 table[key] = summarize(res, servo_skeleton(setup).region_names)
                 rmse[key] = (res["rmse"] * 1000).tolist()
                 bound[key] = (res["skeleton_bound"] * 1000).tolist()
-                if "estimate_error_mm" in res:
+                if "estimate_error_mm" in res:  # estimator rows
                     est_err[key] = np.asarray(res["estimate_error_mm"]).tolist()
+                if "estimate_bound" in res:
                     est_bound[key] = (res["estimate_bound"] * 1000).tolist()
     print(
         f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm);"

@@ -51,8 +51,7 @@ class Config:
     unrolls: str = "1"  # comma-separated lax.scan unroll factors for the default variant
     fused: str = "auto"  # the one-kernel form: auto (on a GPU), on (interpreted off a GPU), off
     # the kernel's launch settings, one row each, comma-separated: "default" (the
-    # library's choice for each batch size), "warps/chunk" or "warps/chunk/held_chunks";
-    # "/d" after any of them adds two coordinate buffers (`double_buffer`)
+    # library's choice for each batch size), "warps/chunk" or "warps/chunk/held_chunks"
     fused_settings: str = "default"
     seed: int = 0
     # batch 1 on the device alone, from a jax.profiler trace (a GPU; "-" elsewhere)
@@ -89,21 +88,16 @@ def _percentiles_mm(a, b) -> tuple[float, float, float]:
     return float(d.max()), float(np.percentile(d, 99)), float(np.median(d))
 
 
-_SETTING_WORDS = {"num_warps": "{} warps", "chunk": "chunk {}", "held_chunks": "held {}",
-                  "double_buffer": "two buffers"}  # fmt: skip
+_SETTING_WORDS = {"num_warps": "{} warps", "chunk": "chunk {}", "held_chunks": "held {}"}
 
 
 def _settings(text: str) -> list[dict]:
-    """ "default,8/32,4/64/4,default/d" -> [{}, {num_warps: 8, chunk: 32},
-    {.., held_chunks: 4}, {double_buffer: True}]: the fused rows' keyword arguments
-    ({} keeps the library's defaults)."""
+    """ "default,8/32,4/64/4" -> [{}, {num_warps: 8, chunk: 32}, {.., held_chunks: 4}]:
+    the fused rows' keyword arguments ({} keeps the library's defaults)."""
     out = []
     for item in text.split(","):
-        double = item.endswith("/d")
-        item = item.removesuffix("/d")
-        extra = {"double_buffer": True} if double else {}
         if item == "default":
-            out.append(extra)
+            out.append({})
             continue
         try:
             vals = [int(v) for v in item.split("/")]
@@ -111,11 +105,10 @@ def _settings(text: str) -> list[dict]:
             vals = []
         if len(vals) not in (2, 3):
             msg = (f"--fused-settings {text!r}: give 'default' or warps/chunk[/held_chunks] "
-                   "items, each with an optional /d, e.g. default,4/128,4/64/4,"
-                   "default/d")  # fmt: skip
+                   "items, e.g. default,4/128,4/64/4")  # fmt: skip
             raise SystemExit(msg)
         keys = ("num_warps", "chunk", "held_chunks")[: len(vals)]
-        out.append(dict(zip(keys, vals, strict=True)) | extra)
+        out.append(dict(zip(keys, vals, strict=True)))
     return out
 
 

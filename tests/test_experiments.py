@@ -96,12 +96,12 @@ def test_alignment_compares_each_row_with_its_groups_reference(monkeypatch):
     wos[3] = np.nan  # a failed trial: left out of its pair only
     err = rng.normal(20, 3, 12)
     rmse = {"M/global": truth.tolist(), "M/global/Full": full.tolist(),
-            "M/global/WoS": wos.tolist(), "M/hier/Full": (full + 9).tolist()}  # fmt: skip
-    est = {"M/global/Full": err.tolist(), "M/global/WoS": err.tolist()}
+            "M/global/W/o S": wos.tolist(), "M/hier/Full": (full + 9).tolist()}  # fmt: skip
+    est = {"M/global/Full": err.tolist(), "M/global/W/o S": err.tolist()}
     rows = {r["row"]: r for r in alignment.comparisons(rmse, est, "Full")}
     assert {r["reference"] for r in rows.values()} == {"M/global/Full", "M/hier/Full"}
     ok = np.isfinite(wos)
-    r = rows["M/global/WoS"]
+    r = rows["M/global/W/o S"]  # a label with "/" in it stays in its group
     want = scipy.stats.ttest_ind(wos[ok], full[ok], equal_var=False).pvalue
     assert np.isclose(r["welch_p"], want, rtol=1e-6)
     assert np.isclose(r["paired_p"], scipy.stats.ttest_rel(wos[ok], full[ok]).pvalue, rtol=1e-6)
@@ -112,4 +112,6 @@ def test_alignment_compares_each_row_with_its_groups_reference(monkeypatch):
     assert "spearman_est_final" not in rows["M/global"]  # truth: no estimate error
     # no reference label given: the first row of each group
     first = {r["row"]: r["reference"] for r in alignment.comparisons(rmse, est, "")}
-    assert first["M/global/WoS"] == "M/global" and first["M/hier/Full"] == "M/hier/Full"
+    assert first["M/global/W/o S"] == "M/global" and first["M/hier/Full"] == "M/hier/Full"
+    by_label = {r["row"]: r["reference"] for r in alignment.comparisons(rmse, est, "W/o S")}
+    assert by_label["M/global/Full"] == "M/global/W/o S"

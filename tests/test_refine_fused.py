@@ -114,9 +114,6 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     chunk, dense = data.draw(st.sampled_from([16, 128])), data.draw(st.sampled_from([16, 64]))
     seed, split = data.draw(st.integers(0, 2**16)), data.draw(st.booleans())
     held = data.draw(st.sampled_from([0, 1, 3, 4]))  # chunks of slot data kept in registers
-    # two coordinate buffers in turn: an odd count ends in the second (the interpreter
-    # runs a program's threads in order, so this checks the indexing, not the barriers)
-    double, iters = data.draw(st.booleans()), data.draw(st.sampled_from([7, 8]))
     xr, p, pm, s, sm = _problems(2, seed, num_points=n_p, num_segments=n_s)
     rng = np.random.default_rng(seed)
     pm = pm & jnp.asarray(rng.random(pm.shape) < 0.8)
@@ -124,35 +121,18 @@ def test_random_sizes_masks_and_settings_match_the_xla_refinement(data):
     p, s = p.at[0, 0, 1].set(jnp.nan), s.at[1, 0, 1, 2].set(jnp.inf)
     ref = jax.vmap(
         lambda x, p, pm, s, sm: refine_skeleton(
-            x, SK.edges, p, pm, s, sm, num_iters=iters, num_candidates=k, max_omega=max_omega
+            x, SK.edges, p, pm, s, sm, num_iters=8, num_candidates=k, max_omega=max_omega
         )
     )(xr, p, pm, s, sm)
     out = refine_skeletons_fused(
-        xr, SK.edges, p, pm, s, sm, num_iters=iters, num_candidates=k, max_omega=max_omega,
+        xr, SK.edges, p, pm, s, sm, num_iters=8, num_candidates=k, max_omega=max_omega,
         interpret=True, chunk=chunk, dense_chunk=dense, split_setup=split, held_chunks=held,
-        double_buffer=double,
     )  # fmt: skip
     for name in ("refined", "num_endpoints", "num_omega", "num_omega_used"):
         np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)
     np.testing.assert_allclose(out.x, ref.x, rtol=0, atol=1e-6)
     for name in ("energy_initial", "energy_final"):
         np.testing.assert_allclose(getattr(out, name), getattr(ref, name), rtol=1e-5, atol=1e-12)
-
-
-@pytest.mark.parametrize("num_iters", [1, 2, 5])
-def test_two_coordinate_buffers_give_the_result_of_one(num_iters):
-    # the same sums in the same order; only where the iterates are stored differs, so
-    # the results must be bit-identical, also when the last iterate is in either buffer
-    xr, p, pm, s, sm = _problems(2, 11)
-    one, two = (
-        refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, num_iters=num_iters, interpret=True,
-                               double_buffer=d)
-        for d in (False, True)
-    )  # fmt: skip
-    for name in ("x", "energy_initial", "energy_final", "refined"):
-        np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
-    if num_iters:
-        assert float(np.max(np.abs(np.asarray(two.x - xr)))) > 0  # it moved
 
 
 @pytest.mark.parametrize("split", [False, True])
@@ -192,17 +172,13 @@ def test_bad_rows_are_flagged_and_shapes_checked():
         refine_skeletons_fused(xr, SK.edges, p, pm, s, sm, interpret=True, held_chunks=-1)
 
 
-@pytest.mark.parametrize(("split", "double"), [(False, False), (True, False), (True, True)])
-def test_the_kernel_lowers_to_triton_for_cuda(split, double):
+@pytest.mark.parametrize("split", [False, True])
+def test_the_kernel_lowers_to_triton_for_cuda(split):
     # Without a GPU this still runs Pallas's Triton lowering: every op in the kernel
     # must have a Triton form (gathers from refs, one-hot sums, barriers, loops).
     args = _problems(2, 3, num_points=2048, num_segments=128)
     lowered = (
-        jax.jit(
-            lambda x, *a: refine_skeletons_fused(
-                x, SK.edges, *a, split_setup=split, double_buffer=double
-            )
-        )
+        jax.jit(lambda x, *a: refine_skeletons_fused(x, SK.edges, *a, split_setup=split))
         .trace(*args)
         .lower(lowering_platforms=("cuda",))
     )

@@ -151,7 +151,7 @@ def _prepass_kernel(k, n, block):
     return kernel
 
 
-def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=False):
+def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0):
     """The kernel for one skeleton per program; ``n`` holds the static sizes: V, E,
     Np, the endpoint count Q = 2 Ns, the kept Omega points K, their padded forms vn,
     en, npp (powers of 2) and the slot capacity sl (a power of 2 > Q + K).
@@ -173,16 +173,13 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
     iteration (deterministic, unlike atomics). The edge-length term is taken per
     vertex, one incident edge per round (rounds found once, in order of edge index),
     so it needs no tile. Then Adam's update. The energy is evaluated before and
-    after. With ``double`` the coordinates alternate between two buffers (an
-    iteration reads one and writes the other), so an iteration needs one barrier
-    instead of two."""
+    after."""
     barrier = _pallas.barrier(interpret)
     n_v, n_e, n_p, n_q, n_k = n["V"], n["E"], n["Np"], n["Q"], n["K"]
     vn, en, npp, sl = n["vn"], n["en"], n["npp"], n["sl"]
     dump = sl - 1  # where the compaction sends what it does not keep: never a slot
     f32, i32 = jnp.float32, jnp.int32
     scan_q, scan_p = min(SCAN, _pallas.next_pow2(n_q)), min(SCAN, npp)
-    nbuf = 2 if double else 1  # coordinate buffers per skeleton
 
     def kernel(*refs):
         xr_ref, e_ref, p_ref, pm_ref, s_ref, sm_ref, par_ref = refs[:7]
@@ -190,8 +187,7 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
         x_ref, st_ref, sp_ref, ia_ref, ib_ref, fl_ref, nb_ref, rl_ref = refs[10 if pre else 7 :]
         # fl_ref: the Omega flags (npp per skeleton), or with ``pre`` each slot's item
         b = pl.program_id(0)
-        # xo: the coordinate buffer holding X~ (and, with one buffer, every iterate)
-        xo, so, co, io = b * nbuf * 3 * vn, b * 3 * sl, b * k * sl, b * en * vn
+        xo, so, co, io = b * 3 * vn, b * 3 * sl, b * k * sl, b * en * vn
         fo, po = b * (sl if pre else npp), b * n.get("rows", 0)
         vid, raw_ok, xs0 = _x_tilde(xr_ref, b, n_v, vn)
         for c in range(3):
@@ -286,11 +282,10 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
 
         rounds = [neighbour(d) for d in range(_ROUNDS)]  # held in registers
 
-        def edge_grad(xs, u, r, g, xb):
+        def edge_grad(xs, u, r, g):
             """Round (u, r)'s contribution to every vertex's length-term gradient,
-            d|L - rest|/dL as `refine.length_slope` has it (0 at the kink), times dL/dx;
-            the coordinates xs as stored at buffer offset xb."""
-            dx = [c - x_ref[xb + i * vn + u] for i, c in enumerate(xs)]
+            d|L - rest|/dL as `refine.length_slope` has it (0 at the kink), times dL/dx."""
+            dx = [c - x_ref[xo + i * vn + u] for i, c in enumerate(xs)]
             length = jnp.sqrt(_refine._sq(dx) + 1e-12)
             s = _refine.length_slope(length - r) * lam_len / length
             return [gc + s * dc for gc, dc in zip(g, dx, strict=True)]
@@ -328,14 +323,14 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
                       ib_ref[pl.ds(co + j * sl + off, chunk)]) for j in range(k)]  # fmt: skip
             return w, px, cands
 
-        def nearest(data, xb):
+        def nearest(data):
             """Per slot of one chunk's ``slots`` data: weight, nearest candidate's ends,
-            t, p - q, d^2, at the coordinates stored at buffer offset xb."""
+            t, p - q, d^2."""
             w, px, cands = data
             best = None
             for ia, ib in cands:
-                a = [x_ref[xb + c * vn + ia] for c in range(3)]
-                bb = [x_ref[xb + c * vn + ib] for c in range(3)]
+                a = [x_ref[xo + c * vn + ia] for c in range(3)]
+                bb = [x_ref[xo + c * vn + ib] for c in range(3)]
                 t, dv = _refine._soa_segments(px, a, bb)
                 d2 = _refine._sq(dv)
                 if best is None:
@@ -351,17 +346,17 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
                     )
             return w, *best
 
-        def energy(xb):
+        def energy():
             def chunk_energy(ci, acc):
-                w, d2 = nearest(slots(ci), xb)[:2]
+                w, d2 = nearest(slots(ci))[:2]
                 return acc + jnp.sum(w * d2)
 
             e_pts = jax.lax.fori_loop(0, n_chunks, chunk_energy, jnp.float32(0.0))
-            de = [x_ref[xb + c * vn + e0] - x_ref[xb + c * vn + e1] for c in range(3)]
+            de = [x_ref[xo + c * vn + e0] - x_ref[xo + c * vn + e1] for c in range(3)]
             length = jnp.sqrt(_refine._sq(de) + 1e-12)
             return e_pts + jnp.sum(ew * jnp.abs(length - rest))
 
-        e_init = energy(xo)  # X~, in the first buffer
+        e_init = energy()
 
         def add_chunk(acc, near):
             w, _, ia, ib, t, dv = near
@@ -376,25 +371,21 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
         # every iteration (chunks past the last active slot have weight 0: they add 0)
         held_data = [slots(ci) for ci in range(held)]
 
-        def buffer(it):  # offset of the buffer that iteration it reads
-            return xo + (it & 1) * (3 * vn) if double else xo
-
         def step(it, carry):
             xs, m, v = carry
             barrier()  # this iteration's coordinates visible to every thread
-            xb = buffer(it)
             acc = [tile0] * 3
             for data in held_data:
-                acc = add_chunk(acc, nearest(data, xb))
+                acc = add_chunk(acc, nearest(data))
             acc = jax.lax.fori_loop(
                 held, jnp.maximum(n_chunks, held),
-                lambda ci, acc: add_chunk(acc, nearest(slots(ci), xb)), acc,
+                lambda ci, acc: add_chunk(acc, nearest(slots(ci))), acc,
             )  # fmt: skip
             g = [jnp.sum(a, axis=1) for a in acc]
             for u, r in rounds:
-                g = edge_grad(xs, u, r, g, xb)
+                g = edge_grad(xs, u, r, g)
             g = jax.lax.fori_loop(  # vertices with more than _ROUNDS edges, if any
-                _ROUNDS, max_deg, lambda d, g: edge_grad(xs, *neighbour(d), g, xb), g
+                _ROUNDS, max_deg, lambda d, g: edge_grad(xs, *neighbour(d), g), g
             )
             lr = par_ref[_NPAR + it]
             bc1, bc2 = par_ref[_NPAR + num_iters + it], par_ref[_NPAR + 2 * num_iters + it]
@@ -404,18 +395,15 @@ def _kernel(num_iters, k, n, chunk, dense_chunk, interpret, pre, held=0, double=
                 xc - lr * (mc / bc1) / (jnp.sqrt(vc / bc2) + _EPS)
                 for xc, mc, vc in zip(xs, m, v, strict=True)
             ]
-            if not double:  # every gather of this iteration done before they move
-                barrier()
-            # with two buffers the other one: no thread reads it until the next barrier
-            xw = buffer(it + 1)
+            barrier()  # every gather of this iteration done before the coordinates move
             for c in range(3):
-                x_ref[pl.ds(xw + c * vn, vn)] = xs[c]
+                x_ref[pl.ds(xo + c * vn, vn)] = xs[c]
             return xs, m, v
 
         zeros = jnp.zeros((vn,), f32)
         jax.lax.fori_loop(0, num_iters, step, (xs0, [zeros] * 3, [zeros] * 3))
         barrier()
-        e_fit = energy(buffer(num_iters))
+        e_fit = energy()
         stats = [e_init, e_fit, n_end.astype(f32), n_omega.astype(f32), n_used.astype(f32),
                  raw_ok.astype(f32)]  # fmt: skip
         sid = jnp.arange(8, dtype=i32)
@@ -439,8 +427,7 @@ def _schedule(learning_rate, num_iters: int) -> jax.Array:
 
 def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params,
                 num_iters, num_candidates, max_omega, interpret, num_warps=4,
-                chunk=CHUNK, dense_chunk=DENSE_CHUNK, split=False, held=0,
-                double=False):  # fmt: skip
+                chunk=CHUNK, dense_chunk=DENSE_CHUNK, split=False, held=0):  # fmt: skip
     """Batched `refine._candidate_refine`, set-up included, as one Pallas kernel (two
     with ``split``: `_prepass_kernel` first): (x_fit (B, V, 3), raw_ok, energy at x0,
     energy at x_fit, n_end, n_omega, n_used (B,) each)."""
@@ -487,8 +474,7 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         )(*inputs))  # fmt: skip
     vn, en, sl = n["vn"], n["en"], n["sl"]
     out_shape = (
-        # coordinates, x y z blocks of vn (two such buffers with ``double``)
-        jax.ShapeDtypeStruct((n_b * (2 if double else 1) * 3 * vn,), f32),
+        jax.ShapeDtypeStruct((n_b * 3 * vn,), f32),  # coordinates, x y z blocks of vn
         jax.ShapeDtypeStruct((n_b * 8,), f32),  # energies, counts, raw_ok
         jax.ShapeDtypeStruct((n_b * 3 * sl,), f32),  # slot coordinates (scratch)
         jax.ShapeDtypeStruct((n_b * k * sl,), i32),  # candidate edge ends (scratch)
@@ -499,16 +485,13 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         jax.ShapeDtypeStruct((n_b * en * vn,), f32),  # their rest lengths
     )
     x_flat, st = pl.pallas_call(
-        _kernel(
-            num_iters, k, n, chunk, dense_chunk, interpret, split, min(held, sl // chunk), double
-        ),
+        _kernel(num_iters, k, n, chunk, dense_chunk, interpret, split, min(held, sl // chunk)),
         out_shape=out_shape,
         grid=(n_b,),
         name="s2g_refine_skeletons",
         **_pallas.call_kwargs(interpret, num_warps),
     )(*inputs)[:2]
-    last = num_iters % 2 if double else 0  # the buffer the last iteration wrote
-    x_fit = jnp.swapaxes(x_flat.reshape(n_b, -1, 3, vn)[:, last, :, :n_v], 1, 2)
+    x_fit = jnp.swapaxes(x_flat.reshape(n_b, 3, vn)[:, :, :n_v], 1, 2)
     st = st.reshape(n_b, 8)
     return x_fit, st[:, 5] > 0.5, st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
 
@@ -525,7 +508,6 @@ def _fused_core(x_raw, edges, points, point_mask, segments, segment_mask, params
         "dense_chunk",
         "split_setup",
         "held_chunks",
-        "double_buffer",
     ),
 )
 def refine_skeletons_fused(
@@ -545,7 +527,6 @@ def refine_skeletons_fused(
     dense_chunk: int = DENSE_CHUNK,
     split_setup: bool | None = None,
     held_chunks: int | None = None,
-    double_buffer: bool = False,
 ) -> RefineResult:
     """`refine_skeleton` (candidates method) for a batch, as one GPU kernel.
 
@@ -563,10 +544,7 @@ def refine_skeletons_fused(
     up to `SMALL_BATCH` skeletons, else 0) is how many chunks of slots have their
     data (coordinates, candidate edges) read once before the loop and kept in
     registers, so that an iteration reads only the vertex coordinates for them;
-    later chunks read theirs every iteration. ``double_buffer`` keeps the vertex
-    coordinates in two buffers, read and written in turn, which saves one of an
-    iteration's two barriers; off by default, since on one H100 it was level with
-    one buffer (within 0.025 ms at batch 1; docs/benchmarks.md).
+    later chunks read theirs every iteration.
 
     Returns:
         `RefineResult` with a leading batch axis on every field; the same result as
@@ -601,6 +579,6 @@ def refine_skeletons_fused(
     x_fit, raw_ok, e0, e_fit, n_end, n_omega, n_used = _fused_core(
         x_raw, edges, points, point_mask, segments, segment_mask, params, num_iters,
         num_candidates, max_omega, interpret, num_warps, chunk, dense_chunk, bool(split_setup),
-        held_chunks, bool(double_buffer),
+        held_chunks,
     )  # fmt: skip
     return _refine._result(raw_ok, x_raw, x_fit, e0, e_fit, n_end, n_omega, n_used)
