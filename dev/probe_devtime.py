@@ -12,9 +12,11 @@ says so.
 
     REPS=200 python dev/probe_devtime.py          # INTERP=1 on a CPU (slow, tiny REPS)
 
-A call whose device events have gaps over `_timing.CALL_GAP_US` (the XLA loop's)
-counts as several calls, so its busy and span figures are per group, below the
-call's own.
+A call whose device events have gaps over `_timing.CALL_GAP_US` (the XLA loop's, and
+the estimator's, whose copies in and out stand apart from its kernels) counts as
+several calls, so its busy and span figures are per group, below the call's own; the
+last figure of a row, every event's duration summed and divided by REPS, is the
+call's whole device time (what `_timing.device_time` reports).
 """
 
 import glob
@@ -56,7 +58,9 @@ def traced(name: str, f, args) -> None:
             time.sleep(0.002)  # a gap between calls, so that their events separate
     (path,) = glob.glob(f"{folder}/**/perfetto_trace.json.gz", recursive=True)
     with gzip.open(path) as fh:
-        calls = per_call(device_events(json.load(fh)))
+        events = device_events(json.load(fh))
+    calls = per_call(events)
+    total = 1e-3 * sum(d for _, d in events) / REPS  # every event, per call made
     wall = 1e3 * np.median(walls)
     if not calls:
         with gzip.open(path) as fh:
@@ -68,7 +72,8 @@ def traced(name: str, f, args) -> None:
         return
     busy, span = (1e-3 * np.median([c[i] for c in calls]) for i in (0, 1))
     print(f"{name:28s} wall {wall:.3f} ms   device busy {busy:.3f} ms   span {span:.3f} ms"
-          f"   ({len(calls)} calls seen of {REPS})", flush=True)  # fmt: skip
+          f"   ({len(calls)} calls seen of {REPS}; all events {total:.3f} ms per call)",
+          flush=True)  # fmt: skip
 
 
 def main() -> None:
