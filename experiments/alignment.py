@@ -34,6 +34,7 @@ from _timing import parse_config  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import load_gains
+from s2g_jax.servo.print_model import load_print_model
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
@@ -49,6 +50,9 @@ class Config:
     garments: str = "S-short,M-short,L-short,M-long"
     methods: str = ",".join(METHODS)
     regions: str = "paper"  # paper, board, or print (the 4 printed marks; truth only)
+    # with --regions print: the marks predicted from the noisy skeleton by this model
+    # (experiments/print_model.py) instead of the true marks plus noise
+    print_model: str = ""
     trials: int = 100
     batch_size: int = 100
     seed: int = 0
@@ -184,6 +188,11 @@ def main(cfg: Config) -> dict:
         garments = ["M-short"]
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
     estimators = _estimators(cfg)
+    print_model = None
+    if cfg.print_model:
+        if cfg.regions != "print" or any(e is not None for _, e in estimators):
+            raise SystemExit("--print-model needs --regions print and --estimators truth")
+        print_model = load_print_model(cfg.print_model)
     os.makedirs(cfg.out, exist_ok=True)
     table, rmse, bound, est_err, est_bound = {}, {}, {}, {}, {}
     for g in garments:
@@ -209,7 +218,7 @@ def main(cfg: Config) -> dict:
                     cfg.batch_size,
                     cfg.seed,
                     params,
-                    TrialConfig(estimate_noise=cfg.estimate_noise),
+                    TrialConfig(estimate_noise=cfg.estimate_noise, print_model=print_model),
                     estimator=est,
                 )
                 key = f"{g}/{m}" if label == "truth" else f"{g}/{m}/{label}"

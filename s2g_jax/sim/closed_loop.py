@@ -42,6 +42,7 @@ from s2g_jax.servo.controller import (
     regional_errors,
     servo_update,
 )
+from s2g_jax.servo.print_model import PrintModel, predict_marks
 from s2g_jax.sim.cloth import ClothParams, check_distance_pass
 from s2g_jax.sim.control_regions import (
     bound_vertices,
@@ -78,11 +79,15 @@ class TrialConfig:
         estimate_noise: () std of the per-vertex estimate noise (m).
         move_duration: () length of each commanded move (s).
         workspace: where the tools may go and the largest step per command.
+        print_model: with the ``print`` regions, where the servo's marks come from:
+            None, the true marks plus noise (a print detector); a `PrintModel`, the
+            marks predicted from the noisy skeleton estimate (no print seen).
     """
 
     estimate_noise: jax.Array | float = 0.001
     move_duration: jax.Array | float = 0.5
     workspace: Workspace = struct.field(default_factory=Workspace)
+    print_model: PrintModel | None = None
 
 
 def feature_rmse_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
@@ -156,7 +161,9 @@ def servo_trial(
         open_loop: static; instead of Algorithm 1, command the full compensated
             error of region 0 once, from the first estimate, and nothing after.
         print_marks: static; the servo also observes the 4 printed marks (truth plus
-            the same noise) as vertices Vs..Vs+3, which ``skeleton``'s regions may use.
+            the same noise, or predicted from the estimate by ``config.print_model``)
+            as vertices Vs..Vs+3 (on the board's top, z = 0), which ``skeleton``'s
+            regions may use.
 
     Returns:
         final scene state, final servo state, and per-tick records: ``reason``,
@@ -171,7 +178,10 @@ def servo_trial(
         obs = observe(scene, st)
         noise = config.estimate_noise * jax.random.normal(k, obs["skeleton"].shape)
         estimate = obs["skeleton"] + noise
-        if print_marks:
+        if print_marks and config.print_model is not None:  # marks from the skeleton
+            xy = predict_marks(config.print_model, estimate, platen)
+            estimate = jnp.concatenate([estimate, jnp.pad(xy, ((0, 0), (0, 1)))])
+        elif print_marks:
             marks = obs["features"]
             marks = marks + config.estimate_noise * jax.random.normal(
                 jax.random.fold_in(k, 1), marks.shape
