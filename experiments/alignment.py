@@ -49,9 +49,10 @@ from s2g_jax.stats import paired_t_test, spearman_rho, welch_t_test
 class Config:
     garments: str = "S-short,M-short,L-short,M-long"
     methods: str = ",".join(METHODS)
-    regions: str = "paper"  # paper, board, or print (the 4 printed marks; truth only)
-    # with --regions print: the marks predicted from the noisy skeleton by this model
-    # (experiments/print_model.py) instead of the true marks plus noise
+    regions: str = "paper"  # paper, board, or print (the 4 printed marks)
+    # with --regions print: the marks predicted from the skeleton estimate (truth +
+    # noise, or an estimator's) by this model (experiments/print_model.py) instead
+    # of the true marks plus noise
     print_model: str = ""
     trials: int = 100
     batch_size: int = 100
@@ -190,8 +191,8 @@ def main(cfg: Config) -> dict:
     estimators = _estimators(cfg)
     print_model = None
     if cfg.print_model:
-        if cfg.regions != "print" or any(e is not None for _, e in estimators):
-            raise SystemExit("--print-model needs --regions print and --estimators truth")
+        if cfg.regions != "print":
+            raise SystemExit("--print-model needs --regions print")
         print_model = load_print_model(cfg.print_model)
     os.makedirs(cfg.out, exist_ok=True)
     table, rmse, bound, est_err, est_bound = {}, {}, {}, {}, {}

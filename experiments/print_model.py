@@ -1,9 +1,11 @@
 """Fit the print-from-skeleton model (`s2g_jax.servo.print_model`) on simulated
 closed-loop final states, and say how well it predicts the print (beyond the paper).
 
-N trials of the global servo on the board regions (ground truth + noise) run from
-random starts (seed ``--seed``, kept apart from `alignment.py`'s default seed 0 that
-evaluates the model); their final true skeletons and print marks are the data. A
+N trials of the global servo on the board regions (ground truth + noise, or with
+``--estimator`` an exported estimator in the loop) run from random starts (seed
+``--seed``, kept apart from `alignment.py`'s default seed 0 that evaluates the
+model); their final skeletons (true, or the last estimates) and true print marks are
+the data. A
 K-fold cross-validation prints the held-out error of the predicted marks (RMS over
 the 4 marks, median over states) for a few ridge penalties, against two baselines:
 the marks carried by the anchors' rigid motion (what exact skeleton alignment gives:
@@ -13,6 +15,8 @@ lowest cross-validated median, fitted on all N states, is written to ``--out``;
 
     python experiments/print_model.py --trials 90 --seed 1 \
         --gains ../s2g_jax/assets/servo_gains.json --out models/print_model_M-short.npz
+    python experiments/print_model.py --trials 90 --seed 1 --estimator \
+        ../s2g_jax/assets/tshirt_short_full.s2g --out models/print_model_M-short_full.npz
     python experiments/print_model.py --quick     # a small CPU run of the whole path
 """
 
@@ -28,12 +32,14 @@ import numpy as np
 from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.compile_cache import enable_compilation_cache
+from s2g_jax.estimator import load_estimator
 from s2g_jax.geometry.platen import Platen
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import load_gains
 from s2g_jax.servo.print_model import fit_print_model, predict_marks, save_print_model
-from s2g_jax.sim.closed_loop import AlignmentSetup, alignment_trials, run_alignment
+from s2g_jax.sim.closed_loop import AlignmentSetup, run_alignment, setup_cell, taught_state
 from s2g_jax.sim.control_regions import bound_vertices
+from s2g_jax.sim.scene import observe
 
 
 @dataclasses.dataclass
@@ -46,6 +52,9 @@ class Config:
     ticks: int = 40
     steps_per_tick: int = 180
     gains: str = ""
+    # an exported estimator (.s2g) in the loop: the model is then fitted on its last
+    # estimates (what the servo will feed it) instead of the true skeletons
+    estimator: str = ""
     folds: int = 10
     ridges: str = "1e-5,1e-4,1e-3,1e-2"
     out: str = "outputs/print_model/print_model.npz"
@@ -85,25 +94,30 @@ def main(cfg: Config) -> dict:
     )  # fmt: skip
     setup = setup.quick() if cfg.quick else setup
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
-    res = run_alignment(setup, cfg.trials, cfg.batch_size, cfg.seed, params)
-    taught = alignment_trials(setup).taught
-    ok = np.isfinite(res["rmse"])
+    est = load_estimator(cfg.estimator) if cfg.estimator else None
+    res = run_alignment(setup, cfg.trials, cfg.batch_size, cfg.seed, params, estimator=est)
+    _, scene, _, _ = setup_cell(setup)
+    taught = jax.jit(observe)(scene, taught_state(setup))
+    seen = res["final_estimate"] if est is not None else res["final_skeleton"]
+    ok = np.isfinite(res["rmse"]) & np.isfinite(seen).all((1, 2))
     data = {
-        "skeleton": res["final_skeleton"][ok],
+        "skeleton": seen[ok],
         "marks": res["final_features"][ok],
         "ref_skeleton": np.asarray(taught["skeleton"]),
         "ref_marks": np.asarray(taught["features"]),
     }
     ids = np.asarray(bound_vertices(setup)[0])
     platen = Platen()
-    rows = {"bound: the anchors' rigid motion": res["skeleton_bound"][ok]}
+    key = "estimate_bound" if est is not None else "skeleton_bound"
+    rows = {"bound: the anchors' rigid motion": res[key][ok]}
     # an enormous ridge leaves only the mean offset
     rows["rigid motion + mean offset"] = cross_validate(data, ids, 1e9, cfg.folds, platen)
     for r in (float(v) for v in cfg.ridges.split(",")):
         rows[f"linear model, ridge {r:g}"] = cross_validate(data, ids, r, cfg.folds, platen)
     print(
         f"\n{cfg.garment}, {int(ok.sum())} final states of the global servo (board regions,"
-        f" seed {cfg.seed}); held-out error of the predicted print marks ({cfg.folds}-fold)"
+        f" seed {cfg.seed}, {'estimates of ' + cfg.estimator if est else 'true skeletons'});"
+        f" held-out error of the predicted print marks ({cfg.folds}-fold)"
     )
     print(f"{'prediction':34s} {'median mm':>10s} {'p95 mm':>8s} {'max mm':>8s}")
     for name, e in rows.items():

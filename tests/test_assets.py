@@ -133,6 +133,10 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
                                  res["desired"], res["desired_features"], ids, mask,
                                  run.platen)  # fmt: skip
         assert abs(float(want) - res["estimate_bound"][i]) < 1e-6
+    # The last observed state, kept apart from the records (what print_model fits on)
+    for k, rk in (("final_estimate", "estimates"), ("final_features", "features"),
+                  ("final_skeleton", "truth")):  # fmt: skip
+        np.testing.assert_array_equal(res[k], res[rk][:, -1], err_msg=k)
     # One trial as a LoopRecord (what `estimated_servo_loop` returns).
     rec = loop_record(run, res, 0)
     n = len(rec.reasons) + 1

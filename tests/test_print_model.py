@@ -212,3 +212,39 @@ def test_the_loop_servos_on_the_predicted_marks(tiny_setup):
     np.testing.assert_allclose(
         np.hypot(d[:, 0, 0], d[:, 0, 1]), 0.01, atol=2e-4
     )  # the 1 cm, turned by the frame's small rotation
+
+
+def test_the_estimator_loop_servos_on_the_predicted_marks(tiny_setup):
+    """The same with the shipped estimator in the loop: a zero model anchored on the
+    estimated goal makes the print region's first error the board region's."""
+    from s2g_jax.assets import ESTIMATOR, asset_path
+    from s2g_jax.estimator import load_estimator
+    from s2g_jax.servo import ServoParams
+    from s2g_jax.sim.closed_loop import TrialConfig
+    from s2g_jax.sim.control_regions import bound_vertices
+    from s2g_jax.sim.estimator_loop import estimated_trials
+
+    est = load_estimator(asset_path(ESTIMATOR))
+    board = tiny_setup(method="global", regions="board")
+    offsets = np.array([[0.02, 0.0, 0.0], [0.0, 0.01, 0.02]], np.float32)
+    keys = np.stack([np.asarray(jax.random.PRNGKey(i)) for i in range(2)])
+    run_board = estimated_trials(est, board, keep_states=True)
+    res = run_board(offsets, keys, ServoParams(), TrialConfig())
+    ids = np.asarray(bound_vertices(board)[0])
+    goal = np.asarray(unfold_to_platen(jnp.asarray(res["desired"]), PLATEN))[ids]
+    m = len(ids)
+    zero = PrintModel(
+        jnp.asarray(ids, jnp.int32), jnp.asarray(goal),
+        jnp.asarray(res["desired_features"])[:, :2],
+        jnp.zeros(2 * m), jnp.zeros(8), jnp.zeros((2 * m, 8)),
+    )  # fmt: skip
+    printed = tiny_setup(method="global", regions="print")
+    with pytest.raises(ValueError, match="print_model"):
+        estimated_trials(est, printed)
+    run = estimated_trials(est, printed, print_model=zero)
+    out = run(offsets, keys, ServoParams(), TrialConfig())
+    np.testing.assert_allclose(
+        out["errors_per_tick"][:, 0], res["errors_per_tick"][:, 0], rtol=0, atol=3e-5
+    )
+    # the estimate error and the bounds stay the skeleton's
+    np.testing.assert_allclose(out["estimate_error_mm"], res["estimate_error_mm"], atol=1e-4)

@@ -566,7 +566,7 @@ def run_alignment(
     else:
         from s2g_jax.sim.estimator_loop import estimated_trials
 
-        run = estimated_trials(estimator, setup)
+        run = estimated_trials(estimator, setup, print_model=config.print_model)
     offsets, keys = trial_starts(seed, num_trials)
     parts, seconds = [], []
     bar = tqdm(total=num_trials, desc=f"{setup.garment} {setup.method}", disable=not progress)

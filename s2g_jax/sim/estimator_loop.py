@@ -32,6 +32,7 @@ from s2g_jax.servo.controller import (
     regional_errors,
     servo_update,
 )
+from s2g_jax.servo.print_model import PrintModel, predict_marks
 from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
@@ -152,6 +153,9 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     @functools.partial(stored_jit, name="estimator_loop.tick", context=context)
     def tick(servo, st, x_hat, valid, desired, servo_params, config):
         def one(sv, s, x, ok_est):
+            if config.print_model is not None:  # the marks, predicted from the estimate
+                marks = predict_marks(config.print_model, x, platen)
+                x = jnp.concatenate([x, jnp.pad(marks, ((0, 0), (0, 1)))])
             errors, ok = regional_errors(
                 x, desired, skeleton.region_vertices, skeleton.region_mask, platen
             )
@@ -180,6 +184,7 @@ def estimated_trials(
     keep_states: bool = False,
     progress: bool = False,
     sim_device: jax.Device | None = None,
+    print_model: PrintModel | None = None,
 ):
     """``run(offsets (N, 3), keys (N, 2), servo_params, config) -> dict``, like
     `closed_loop.alignment_trials` but with ``estimator`` in the loop: every tick all N
@@ -189,7 +194,9 @@ def estimated_trials(
     Returns numpy arrays with the keys of `alignment_trials` (``rmse``,
     ``initial_rmse``, ``rmse_per_tick`` (N, T), ``errors_per_tick`` (N, T, R, 3),
     ``region_per_tick``, ``loops``, ``ticks``, ``aligned``, ``reason``; T = ticks run)
-    plus ``estimate_error_mm`` (N,), the median vertex error of the estimates, and
+    plus ``estimate_error_mm`` (N,), the median vertex error of the estimates,
+    ``final_skeleton`` (N, V, 3), ``final_features`` (N, 4, 3) and ``final_estimate``
+    (N, V, 3) the true skeleton, marks and the estimate of the last observed state, and
     ``skeleton_bound`` (N,) (`closed_loop.skeleton_bound_xy` of the true skeletons),
     ``estimate_bound`` (N,) (the same for the last estimate against the estimated
     goal: the print error left if the servo's view were aligned exactly). With
@@ -206,13 +213,19 @@ def estimated_trials(
     device: a few worlds simulate faster on the host CPU than on a GPU, whose many
     small kernels per cloth step leave it idle, but rendering four views is faster
     on the GPU (see README, "Demo"). The state crosses over once per tick.
+
+    With ``setup.regions == "print"``, ``print_model`` (`servo.print_model`) predicts
+    the 4 printed marks from each estimate, and the servo moves them onto the taught
+    state's true marks (the print's place, as taught); the estimate error and both
+    bounds stay the skeleton's.
     """
     if setup.method == "open_loop":
         raise ValueError("estimated_trials runs the feedback methods only")
-    if setup.regions == "print":
+    if setup.regions == "print" and print_model is None:
         raise ValueError(
             "regions 'print' servos on the printed marks, which the estimator does not "
-            "give; run it with the ground-truth estimator (closed_loop.alignment_trials)"
+            "give: pass a print_model (marks predicted from the estimate), or run it "
+            "with the ground-truth estimator (closed_loop.alignment_trials)"
         )
     skeleton = servo_skeleton(setup)
     if estimator.header["num_vertices"] != skeleton.num_vertices:
@@ -271,6 +284,11 @@ def estimated_trials(
             x_goal, _, truth_goal = estimate(goal_keys, taught)
             goals[n] = (jnp.asarray(x_goal[0]), truth_goal)
         desired, taught_truth = goals[n]
+        if setup.regions == "print":  # the taught marks after the estimated skeleton
+            config = config.replace(print_model=print_model)
+            desired_view = jnp.concatenate([desired, jnp.asarray(taught_truth["features"][0])])
+        else:
+            desired_view = desired
         with timed("start"):
             ids = grasp_vertices(mesh, setup.grasp_offset)
             st = jax.block_until_ready(start(np.asarray(offsets, np.float32), ids))
@@ -290,7 +308,7 @@ def estimated_trials(
                 break
             with timed("tick"):
                 servo, st, info, errors = jax.block_until_ready(
-                    tick(servo, st, x_hat, valid, desired, servo_params, config)
+                    tick(servo, st, x_hat, valid, desired_view, servo_params, config)
                 )
             ticks["errors"].append(np.asarray(errors))
             ticks["region"].append(np.asarray(info.region))
@@ -323,6 +341,9 @@ def estimated_trials(
             "aligned": done & (stop == ALIGNED),
             "reason": np.where(done, stop, MOVING),
             "estimate_error_mm": 1000 * np.median(est_err.reshape(n, -1), axis=1),
+            "final_skeleton": out["truth"][:, -1],
+            "final_features": out["features"][:, -1],
+            "final_estimate": out["estimates"][:, -1],
         }
         # Per-tick records, padded to num_ticks with their last values when every
         # trial stopped early (later ticks would command nothing).
