@@ -34,7 +34,7 @@ from _timing import parse_config  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import load_gains
-from s2g_jax.servo.print_model import load_print_model
+from s2g_jax.servo.print_model import load_print_model, print_model_meta
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
@@ -194,6 +194,13 @@ def main(cfg: Config) -> dict:
         if cfg.regions != "print":
             raise SystemExit("--print-model needs --regions print")
         print_model = load_print_model(cfg.print_model)
+        meta = print_model_meta(cfg.print_model)  # what it was fitted on, where written
+        for g in garments:
+            if meta.get("garment", g) != g or meta.get("spacing", cfg.spacing) != cfg.spacing:
+                raise SystemExit(
+                    f"{cfg.print_model} was fitted on {meta.get('garment')} at spacing "
+                    f"{meta.get('spacing')}; this run is {g} at {cfg.spacing}"
+                )
     os.makedirs(cfg.out, exist_ok=True)
     table, rmse, bound, est_err, est_bound = {}, {}, {}, {}, {}
     for g in garments:

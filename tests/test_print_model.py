@@ -15,6 +15,7 @@ from s2g_jax.servo.print_model import (
     fit_print_model,
     load_print_model,
     predict_marks,
+    print_model_meta,
     save_print_model,
 )
 
@@ -158,8 +159,9 @@ def test_fit_rejects_bad_input():
 def test_file_round_trip_and_bad_files(tmp_path):
     model, _ = _some_model(np.random.default_rng(6))
     path = tmp_path / "pm.npz"
-    save_print_model(str(path), model, ridge=1e-3)
+    save_print_model(str(path), model, ridge=1e-3, garment="M-short")
     back = load_print_model(str(path))
+    assert print_model_meta(str(path)) == {"ridge": 1e-3, "garment": "M-short"}
     for name in ("anchor_ids", "ref_skeleton", "ref_marks", "x_mean", "y_mean", "weights"):
         np.testing.assert_array_equal(getattr(back, name), getattr(model, name))
     (tmp_path / "junk.npz").write_bytes(b"not a zip")

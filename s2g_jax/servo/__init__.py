@@ -26,6 +26,7 @@ from s2g_jax.servo.print_model import (
     fit_print_model,
     load_print_model,
     predict_marks,
+    print_model_meta,
     save_print_model,
 )
 
@@ -47,6 +48,7 @@ __all__ = [
     "init_servo",
     "load_print_model",
     "predict_marks",
+    "print_model_meta",
     "regional_errors",
     "save_print_model",
     "servo_update",

@@ -163,6 +163,13 @@ def save_print_model(path: str, model: PrintModel, **meta) -> None:
     write_atomic(path, buf.getvalue())
 
 
+def print_model_meta(path: str) -> dict:
+    """The ``meta`` values `save_print_model` wrote with the model at ``path`` (what
+    it was fitted on: garment, mesh spacing, seed, ...), as Python scalars."""
+    data = read_npz(path)
+    return {k.removeprefix("meta_"): v.item() for k, v in data.items() if k.startswith("meta_")}
+
+
 def load_print_model(path: str) -> PrintModel:
     """Read a model written by `save_print_model`.
 
