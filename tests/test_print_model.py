@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from references import kabsch_svd_reference as _kabsch
 
 from s2g_jax.geometry.platen import Platen, unfold_to_platen
 from s2g_jax.servo import regional_errors
@@ -30,13 +31,6 @@ def _rot(a):
 def _on_top(xy):
     """Points (…, 2) on the board's top (z = 3 mm), where unfolding is the identity."""
     return np.concatenate([xy, np.full((*xy.shape[:-1], 1), 0.003)], -1)
-
-
-def _kabsch(a, b):
-    """Float64 SVD fit (R, t) of points a (M, 2) onto b (M, 2), reflection fixed."""
-    u, _, vt = np.linalg.svd((a - a.mean(0)).T @ (b - b.mean(0)))
-    R = vt.T @ np.diag([1.0, np.sign(np.linalg.det(vt.T @ u.T))]) @ u.T
-    return R, b.mean(0) - R @ a.mean(0)
 
 
 def _synthetic(rng, n, truth_w):

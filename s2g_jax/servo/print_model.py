@@ -83,7 +83,10 @@ def predict_marks(model: PrintModel, skeleton: jax.Array, platen: Platen) -> jax
 
 def _offsets(skeletons, marks, ref_skeleton, ref_marks, ids, platen):
     """Per state: anchor offsets (N, 2M) and mark offsets (N, 2K) in the reference
-    frame, float64 (numpy)."""
+    frame, float64 (numpy). The frame is `kabsch_2d`'s (what `predict_marks` uses) to
+    float32 rounding; it is computed in float64 here because the offsets never span
+    their own rigid motions, and float32 rounding in those 3 directions would make
+    the regression ill-conditioned at a small ridge."""
     unf = jax.vmap(lambda s: unfold_to_platen(s, platen))(jnp.asarray(skeletons, jnp.float32))
     a = np.asarray(unf, np.float64)[:, ids]
     ref_a = np.asarray(ref_skeleton, np.float64)
