@@ -195,12 +195,6 @@ def main(cfg: Config) -> dict:
             raise SystemExit("--print-model needs --regions print")
         print_model = load_print_model(cfg.print_model)
         meta = print_model_meta(cfg.print_model)  # what it was fitted on, where written
-        for g in garments:
-            if meta.get("garment", g) != g or meta.get("spacing", cfg.spacing) != cfg.spacing:
-                raise SystemExit(
-                    f"{cfg.print_model} was fitted on {meta.get('garment')} at spacing "
-                    f"{meta.get('spacing')}; this run is {g} at {cfg.spacing}"
-                )
     os.makedirs(cfg.out, exist_ok=True)
     table, rmse, bound, est_err, est_bound = {}, {}, {}, {}, {}
     for g in garments:
@@ -217,6 +211,13 @@ def main(cfg: Config) -> dict:
                 distance_pass=cfg.distance_pass,
             )
             setup = setup.quick() if cfg.quick else setup
+            if print_model is not None and (
+                meta.get("garment", g) != g or meta.get("spacing", setup.spacing) != setup.spacing
+            ):
+                raise SystemExit(
+                    f"{cfg.print_model} was fitted on {meta.get('garment')} at spacing "
+                    f"{meta.get('spacing')}; this run is {g} at {setup.spacing}"
+                )
             for label, est in estimators:
                 if est is not None and m == "open_loop":
                     continue  # the open-loop baseline is run with the truth only

@@ -244,3 +244,6 @@ def test_the_estimator_loop_servos_on_the_predicted_marks(tiny_setup):
     )
     # the estimate error and the bounds stay the skeleton's
     np.testing.assert_allclose(out["estimate_error_mm"], res["estimate_error_mm"], atol=1e-4)
+    # on the skeleton's own regions a model in the config is left out, not appended
+    again = run_board(offsets, keys, ServoParams(), TrialConfig(print_model=zero))
+    np.testing.assert_allclose(again["rmse"], res["rmse"], rtol=0, atol=1e-6)

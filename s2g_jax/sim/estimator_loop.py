@@ -287,7 +287,8 @@ def estimated_trials(
         if setup.regions == "print":  # the taught marks after the estimated skeleton
             config = config.replace(print_model=print_model)
             desired_view = jnp.concatenate([desired, jnp.asarray(taught_truth["features"][0])])
-        else:
+        else:  # the skeleton's regions: no marks, whatever the config holds
+            config = config.replace(print_model=None)
             desired_view = desired
         with timed("start"):
             ids = grasp_vertices(mesh, setup.grasp_offset)
