@@ -122,12 +122,17 @@ def test_jit_and_vmap_equal_the_plain_call():
 
 def test_a_bad_skeleton_gives_marks_the_servo_refuses():
     model, sk = _some_model(np.random.default_rng(4))
-    bad = jnp.asarray(sk[0], jnp.float32).at[IDS[0]].set(jnp.nan)
-    marks = predict_marks(model, bad, PLATEN)
-    assert not np.all(np.isfinite(np.asarray(marks)))
-    cur = jnp.pad(marks, ((0, 0), (0, 1)))
-    _, ok = regional_errors(cur, cur * 0, jnp.arange(4)[None], jnp.ones((1, 4), bool), PLATEN)
-    assert not bool(ok[0])  # no motion: the servo's invalid-estimate path
+    good = jnp.asarray(sk[0], jnp.float32)
+    nan = good.at[IDS[0]].set(jnp.nan)
+    collapsed = good.at[IDS].set(good[IDS[0]])  # every anchor on one point
+    goal = jnp.pad(predict_marks(model, good, PLATEN), ((0, 0), (0, 1)))
+    for bad in (nan, collapsed):
+        marks = predict_marks(model, bad, PLATEN)
+        assert not np.any(np.isfinite(np.asarray(marks)))
+        cur = jnp.pad(marks, ((0, 0), (0, 1)))
+        regions = jnp.arange(4)[None], jnp.ones((1, 4), bool)
+        _, ok = regional_errors(cur, goal, *regions, PLATEN)
+        assert not bool(ok[0])  # no motion: the servo's invalid-estimate path
     with pytest.raises(ValueError, match="skeleton"):
         predict_marks(model, jnp.zeros((V, 2)), PLATEN)
 

@@ -64,9 +64,9 @@ def predict_marks(model: PrintModel, skeleton: jax.Array, platen: Platen) -> jax
 
     The anchors are unfolded onto the platen and fitted onto the reference anchors;
     in that frame the marks are ``ref_marks + y_mean + (offsets - x_mean) @ weights``,
-    mapped back by the inverse fit. A degenerate anchor set (fewer than 2 distinct
-    points) gives the identity frame; a non-finite skeleton gives non-finite marks,
-    which the servo reads as an invalid estimate.
+    mapped back by the inverse fit. A degenerate anchor set (no spread: the anchors
+    collapsed onto one point) or a non-finite skeleton gives NaN marks, which the
+    servo reads as an invalid estimate (no motion).
 
     Example:
         >>> predict_marks(model, tshirt_skeleton("M").template, Platen()).shape
@@ -74,11 +74,11 @@ def predict_marks(model: PrintModel, skeleton: jax.Array, platen: Platen) -> jax
     """
     check_shape("skeleton", skeleton, (None, 3))
     a = unfold_to_platen(skeleton, platen)[model.anchor_ids]
-    R, t, _ = _frame(a, model.ref_skeleton)
+    R, t, valid = _frame(a, model.ref_skeleton)
     x = ((a @ R.T + t) - model.ref_skeleton).reshape(-1)
     y = model.y_mean + (x - model.x_mean) @ model.weights
     marks = model.ref_marks + y.reshape(model.ref_marks.shape)
-    return (marks - t) @ R  # the inverse of p -> R p + t
+    return jnp.where(valid, (marks - t) @ R, jnp.nan)  # the inverse of p -> R p + t
 
 
 def _offsets(skeletons, marks, ref_skeleton, ref_marks, ids, platen):
