@@ -9,11 +9,14 @@
    (an exported Seam-to-Graph network + refinement) reconstructs the skeleton.
 3. Closed loop: the servo, with the shipped tuned gains and the shipped estimator in
    the loop, aligns a coarse simulated shirt from a random start toward the taught
-   state (whose estimate is the goal), with pictures and an animation.
+   state (whose estimate is the goal), with pictures and an animation. With
+   ``--print-model`` it servos on the print marks predicted from each estimate by a
+   fitted print model instead of on the skeleton (beyond the paper).
 
 Writes ``report.json`` and pictures to ``--out``.
 
     python -m s2g_jax.demo --out outputs/demo
+    python -m s2g_jax.demo --out outputs/demo_print --print-model
 """
 
 from __future__ import annotations
@@ -39,6 +42,9 @@ from s2g_jax.geometry.synthetic import refinement_problem
 from s2g_jax.program_store import stored_jit
 from s2g_jax.servo import regional_errors
 
+#: cloth mesh spacing of the closed loop's coarse shirt (m)
+DEMO_SPACING = 0.05
+
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     ap = argparse.ArgumentParser(
@@ -59,6 +65,16 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         help="servo (default global: it aligned better in simulation, see README)",
     )
     ap.add_argument("--ticks", type=int, default=12, help="servo ticks at most")
+    ap.add_argument(
+        "--print-model",
+        nargs="?",
+        const="shipped",
+        default="",
+        metavar="FILE",
+        help="servo on the 4 print marks predicted from the estimate by this print model "
+        "(experiments/print_model.py; beyond the paper) instead of on the skeleton's board "
+        "regions; without FILE the shipped one, fitted on this demo's M short setup",
+    )
     ap.add_argument(
         "--sim-device",
         default="auto",
@@ -93,8 +109,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     if not args.no_compile_cache:
         enable_compilation_cache()
     est = gains = None
+    args.print_model_loaded = None
     if not args.no_sim:  # the files are read before anything runs: a bad one stops it here
-        from s2g_jax.assets import SERVO_GAINS, asset_path, estimator_asset
+        from s2g_jax.assets import DEMO_PRINT_MODEL, SERVO_GAINS, asset_path, estimator_asset
         from s2g_jax.estimator import ArtifactError, load_estimator
         from s2g_jax.servo.gains import load_gains
 
@@ -103,6 +120,10 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
             # one estimator for both parts, on the default device (a GPU where there is one)
             est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
             gains = load_gains(args.gains)
+            if args.print_model:
+                if args.print_model == "shipped":
+                    args.print_model = asset_path(DEMO_PRINT_MODEL)
+                args.print_model_loaded = _demo_print_model(args)
         except (OSError, ValueError, ArtifactError) as e:
             ap.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -170,6 +191,25 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
             plot_pipeline(args.out, args.out / "pipeline.png")
             print(f"the run in one picture: {args.out / 'pipeline.png'}")
     return report
+
+
+def _demo_print_model(args):
+    """The print model of ``args.print_model``, checked against the demo's closed loop
+    (garment and mesh spacing); ValueError if it was fitted on another setup."""
+    from s2g_jax.servo.print_model import load_print_model, print_model_meta
+
+    model = load_print_model(args.print_model)
+    meta = print_model_meta(args.print_model)
+    garment = f"{args.size}-{'long' if args.long_sleeve else 'short'}"
+    fitted = (meta.get("garment"), meta.get("spacing"))
+    if fitted != (garment, DEMO_SPACING):
+        raise ValueError(
+            f"{args.print_model} was fitted on {fitted[0]} at mesh spacing {fitted[1]}; the "
+            f"demo's closed loop is {garment} at {DEMO_SPACING} (fit one with "
+            f"experiments/print_model.py --garment {garment} --spacing {DEMO_SPACING} "
+            f"--ticks {args.ticks} --steps-per-tick 150 --estimator ...)"
+        )
+    return model
 
 
 def _sim_device(choice: str) -> jax.Device | None:
@@ -262,18 +302,24 @@ def closed_loop(args, est, gains) -> dict:
 
     t0 = time.perf_counter()
     sleeves = "long" if args.long_sleeve else "short"
+    model = args.print_model_loaded
     setup = AlignmentSetup(
-        garment=f"{args.size}-{sleeves}", method=args.method, regions="board", spacing=0.05,
+        garment=f"{args.size}-{sleeves}", method=args.method, spacing=DEMO_SPACING,
+        regions="board" if model is None else "print",
         num_ticks=args.ticks, steps_per_tick=150, distance_pass=args.distance_pass,
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
-    rec = estimated_servo_loop(est, setup, offset, gains, args.seed, sim_device=args.sim_dev)
+    rec = estimated_servo_loop(est, setup, offset, gains, args.seed, sim_device=args.sim_dev,
+                               print_model=model)  # fmt: skip
     if not args.no_plot:
         plot_closed_loop(rec, args.out)
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000
     return {
         "gains": args.gains,
-        "setup": f"{args.method} PBVS on the board regions, 5 cm mesh, estimator in the loop",
+        "setup": f"{args.method} PBVS on "
+        + ("the board regions" if model is None else "the print marks of the print model")
+        + ", 5 cm mesh, estimator in the loop",
+        "print_model": args.print_model or None,
         "distance_pass": args.distance_pass,
         "start_offset_m_m_rad": np.round(offset, 4).tolist(),
         "start_rmse_mm": round(float(rec.rmse[0] * 1000), 1),

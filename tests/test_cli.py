@@ -47,6 +47,32 @@ def test_demo_refuses_bad_estimator_and_gains_files_before_running(tmp_path, cap
         assert not out.exists()  # refused before anything ran
 
 
+def test_demo_refuses_a_print_model_of_another_setup_before_running(tmp_path, capsys):
+    import jax.numpy as jnp
+
+    from s2g_jax.servo.print_model import PrintModel, save_print_model
+
+    model = PrintModel(jnp.arange(8, dtype=jnp.int32), jnp.zeros((8, 2)), jnp.zeros((4, 2)),
+                       jnp.zeros(16), jnp.zeros(8), jnp.zeros((16, 8)))  # fmt: skip
+    paths = {name: tmp_path / f"{name}.npz" for name in ("long", "fine", "junk", "none")}
+    save_print_model(str(paths["long"]), model, garment="M-long", spacing=0.05)
+    save_print_model(str(paths["fine"]), model, garment="M-short", spacing=0.04)
+    paths["junk"].write_bytes(b"not a zip")
+    out = tmp_path / "demo"
+    for name, says in [
+        ("long", "fitted on M-long at mesh spacing 0.05"),
+        ("fine", "fitted on M-short at mesh spacing 0.04"),
+        ("junk", "zip"),
+        ("none", "none.npz"),
+    ]:
+        with pytest.raises(SystemExit) as e:
+            main(["demo", "--out", str(out), "--print-model", str(paths[name])])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert says in err, err
+        assert not out.exists()  # refused before anything ran
+
+
 def test_unknown_command_is_refused():
     with pytest.raises(SystemExit) as e:
         main(["fly"])

@@ -223,7 +223,7 @@ def test_the_estimator_loop_servos_on_the_predicted_marks(tiny_setup):
     from s2g_jax.servo import ServoParams
     from s2g_jax.sim.closed_loop import TrialConfig
     from s2g_jax.sim.control_regions import bound_vertices
-    from s2g_jax.sim.estimator_loop import estimated_trials
+    from s2g_jax.sim.estimator_loop import estimated_trials, loop_record
 
     est = load_estimator(asset_path(ESTIMATOR))
     board = tiny_setup(method="global", regions="board")
@@ -242,8 +242,13 @@ def test_the_estimator_loop_servos_on_the_predicted_marks(tiny_setup):
     printed = tiny_setup(method="global", regions="print")
     with pytest.raises(ValueError, match="print_model"):
         estimated_trials(est, printed)
-    run = estimated_trials(est, printed, print_model=zero)
+    run = estimated_trials(est, printed, keep_states=True, print_model=zero)
     out = run(offsets, keys, ServoParams(), TrialConfig())
+    # a record of one trial shows the board regions the model reads, not the marks
+    # appended after the skeleton's vertices
+    rec = loop_record(run, out, 1)
+    assert [list(v) for v in rec.region_vertices] == [list(ids)]
+    assert rec.rmse[0] == out["initial_rmse"][1]
     np.testing.assert_allclose(
         out["errors_per_tick"][:, 0], res["errors_per_tick"][:, 0], rtol=0, atol=3e-5
     )

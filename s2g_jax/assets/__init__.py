@@ -6,6 +6,10 @@
 - ``tshirt_long_full.s2g``: the same for the 50-vertex long-sleeve skeleton, trained on
   long-sleeve shirts only (``tshirt_long_full.train.json``, ``tshirt_long_full.table1.json``).
 - ``servo_gains.json``: gains chosen by ``s2g tune`` (see the file for how).
+- ``print_model_demo_M-short.npz``: a print model (`s2g_jax.servo.print_model`) for the
+  demo's closed loop (M short, 5 cm mesh, 12 ticks, the shipped estimator in the loop),
+  written by ``experiments/print_model.py`` with the command and held-out errors in
+  ``print_model_demo_M-short.json``; ``s2g demo --print-model`` servos on its marks.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import os
 ESTIMATOR = "tshirt_short_full.s2g"
 LONG_SLEEVE_ESTIMATOR = "tshirt_long_full.s2g"
 SERVO_GAINS = "servo_gains.json"
+DEMO_PRINT_MODEL = "print_model_demo_M-short.npz"
 
 
 def asset_path(name: str) -> str:

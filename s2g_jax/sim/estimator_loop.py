@@ -61,7 +61,8 @@ class LoopRecord:
         estimates: (T+1, V, 3) skeleton estimates; desired: (V, 3) estimated goal.
         truth: (T+1, V, 3) true skeletons; unfolded truth of start, end and goal in
             ``unfolded`` (3, V, 2). loops: regional loops used. valid: (T+1,) flags.
-        region_vertices: list of index arrays of the control regions.
+        region_vertices: list of index arrays of the control regions (with the
+            ``print`` regions, of the board regions the print model reads).
         skeleton_bound: the final feature RMSE (m) that exact alignment of the true
             skeleton would leave (`closed_loop.skeleton_bound_xy`); estimate_bound:
             the same for the last estimate aligned onto the estimated goal.
@@ -366,6 +367,13 @@ def estimated_trials(
         return res
 
     run.skeleton, run.mesh, run.platen, run.seconds = skeleton, mesh, cell.platen, seconds
+    # the skeleton regions a record shows: with the print regions, the board regions
+    # the print model reads (the servo's own region is the 4 appended marks)
+    run.shown_skeleton = (
+        servo_skeleton(dataclasses.replace(setup, regions="board"))
+        if setup.regions == "print"
+        else skeleton
+    )
     return run
 
 
@@ -378,6 +386,7 @@ def estimated_servo_loop(
     move_duration: float = 0.5,
     progress: bool = True,
     sim_device: jax.Device | None = None,
+    print_model: PrintModel | None = None,
 ) -> LoopRecord:
     """Servo one shirt dressed at ``offset`` (3,) toward the taught state
     (`closed_loop.taught_state`), with ``estimator`` in the loop (`estimated_trials`
@@ -386,10 +395,11 @@ def estimated_servo_loop(
     Uses ``setup``'s garment, method (``hierarchical``, ``global`` or
     ``coarse_to_fine``), regions, mesh spacing and tick counts. The estimator's
     skeleton must match the garment's. Stops when the servo is done or after
-    ``setup.num_ticks`` ticks. ``sim_device``: see `estimated_trials`.
+    ``setup.num_ticks`` ticks. ``sim_device``, ``print_model`` (needed with the
+    ``print`` regions): see `estimated_trials`.
     """
     run = estimated_trials(estimator, setup, keep_states=True, progress=progress,
-                           sim_device=sim_device)  # fmt: skip
+                           sim_device=sim_device, print_model=print_model)  # fmt: skip
     key = jax.random.PRNGKey(seed)[None]
     r = run(np.asarray(offset, np.float32)[None], key, servo_params,
             TrialConfig(move_duration=move_duration))  # fmt: skip
@@ -403,7 +413,7 @@ def loop_record(run, results: dict, i: int) -> LoopRecord:
     platen = run.platen
     unf = [np.asarray(_unfold(jnp.asarray(s), platen)) for s in
            (r["truth"][i, 0], r["truth"][i, -1], r["taught_truth"])]  # fmt: skip
-    sk = run.skeleton
+    sk = run.shown_skeleton
     t = r["ticks_run"]
     return LoopRecord(
         rmse=np.concatenate([r["initial_rmse"][i : i + 1], r["rmse_per_tick"][i, :t]]),
