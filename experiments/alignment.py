@@ -34,7 +34,7 @@ from _timing import parse_config  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import load_gains
-from s2g_jax.servo.print_model import load_print_model, print_model_meta
+from s2g_jax.servo.print_model import load_print_model, print_model_meta, print_model_mismatch
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
@@ -211,13 +211,12 @@ def main(cfg: Config) -> dict:
                 distance_pass=cfg.distance_pass,
             )
             setup = setup.quick() if cfg.quick else setup
-            if print_model is not None and (
-                meta.get("garment", g) != g or meta.get("spacing", setup.spacing) != setup.spacing
-            ):
-                raise SystemExit(
-                    f"{cfg.print_model} was fitted on {meta.get('garment')} at spacing "
-                    f"{meta.get('spacing')}; this run is {g} at {setup.spacing}"
-                )
+            off = print_model is not None and print_model_mismatch(
+                meta, garment=g, spacing=setup.spacing, ticks=setup.num_ticks,
+                steps_per_tick=setup.steps_per_tick,
+            )  # fmt: skip
+            if off:
+                raise SystemExit(f"{cfg.print_model} does not fit this run: {off}")
             for label, est in estimators:
                 if est is not None and m == "open_loop":
                     continue  # the open-loop baseline is run with the truth only

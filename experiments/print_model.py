@@ -131,7 +131,8 @@ def main(cfg: Config) -> dict:
     )  # fmt: skip
     os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
     save_print_model(cfg.out, model, ridge=best, garment=cfg.garment, seed=cfg.seed,
-                     trials=int(ok.sum()), spacing=setup.spacing,
+                     trials=int(ok.sum()), spacing=setup.spacing, ticks=setup.num_ticks,
+                     steps_per_tick=setup.steps_per_tick,
                      estimator=os.path.basename(cfg.estimator))  # fmt: skip
     doc = {"config": dataclasses.asdict(cfg), "ridge": best,
            "heldout_mm": {k: (1e3 * np.asarray(v)).tolist() for k, v in rows.items()},

@@ -42,8 +42,9 @@ from s2g_jax.geometry.synthetic import refinement_problem
 from s2g_jax.program_store import stored_jit
 from s2g_jax.servo import regional_errors
 
-#: cloth mesh spacing of the closed loop's coarse shirt (m)
+#: cloth mesh spacing of the closed loop's coarse shirt (m), and its steps per tick
 DEMO_SPACING = 0.05
+DEMO_STEPS_PER_TICK = 150
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
@@ -196,18 +197,19 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
 def _demo_print_model(args):
     """The print model of ``args.print_model``, checked against the demo's closed loop
     (garment and mesh spacing); ValueError if it was fitted on another setup."""
-    from s2g_jax.servo.print_model import load_print_model, print_model_meta
+    from s2g_jax.servo.print_model import load_print_model, print_model_meta, print_model_mismatch
 
     model = load_print_model(args.print_model)
-    meta = print_model_meta(args.print_model)
     garment = f"{args.size}-{'long' if args.long_sleeve else 'short'}"
-    fitted = (meta.get("garment"), meta.get("spacing"))
-    if fitted != (garment, DEMO_SPACING):
+    off = print_model_mismatch(
+        print_model_meta(args.print_model), garment=garment, spacing=DEMO_SPACING,
+        ticks=args.ticks, steps_per_tick=DEMO_STEPS_PER_TICK,
+    )  # fmt: skip
+    if off:
         raise ValueError(
-            f"{args.print_model} was fitted on {fitted[0]} at mesh spacing {fitted[1]}; the "
-            f"demo's closed loop is {garment} at {DEMO_SPACING} (fit one with "
+            f"{args.print_model} does not fit the demo's closed loop: {off} (fit one with "
             f"experiments/print_model.py --garment {garment} --spacing {DEMO_SPACING} "
-            f"--ticks {args.ticks} --steps-per-tick 150 --estimator ...)"
+            f"--ticks {args.ticks} --steps-per-tick {DEMO_STEPS_PER_TICK} --estimator ...)"
         )
     return model
 
@@ -306,7 +308,7 @@ def closed_loop(args, est, gains) -> dict:
     setup = AlignmentSetup(
         garment=f"{args.size}-{sleeves}", method=args.method, spacing=DEMO_SPACING,
         regions="board" if model is None else "print",
-        num_ticks=args.ticks, steps_per_tick=150, distance_pass=args.distance_pass,
+        num_ticks=args.ticks, steps_per_tick=DEMO_STEPS_PER_TICK, distance_pass=args.distance_pass,
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
     rec = estimated_servo_loop(est, setup, offset, gains, args.seed, sim_device=args.sim_dev,

@@ -55,13 +55,14 @@ def test_demo_refuses_a_print_model_of_another_setup_before_running(tmp_path, ca
     model = PrintModel(jnp.arange(8, dtype=jnp.int32), jnp.zeros((8, 2)), jnp.zeros((4, 2)),
                        jnp.zeros(16), jnp.zeros(8), jnp.zeros((16, 8)))  # fmt: skip
     paths = {name: tmp_path / f"{name}.npz" for name in ("long", "fine", "junk", "none")}
-    save_print_model(str(paths["long"]), model, garment="M-long", spacing=0.05)
-    save_print_model(str(paths["fine"]), model, garment="M-short", spacing=0.04)
+    fitted = {"spacing": 0.05, "ticks": 12, "steps_per_tick": 150}
+    save_print_model(str(paths["long"]), model, garment="M-long", **fitted)
+    save_print_model(str(paths["fine"]), model, garment="M-short", **fitted | {"spacing": 0.04})
     paths["junk"].write_bytes(b"not a zip")
     out = tmp_path / "demo"
     for name, says in [
-        ("long", "fitted on M-long at mesh spacing 0.05"),
-        ("fine", "fitted on M-short at mesh spacing 0.04"),
+        ("long", "fitted on garment M-long, not M-short"),
+        ("fine", "fitted on spacing 0.04, not 0.05"),
         ("junk", "zip"),
         ("none", "none.npz"),
     ]:

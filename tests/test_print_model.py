@@ -17,6 +17,7 @@ from s2g_jax.servo.print_model import (
     load_print_model,
     predict_marks,
     print_model_meta,
+    print_model_mismatch,
     save_print_model,
 )
 
@@ -175,6 +176,15 @@ def test_file_round_trip_and_bad_files(tmp_path):
         load_print_model(str(tmp_path / "cut.npz"))
     with pytest.raises(FileNotFoundError):
         load_print_model(str(tmp_path / "missing.npz"))
+
+
+def test_setup_mismatch_names_each_value_that_differs():
+    meta = {"garment": "M-short", "spacing": 0.04, "ticks": 40}
+    assert print_model_mismatch(meta, garment="M-short", spacing=0.04, ticks=40) == ""
+    off = print_model_mismatch(meta, garment="M-long", spacing=0.04, ticks=12)
+    assert off == "fitted on garment M-short, not M-long, ticks 40, not 12"
+    # a file that does not say what it was fitted on fits nothing
+    assert "steps_per_tick not recorded" in print_model_mismatch(meta, steps_per_tick=180)
 
 
 def test_the_loop_servos_on_the_predicted_marks(tiny_setup):

@@ -27,6 +27,7 @@ from s2g_jax.servo.print_model import (
     load_print_model,
     predict_marks,
     print_model_meta,
+    print_model_mismatch,
     save_print_model,
 )
 
@@ -49,6 +50,7 @@ __all__ = [
     "load_print_model",
     "predict_marks",
     "print_model_meta",
+    "print_model_mismatch",
     "regional_errors",
     "save_print_model",
     "servo_update",

@@ -173,6 +173,20 @@ def print_model_meta(path: str) -> dict:
     return {k.removeprefix("meta_"): v.item() for k, v in data.items() if k.startswith("meta_")}
 
 
+def print_model_mismatch(meta: dict, **setup) -> str:
+    """How the setup a model was fitted on (``meta``, from `print_model_meta`) differs
+    from ``setup`` (e.g. ``garment="M-short", spacing=0.04, ticks=40``): "" when every
+    given value matches, else a sentence naming each one that does not (a value the
+    file does not record counts as a mismatch).
+
+    >>> print_model_mismatch({"garment": "M-short", "spacing": 0.04}, garment="M-long")
+    'fitted on garment M-short, not M-long'
+    """
+    off = [f"{k} {meta.get(k, 'not recorded')}, not {v}" for k, v in setup.items()
+           if meta.get(k) != v]  # fmt: skip
+    return f"fitted on {', '.join(off)}" if off else ""
+
+
 def load_print_model(path: str) -> PrintModel:
     """Read a model written by `save_print_model`.
 
