@@ -316,6 +316,13 @@ def closed_loop(args, est, gains) -> dict:
     if not args.no_plot:
         plot_closed_loop(rec, args.out)
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000
+    extra = {}
+    if model is not None:  # how far the servo's last view of the print was off
+        from s2g_jax.servo.print_model import predict_marks
+
+        marks = np.asarray(predict_marks(model, jnp.asarray(rec.estimates[-1]), Platen()))
+        off = np.linalg.norm(marks - rec.features[-1][:, :2], axis=-1)
+        extra["predicted_marks_error_mm"] = round(float(np.sqrt(np.mean(off**2)) * 1000), 1)
     return {
         "gains": args.gains,
         "setup": f"{args.method} PBVS on "
@@ -338,7 +345,7 @@ def closed_loop(args, est, gains) -> dict:
         # rendering + seam extraction ("sense"), the estimator, and servo + simulation
         # ("tick"), summed over the ticks; "taught" and "start" dress the shirts
         "seconds_by_phase": rec.seconds,
-    }
+    } | extra
 
 
 def plot_closed_loop(rec, out: pathlib.Path) -> None:
