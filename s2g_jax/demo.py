@@ -314,7 +314,7 @@ def closed_loop(args, est, gains) -> dict:
     rec = estimated_servo_loop(est, setup, offset, gains, args.seed, sim_device=args.sim_dev,
                                print_model=model)  # fmt: skip
     if not args.no_plot:
-        plot_closed_loop(rec, args.out)
+        plot_closed_loop(rec, args.out, "marks of the print model" if model else "board regions")
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000
     extra = {}
     if model is not None:  # how far the servo's last view of the print was off
@@ -348,8 +348,9 @@ def closed_loop(args, est, gains) -> dict:
     } | extra
 
 
-def plot_closed_loop(rec, out: pathlib.Path) -> None:
-    """RMSE per tick, unfolded regions before/after, and an animation (GIF)."""
+def plot_closed_loop(rec, out: pathlib.Path, servoed: str = "board regions") -> None:
+    """RMSE per tick, unfolded regions before/after, and an animation (GIF);
+    ``servoed`` names what the servo aligned (the error plot's title)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -365,6 +366,7 @@ def plot_closed_loop(rec, out: pathlib.Path) -> None:
     ax.axhline(rec.estimate_bound * 1000, ls=":", c="gray", label="estimate bound")
     ax.set_ylim(bottom=0)
     ax.legend()
+    ax.set_title(f"servo on the {servoed}", fontsize=10)
     ax.set_xlabel("servo tick")
     ax.set_ylabel("feature RMSE in xy (mm)")
     fig.tight_layout()
