@@ -45,6 +45,7 @@ from s2g_jax.servo import regional_errors
 #: cloth mesh spacing of the closed loop's coarse shirt (m), and its steps per tick
 DEMO_SPACING = 0.05
 DEMO_STEPS_PER_TICK = 150
+DEMO_TICKS = 12  # the default of --ticks
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         choices=["global", "hierarchical", "coarse_to_fine"],
         help="servo (default global: it aligned better in simulation, see README)",
     )
-    ap.add_argument("--ticks", type=int, default=12, help="servo ticks at most")
+    ap.add_argument("--ticks", type=int, default=DEMO_TICKS, help="servo ticks at most")
     ap.add_argument(
         "--print-model",
         nargs="?",

@@ -25,6 +25,33 @@ def test_shipped_gains_load():
     assert 0 < float(g.k_min) <= float(g.k_max)
 
 
+def test_shipped_demo_print_model_fits_the_demo_and_its_record():
+    """The demo's print model was fitted on the demo's own closed loop (what
+    `demo --print-model` checks), and its file holds the model its record chose."""
+    from s2g_jax.assets import DEMO_PRINT_MODEL
+    from s2g_jax.demo import DEMO_SPACING, DEMO_STEPS_PER_TICK, DEMO_TICKS
+    from s2g_jax.geometry import Platen
+    from s2g_jax.servo.print_model import (
+        load_print_model,
+        predict_marks,
+        print_model_meta,
+        print_model_mismatch,
+    )
+
+    path = asset_path(DEMO_PRINT_MODEL)
+    meta = print_model_meta(path)
+    demo = {"spacing": DEMO_SPACING, "ticks": DEMO_TICKS, "steps_per_tick": DEMO_STEPS_PER_TICK}
+    assert print_model_mismatch(meta, garment="M-short", **demo) == ""
+    with open(os.path.splitext(path)[0] + ".json") as f:
+        record = json.load(f)
+    assert meta["ridge"] == record["ridge"] and meta["estimator"] == os.path.basename(ESTIMATOR)
+    chosen = np.median(record["heldout_mm"][f"linear model, ridge {record['ridge']:g}"])
+    bound = np.median(record["heldout_mm"]["bound: the anchors' rigid motion"])
+    assert chosen < 0.5 * bound  # held out, it places the print better than the skeleton
+    marks = predict_marks(load_print_model(path), tshirt_skeleton("M").template, Platen())
+    assert marks.shape == (4, 2) and np.isfinite(marks).all()
+
+
 @pytest.mark.parametrize("long_sleeve", [False, True])
 def test_shipped_estimator_matches_its_training_record_and_table(long_sleeve):
     """The ``.train.json`` beside an artifact is how its weights are reproduced, and
