@@ -115,3 +115,50 @@ def test_alignment_compares_each_row_with_its_groups_reference(monkeypatch):
     assert first["M/global/W/o S"] == "M/global" and first["M/hier/Full"] == "M/hier/Full"
     by_label = {r["row"]: r["reference"] for r in alignment.comparisons(rmse, est, "W/o S")}
     assert by_label["M/global/Full"] == "M/global/W/o S"
+
+
+def test_compare_runs_pairs_rows_of_separate_runs_and_refuses_other_starts(monkeypatch, tmp_path):
+    import json
+
+    import numpy as np
+    import scipy.stats
+
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import compare_runs
+
+    rng = np.random.default_rng(1)
+    board, printed = rng.normal(22, 4, 10), rng.normal(12, 4, 10)
+    printed[4] = np.nan  # a failed trial: left out of the pair
+
+    def run(name, rows, **config):
+        cfg = {"seed": 0, "trials": 10, "spacing": 0.04, "substeps": 8, "friction": 0.4}
+        doc = {
+            "config": cfg | config,
+            "table": {k: {"start_median_mm": 40.0} for k in rows},
+            "rmse_mm": {k: [None if np.isnan(v) else v for v in x] for k, x in rows.items()},
+        }
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(doc))
+        return str(path)
+
+    a = run("board", {"M-short/global": board.tolist()})
+    b = run("print", {"M-short/global": printed.tolist(), "M-short/global/Full": board.tolist()})
+    out = tmp_path / "cmp.json"
+    cfg = compare_runs.Config(runs=(a, b + ":M-short/global"), out=str(out), what="test")
+    ref, row = compare_runs.main(cfg)
+    ok = np.isfinite(printed)
+    assert "paired_p" not in ref
+    assert np.isclose(row["paired_p"], scipy.stats.ttest_rel(printed[ok], board[ok]).pvalue)
+    assert np.isclose(row["welch_p"], scipy.stats.ttest_ind(printed[ok], board[ok],
+                                                          equal_var=False).pvalue)  # fmt: skip
+    assert row["better"] == int(np.sum(printed[ok] < board[ok])) and row["trials"] == 9
+    assert np.isclose(row["median_diff_mm"], np.median(printed[ok] - board[ok]))
+    assert len(json.loads(out.read_text())["runs"]) == 2
+    assert len(compare_runs.main(compare_runs.Config(runs=(a, b)))) == 3  # every row of b
+    for bad, says in [(run("seed", {"M-short/global": board.tolist()}, seed=1), "seed"),
+                      (run("size", {"L-short/global": board.tolist()}), "garment"),
+                      (str(tmp_path / "none.json"), "not an alignment.py result")]:  # fmt: skip
+        with pytest.raises(SystemExit, match=says):
+            compare_runs.main(compare_runs.Config(runs=(a, bad)))
+    with pytest.raises(SystemExit, match="at least two"):
+        compare_runs.main(compare_runs.Config(runs=(a,)))
