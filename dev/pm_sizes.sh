@@ -8,7 +8,7 @@
 # Writes $R/pm_*.log, $R/print_model_*.npz/json and the alignment outputs.
 R=${R:-/tmp/res}
 GAINS=../s2g_jax/assets/servo_gains.json
-FULL=../s2g_jax/assets/tshirt_short_full.s2g
+FULL=${PM_FULL:-../s2g_jax/assets/tshirt_short_full.s2g}  # the estimator of "full"
 N=${PM_TRIALS:-100}
 B=${PM_BATCH:-$N}
 PY=${PY:-python3}
