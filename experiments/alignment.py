@@ -34,7 +34,7 @@ from _timing import parse_config  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.servo import ServoParams
 from s2g_jax.servo.gains import load_gains
-from s2g_jax.servo.print_model import load_print_model, print_model_meta, print_model_mismatch
+from s2g_jax.servo.print_model import load_print_model
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
@@ -189,14 +189,9 @@ def main(cfg: Config) -> dict:
         garments = ["M-short"]
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
     estimators = _estimators(cfg)
-    print_model = None
-    if cfg.print_model:
-        if cfg.regions != "print":
-            raise SystemExit("--print-model needs --regions print")
-        print_model = load_print_model(cfg.print_model)
-        meta = print_model_meta(cfg.print_model)  # what it was fitted on, where written
-    os.makedirs(cfg.out, exist_ok=True)
-    table, rmse, bound, est_err, est_bound = {}, {}, {}, {}, {}
+    if cfg.print_model and cfg.regions != "print":
+        raise SystemExit("--print-model needs --regions print")
+    setups = {}
     for g in garments:
         for m in methods:
             setup = AlignmentSetup(
@@ -210,33 +205,43 @@ def main(cfg: Config) -> dict:
                 friction=cfg.friction,
                 distance_pass=cfg.distance_pass,
             )
-            setup = setup.quick() if cfg.quick else setup
-            off = print_model is not None and print_model_mismatch(
-                meta, garment=g, spacing=setup.spacing, ticks=setup.num_ticks,
-                steps_per_tick=setup.steps_per_tick,
-            )  # fmt: skip
-            if off:
-                raise SystemExit(f"{cfg.print_model} does not fit this run: {off}")
-            for label, est in estimators:
-                if est is not None and m == "open_loop":
-                    continue  # the open-loop baseline is run with the truth only
-                res = run_alignment(
-                    setup,
-                    cfg.trials,
-                    cfg.batch_size,
-                    cfg.seed,
-                    params,
-                    TrialConfig(estimate_noise=cfg.estimate_noise, print_model=print_model),
-                    estimator=est,
-                )
-                key = f"{g}/{m}" if label == "truth" else f"{g}/{m}/{label}"
-                table[key] = summarize(res, servo_skeleton(setup).region_names)
-                rmse[key] = (res["rmse"] * 1000).tolist()
-                bound[key] = (res["skeleton_bound"] * 1000).tolist()
-                if "estimate_error_mm" in res:  # estimator rows
-                    est_err[key] = np.asarray(res["estimate_error_mm"]).tolist()
-                if "estimate_bound" in res:
-                    est_bound[key] = (res["estimate_bound"] * 1000).tolist()
+            setups[g, m] = setup.quick() if cfg.quick else setup
+    # per garment, the print model checked against its setups before anything runs
+    # (a bad file, or one fitted on another garment, mesh or horizon, stops it here)
+    print_models = dict.fromkeys(garments)
+    if cfg.print_model:
+        for (g, _), setup in setups.items():
+            try:
+                print_models[g] = load_print_model(
+                    cfg.print_model, garment=g, spacing=setup.spacing,
+                    ticks=setup.num_ticks, steps_per_tick=setup.steps_per_tick,
+                )  # fmt: skip
+            except (OSError, ValueError) as e:
+                raise SystemExit(str(e)) from None
+    os.makedirs(cfg.out, exist_ok=True)
+    table, rmse, bound, est_err, est_bound = {}, {}, {}, {}, {}
+    for (g, m), setup in setups.items():
+        print_model = print_models[g]
+        for label, est in estimators:
+            if est is not None and m == "open_loop":
+                continue  # the open-loop baseline is run with the truth only
+            res = run_alignment(
+                setup,
+                cfg.trials,
+                cfg.batch_size,
+                cfg.seed,
+                params,
+                TrialConfig(estimate_noise=cfg.estimate_noise, print_model=print_model),
+                estimator=est,
+            )
+            key = f"{g}/{m}" if label == "truth" else f"{g}/{m}/{label}"
+            table[key] = summarize(res, servo_skeleton(setup).region_names)
+            rmse[key] = (res["rmse"] * 1000).tolist()
+            bound[key] = (res["skeleton_bound"] * 1000).tolist()
+            if "estimate_error_mm" in res:  # estimator rows
+                est_err[key] = np.asarray(res["estimate_error_mm"]).tolist()
+            if "estimate_bound" in res:
+                est_bound[key] = (res["estimate_bound"] * 1000).tolist()
     print(
         f"\nregions: {cfg.regions}; {cfg.trials} trials per row; RMSE of the 4 feature points (mm);"
         " floor: the final RMSE left after the best rigid in-plane fit (median);"

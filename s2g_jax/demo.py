@@ -197,22 +197,21 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
 
 def _demo_print_model(args):
     """The print model of ``args.print_model``, checked against the demo's closed loop
-    (garment and mesh spacing); ValueError if it was fitted on another setup."""
-    from s2g_jax.servo.print_model import load_print_model, print_model_meta, print_model_mismatch
+    (garment, mesh spacing and horizon); ValueError if it was fitted on another setup."""
+    from s2g_jax.servo.print_model import load_print_model
 
-    model = load_print_model(args.print_model)
     garment = f"{args.size}-{'long' if args.long_sleeve else 'short'}"
-    off = print_model_mismatch(
-        print_model_meta(args.print_model), garment=garment, spacing=DEMO_SPACING,
-        ticks=args.ticks, steps_per_tick=DEMO_STEPS_PER_TICK,
-    )  # fmt: skip
-    if off:
+    try:
+        return load_print_model(args.print_model, garment=garment, spacing=DEMO_SPACING,
+                                ticks=args.ticks, steps_per_tick=DEMO_STEPS_PER_TICK)  # fmt: skip
+    except ValueError as e:
+        if "does not fit" not in str(e):
+            raise
         raise ValueError(
-            f"{args.print_model} does not fit the demo's closed loop: {off} (fit one with "
-            f"experiments/print_model.py --garment {garment} --spacing {DEMO_SPACING} "
-            f"--ticks {args.ticks} --steps-per-tick {DEMO_STEPS_PER_TICK} --estimator ...)"
-        )
-    return model
+            f"{e} (fit one with experiments/print_model.py --garment {garment} --spacing "
+            f"{DEMO_SPACING} --ticks {args.ticks} --steps-per-tick {DEMO_STEPS_PER_TICK} "
+            "--estimator ...)"
+        ) from None
 
 
 def _sim_device(choice: str) -> jax.Device | None:
@@ -318,11 +317,8 @@ def closed_loop(args, est, gains) -> dict:
         plot_closed_loop(rec, args.out, "marks of the print model" if model else "board regions")
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000
     extra = {}
-    if model is not None:  # how far the servo's last view of the print was off
-        from s2g_jax.servo.print_model import predict_marks
-
-        marks = np.asarray(predict_marks(model, jnp.asarray(rec.estimates[-1]), Platen()))
-        off = np.linalg.norm(marks - rec.features[-1][:, :2], axis=-1)
+    if rec.predicted_marks is not None:  # how far the servo's last view of the print was off
+        off = np.linalg.norm(rec.predicted_marks[-1] - rec.features[-1][:, :2], axis=-1)
         extra["predicted_marks_error_mm"] = round(float(np.sqrt(np.mean(off**2)) * 1000), 1)
     return {
         "gains": args.gains,

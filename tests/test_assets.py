@@ -31,24 +31,19 @@ def test_shipped_demo_print_model_fits_the_demo_and_its_record():
     from s2g_jax.assets import DEMO_PRINT_MODEL
     from s2g_jax.demo import DEMO_SPACING, DEMO_STEPS_PER_TICK, DEMO_TICKS
     from s2g_jax.geometry import Platen
-    from s2g_jax.servo.print_model import (
-        load_print_model,
-        predict_marks,
-        print_model_meta,
-        print_model_mismatch,
-    )
+    from s2g_jax.servo.print_model import load_print_model, predict_marks, print_model_meta
 
     path = asset_path(DEMO_PRINT_MODEL)
     meta = print_model_meta(path)
     demo = {"spacing": DEMO_SPACING, "ticks": DEMO_TICKS, "steps_per_tick": DEMO_STEPS_PER_TICK}
-    assert print_model_mismatch(meta, garment="M-short", **demo) == ""
+    model = load_print_model(path, garment="M-short", **demo)  # raises on another setup
     with open(os.path.splitext(path)[0] + ".json") as f:
         record = json.load(f)
     assert meta["ridge"] == record["ridge"] and meta["estimator"] == os.path.basename(ESTIMATOR)
     chosen = np.median(record["heldout_mm"][f"linear model, ridge {record['ridge']:g}"])
     bound = np.median(record["heldout_mm"]["bound: the anchors' rigid motion"])
     assert chosen < 0.5 * bound  # held out, it places the print better than the skeleton
-    marks = predict_marks(load_print_model(path), tshirt_skeleton("M").template, Platen())
+    marks = predict_marks(model, tshirt_skeleton("M").template, Platen())
     assert marks.shape == (4, 2) and np.isfinite(marks).all()
 
 

@@ -162,6 +162,11 @@ def test_file_round_trip_and_bad_files(tmp_path):
     save_print_model(str(path), model, ridge=1e-3, garment="M-short")
     back = load_print_model(str(path))
     assert print_model_meta(str(path)) == {"ridge": 1e-3, "garment": "M-short"}
+    load_print_model(str(path), garment="M-short")  # fitted on that setup
+    with pytest.raises(ValueError, match="does not fit this setup: fitted on garment M-short"):
+        load_print_model(str(path), garment="M-long")
+    with pytest.raises(ValueError, match="spacing not recorded"):
+        load_print_model(str(path), garment="M-short", spacing=0.04)
     for name in ("anchor_ids", "ref_skeleton", "ref_marks", "x_mean", "y_mean", "weights"):
         np.testing.assert_array_equal(getattr(back, name), getattr(model, name))
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
@@ -258,6 +263,11 @@ def test_the_estimator_loop_servos_on_the_predicted_marks(tiny_setup):
     # appended after the skeleton's vertices
     rec = loop_record(run, out, 1)
     assert [list(v) for v in rec.region_vertices] == [list(ids)]
+    # ... and the marks the servo saw: the model's prediction from each estimate
+    want = jax.vmap(lambda x: predict_marks(zero, x, PLATEN))(jnp.asarray(rec.estimates))
+    assert rec.predicted_marks.shape == (len(rec.rmse), 4, 2)
+    np.testing.assert_allclose(rec.predicted_marks, want, rtol=0, atol=1e-6)
+    assert loop_record(run_board, res, 1).predicted_marks is None
     assert rec.rmse[0] == out["initial_rmse"][1]
     np.testing.assert_allclose(
         out["errors_per_tick"][:, 0], res["errors_per_tick"][:, 0], rtol=0, atol=3e-5

@@ -166,11 +166,14 @@ def save_print_model(path: str, model: PrintModel, **meta) -> None:
     write_atomic(path, buf.getvalue())
 
 
+def _meta(data: dict) -> dict:
+    return {k.removeprefix("meta_"): v.item() for k, v in data.items() if k.startswith("meta_")}
+
+
 def print_model_meta(path: str) -> dict:
     """The ``meta`` values `save_print_model` wrote with the model at ``path`` (what
     it was fitted on: garment, mesh spacing, seed, ...), as Python scalars."""
-    data = read_npz(path)
-    return {k.removeprefix("meta_"): v.item() for k, v in data.items() if k.startswith("meta_")}
+    return _meta(read_npz(path))
 
 
 def print_model_mismatch(meta: dict, **setup) -> str:
@@ -187,14 +190,20 @@ def print_model_mismatch(meta: dict, **setup) -> str:
     return f"fitted on {', '.join(off)}" if off else ""
 
 
-def load_print_model(path: str) -> PrintModel:
-    """Read a model written by `save_print_model`.
+def load_print_model(path: str, **setup) -> PrintModel:
+    """Read a model written by `save_print_model`; with ``setup`` (e.g.
+    ``garment="M-short", spacing=0.04``) also check that it was fitted on that setup
+    (`print_model_mismatch` of its meta).
 
     Raises:
         ValueError: the file is not an .npz archive, or not such a model (missing or
-            inconsistent arrays). FileNotFoundError: no file.
+            inconsistent arrays), or it was fitted on another setup. FileNotFoundError:
+            no file.
     """
     data = read_npz(path)
+    off = print_model_mismatch(_meta(data), **setup)
+    if off:
+        raise ValueError(f"{path} does not fit this setup: {off}")
     missing = [k for k in _FIELDS if k not in data]
     if missing:
         raise ValueError(f"{path}: not a print model (no {', '.join(missing)})")

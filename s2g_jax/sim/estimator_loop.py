@@ -68,6 +68,8 @@ class LoopRecord:
             the same for the last estimate aligned onto the estimated goal.
         seconds: wall-clock seconds per phase of the run, compiles included
             (`estimated_trials`' ``run.seconds``).
+        predicted_marks: (T+1, 4, 2) the marks (m, platen plane) the print model
+            predicted from each estimate, what the servo saw; None without one.
     """
 
     rmse: np.ndarray
@@ -87,6 +89,7 @@ class LoopRecord:
     skeleton_bound: float
     estimate_bound: float
     seconds: dict
+    predicted_marks: np.ndarray | None = None
 
 
 def on_device(device: jax.Device | None):
@@ -367,6 +370,7 @@ def estimated_trials(
         return res
 
     run.skeleton, run.mesh, run.platen, run.seconds = skeleton, mesh, cell.platen, seconds
+    run.print_model = print_model if setup.regions == "print" else None
     # the skeleton regions a record shows: with the print regions, the board regions
     # the print model reads (the servo's own region is the 4 appended marks)
     run.shown_skeleton = (
@@ -415,6 +419,10 @@ def loop_record(run, results: dict, i: int) -> LoopRecord:
            (r["truth"][i, 0], r["truth"][i, -1], r["taught_truth"])]  # fmt: skip
     sk = run.shown_skeleton
     t = r["ticks_run"]
+    predicted = None
+    if run.print_model is not None:  # the servo's view, with the cell's own platen
+        predict = jax.jit(jax.vmap(lambda x: predict_marks(run.print_model, x, platen)))
+        predicted = np.asarray(predict(jnp.asarray(r["estimates"][i])))
     return LoopRecord(
         rmse=np.concatenate([r["initial_rmse"][i : i + 1], r["rmse_per_tick"][i, :t]]),
         reasons=[REASONS[int(c)] for c in r["reason_per_tick"][i, :t]],
@@ -433,4 +441,5 @@ def loop_record(run, results: dict, i: int) -> LoopRecord:
         skeleton_bound=float(r["skeleton_bound"][i]),
         estimate_bound=float(r["estimate_bound"][i]),
         seconds={k: round(v, 2) for k, v in run.seconds.items()},
+        predicted_marks=predicted,
     )
