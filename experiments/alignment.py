@@ -132,6 +132,10 @@ def summarize(res: dict, region_names: tuple[str, ...]) -> dict:
         # what no rigid move could remove: start and final, median over trials
         "start_rigid_floor_mm": float(np.median(res["initial_rigid_floor"] * 1000)),
         "rigid_floor_mm": float(np.median(res["rigid_floor"] * 1000)),
+        # what no affine map of the print area could remove, and its stretch along the
+        # board's x and y against the taught print (`print_strain_xy`, medians)
+        "affine_floor_mm": float(np.median(res["affine_floor"] * 1000)),
+        "print_stretch_xy": np.median(res["print_stretch"], axis=0).round(4).tolist(),
         # what would be left if the servo's skeleton were aligned exactly (median)
         "skeleton_bound_mm": float(np.median(res["skeleton_bound"] * 1000)),
         "p95_mm": float(np.percentile(rf, 95)),

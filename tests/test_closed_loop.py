@@ -18,6 +18,7 @@ from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
     feature_rmse_xy,
+    print_strain_xy,
     rigid_floor_xy,
     skeleton_bound_xy,
     trial_starts,
@@ -141,6 +142,59 @@ def test_rigid_floor_matches_a_brute_force_fit(seed, scale):
     assert floor <= float(feature_rmse_xy(jnp.asarray(moved), jnp.asarray(desired))) + 1e-6
     if scale == 0.0:
         assert floor < 1e-5
+
+
+@settings(deadline=None, max_examples=25)
+@given(
+    seed=st.integers(0, 2**16),
+    sx=st.floats(0.8, 1.25),
+    sy=st.floats(0.8, 1.25),
+    noise=st.floats(0.0, 0.01),
+)
+def test_print_strain_matches_a_float64_reference(seed, sx, sy, noise):
+    """Marks stretched by (sx, sy) along the board's axes, then rotated and moved:
+    the stretch comes back and the affine floor is zero without noise; with noise,
+    both equal a float64 least-squares fit (numpy lstsq, scipy-free polar via
+    eigh), and the affine floor never exceeds the rigid floor."""
+    rng = np.random.default_rng(seed)
+    desired = np.c_[rng.uniform(-0.12, 0.12, (4, 2)), np.zeros(4)]
+    th, t = rng.uniform(-0.2, 0.2), rng.uniform(-0.05, 0.05, 2)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    c = desired[:, :2].mean(0)
+    moved = desired.copy()
+    moved[:, :2] = ((desired[:, :2] - c) * [sx, sy]) @ rot.T + c + t
+    moved[:, :2] += noise * rng.normal(size=(4, 2))
+    floor, stretch = print_strain_xy(jnp.asarray(moved, jnp.float32), jnp.asarray(desired))
+    # float64 reference
+    d0 = desired[:, :2] - c
+    c0 = moved[:, :2] - moved[:, :2].mean(0)
+    a = np.linalg.lstsq(d0, c0, rcond=None)[0].T  # current ~ A desired
+    w, v = np.linalg.eigh(a.T @ a)
+    s_ref = v @ np.diag(np.sqrt(w)) @ v.T  # A = R S, S = sqrt(A^T A)
+    b = np.linalg.lstsq(c0, d0, rcond=None)[0]
+    floor_ref = np.sqrt(np.mean(np.sum((c0 @ b - d0) ** 2, -1)))
+    cond = np.linalg.cond(d0.T @ d0)
+    tol = 1e-5 * max(1.0, cond / 100)
+    np.testing.assert_allclose(np.asarray(stretch), np.diag(s_ref), atol=tol)
+    assert float(floor) == pytest.approx(floor_ref, abs=2e-5)
+    assert float(floor) <= float(rigid_floor_xy(jnp.asarray(moved), jnp.asarray(desired))) + 2e-5
+    if noise == 0.0:
+        np.testing.assert_allclose(np.asarray(stretch), [sx, sy], atol=tol)
+        assert float(floor) < 2e-5
+    # jit and vmap give the plain call's values
+    jf, js = jax.jit(print_strain_xy)(jnp.asarray(moved), jnp.asarray(desired))
+    vf, vs = jax.vmap(print_strain_xy, (0, None))(jnp.asarray(moved)[None], jnp.asarray(desired))
+    np.testing.assert_allclose([float(jf), float(vf[0])], float(floor), atol=1e-6)
+    np.testing.assert_allclose(np.stack([js, vs[0]]), np.stack([stretch] * 2), atol=1e-6)
+
+
+def test_print_strain_of_collinear_marks_is_flagged_by_an_identity_map():
+    """Collinear taught marks (no 2D fit): stretch (1, 1) and a finite floor."""
+    desired = jnp.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]])
+    moved = desired.at[:, 1].add(jnp.array([0.0, 0.01, -0.01, 0.0]))
+    floor, stretch = print_strain_xy(moved, desired)
+    np.testing.assert_allclose(np.asarray(stretch), [1.0, 1.0])
+    assert np.isfinite(float(floor))
 
 
 @settings(deadline=None, max_examples=25)

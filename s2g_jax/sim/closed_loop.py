@@ -105,6 +105,47 @@ def rigid_floor_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
     return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired)
 
 
+def _affine_fit(src: jax.Array, dst: jax.Array) -> jax.Array:
+    """(2, 2) least-squares A with dst ~ src A^T for centred (n, 2) point sets; the
+    identity when ``src`` is collinear or not finite."""
+    gram = src.T @ src
+    ok = (jnp.linalg.det(gram) > 1e-12 * jnp.trace(gram) ** 2 + 1e-20) & jnp.all(
+        jnp.isfinite(gram) & jnp.isfinite(dst.T @ src)
+    )
+    eye = jnp.eye(2, dtype=src.dtype)
+    a = jnp.linalg.solve(jnp.where(ok, gram, eye), jnp.where(ok, src.T @ dst, eye)).T
+    return jnp.where(ok, a, eye)
+
+
+def print_strain_xy(features: jax.Array, desired: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """How the print area of ``features`` (4, 3) is deformed against ``desired`` (4, 3),
+    in the xy-plane.
+
+    The best affine map (least squares) takes the centred desired marks onto the
+    centred current ones, current ~ A desired; A = R S with R a rotation and S
+    symmetric (polar decomposition). Returns:
+
+    - ``affine_floor`` (): the feature RMSE (m) left after the best affine map of
+      ``features`` onto ``desired``: what even a uniform stretch and shear of the
+      print area would not remove (wrinkles, non-linear drape).
+    - ``stretch`` (2,): diag(S), the print area's length along the board's x and y
+      axes relative to the taught one (1.05: 5 % longer).
+
+    With collinear desired marks the map is the identity (stretch 1); non-finite
+    marks give a NaN floor, as they give a NaN RMSE.
+
+    Example:
+        >>> floor, (sx, sy) = print_strain_xy(final_features, taught_features)
+    """
+    cur, des = features[..., :2], desired[..., :2]
+    c0, d0 = cur - cur.mean(0), des - des.mean(0)
+    _, sv, vt = jnp.linalg.svd(_affine_fit(d0, c0))  # current ~ A desired
+    stretch = jnp.diagonal(vt.T @ (sv[:, None] * vt))
+    back = c0 @ _affine_fit(c0, d0).T  # the best affine map of current onto desired
+    floor = jnp.sqrt(jnp.mean(jnp.sum((back - d0) ** 2, -1)))
+    return floor, stretch
+
+
 def skeleton_bound_xy(
     skeleton: jax.Array,
     features: jax.Array,
@@ -132,6 +173,12 @@ def skeleton_bound_xy(
     des = unfold_to_platen(desired_skeleton, platen)[vertex_ids]
     fit = kabsch_2d(cur, des, vertex_mask.astype(cur.dtype))
     return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired_features)
+
+
+def _strain(features: jax.Array, desired: jax.Array) -> dict[str, jax.Array]:
+    """`print_strain_xy` as the two result entries of a trial (or, vmapped, a batch)."""
+    floor, stretch = print_strain_xy(features, desired)
+    return {"affine_floor": floor, "print_stretch": stretch}
 
 
 def servo_trial(
@@ -477,6 +524,7 @@ def alignment_trials(setup: AlignmentSetup):
             "initial_rmse": feature_rmse_xy(f0, desired_features),
             "rigid_floor": rigid_floor_xy(recs["features"][-1], desired_features),
             "initial_rigid_floor": rigid_floor_xy(f0, desired_features),
+            **_strain(recs["features"][-1], desired_features),
             "first_errors": recs["errors"][0],
             "errors_per_tick": recs["errors"],
             "region_per_tick": recs["region"],
