@@ -63,6 +63,8 @@ class Config:
     substeps: int = 8  # XPBD substeps per cell step, in dressing and servo
     estimate_noise: float = 0.001
     friction: float = 0.4  # cloth on board and table (ClothParams.friction)
+    # the share of that friction on the board's ends, sides and edges (1: the same)
+    side_friction: float = 1.0
     # or "fused" (the whole cloth step as one kernel; GPUs only)
     distance_pass: str = "xla"
     gains: str = ""
@@ -207,6 +209,7 @@ def main(cfg: Config) -> dict:
                 steps_per_tick=cfg.steps_per_tick,
                 num_substeps=cfg.substeps,
                 friction=cfg.friction,
+                side_friction=cfg.side_friction,
                 distance_pass=cfg.distance_pass,
             )
             setups[g, m] = setup.quick() if cfg.quick else setup

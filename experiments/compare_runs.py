@@ -24,7 +24,9 @@ from _timing import parse_config  # experiments/_timing.py
 from alignment import comparisons
 
 #: config keys that must agree for two runs to share their trials' starts
-SAME_STARTS = ("seed", "trials", "spacing", "substeps", "friction")
+SAME_STARTS = ("seed", "trials", "spacing", "substeps", "friction", "side_friction")
+#: the value of a key that older results do not record
+DEFAULTS = {"side_friction": 1.0}
 
 
 def load_rows(specs: list[str]) -> list[dict]:
@@ -52,7 +54,11 @@ def check_same_starts(rows: list[dict]) -> None:
     """SystemExit unless every row's trials started from the first row's states."""
     ref = rows[0]
     for r in rows[1:]:
-        off = [k for k in SAME_STARTS if r["config"].get(k) != ref["config"].get(k)]
+        off = [
+            k
+            for k in SAME_STARTS
+            if r["config"].get(k, DEFAULTS.get(k)) != ref["config"].get(k, DEFAULTS.get(k))
+        ]
         if r["row"].split("/")[0] != ref["row"].split("/")[0]:
             off.append("garment")
         if abs(r["table"]["start_median_mm"] - ref["table"]["start_median_mm"]) > 0.05:

@@ -83,6 +83,10 @@ def test_setup_rejects_bad_input():
         AlignmentSetup(regions="sleeves")
     with pytest.raises(ValueError, match="positive"):
         AlignmentSetup(num_ticks=0)
+    with pytest.raises(ValueError, match="side_friction"):
+        AlignmentSetup(side_friction=1.5)
+    cloth_params = setup_cell(AlignmentSetup(spacing=0.08, side_friction=0.25))[2]
+    assert float(cloth_params.side_friction_scale) == 0.25
 
 
 def test_trial_starts_depend_only_on_seed_and_index():

@@ -12,6 +12,7 @@ from s2g_jax.sim.cloth import (
     board_distance,
     build_cloth,
     cloth_step,
+    contact_friction,
     kinetic_energy,
     stretch_ratio,
 )
@@ -137,6 +138,15 @@ def test_sliding_stops_at_coulomb_distance(mu):
     assert float(jnp.max(jnp.abs(state.v))) < 1e-3
 
 
+def test_side_friction_scales_friction_off_the_top():
+    """The coefficient is ``friction`` on the top (normal +z), ``friction * scale``
+    on vertical faces and the underside, linear in the normal's z in between."""
+    p = ClothParams(friction=0.4, side_friction_scale=0.25)
+    got = contact_friction(p, jnp.array([1.0, 0.5, 0.0, -1.0]))
+    np.testing.assert_allclose(got, 0.4 * np.array([1.0, 0.5 + 0.5 * 0.25, 0.25, 0.25]), rtol=1e-6)
+    np.testing.assert_allclose(contact_friction(ClothParams(), jnp.array([0.0, 0.7])), 0.4)
+
+
 def test_jit_and_vmap_match_plain_call(rng):
     xy, f = grid(4, 0.1)
     model = build_cloth(xy, f)
@@ -200,7 +210,7 @@ def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
 
     def step(m, **kw):
         def f(x, v, target, c, mu):
-            base = {"table_z": -0.025, "max_speed": 0.6} | kw
+            base = {"table_z": -0.025, "max_speed": 0.6, "side_friction_scale": 0.3} | kw
             p = ClothParams(stretch_compliance=c, bend_compliance=10 * c, friction=mu, **base)
             pins = Pins(ids, target, jnp.array([True, False, True]))
             s = cloth_step(m, p, ClothState(x, v), pins, num_substeps=3)
@@ -211,7 +221,12 @@ def test_fused_step_matches_the_xla_step_and_lowers_to_triton(rng):
     c, mu = jnp.array([1e-7, 1e-4, 1e-2]), jnp.array([0.4, 0.1, 1.0])
     want = jax.jit(jax.vmap(step(model)))(xs, vs, targets, c, mu)
     # each part of the substep changes this result (so the comparison covers it)
-    for kw in ({"layer_push_speed": 0.0}, {"max_speed": 100.0}, {"table_z": -1.0}):
+    for kw in (
+        {"layer_push_speed": 0.0},
+        {"max_speed": 100.0},
+        {"table_z": -1.0},
+        {"side_friction_scale": 1.0},
+    ):
         other = jax.jit(jax.vmap(step(model, **kw)))(xs, vs, targets, c, mu)
         assert float(jnp.abs(other[0] - want[0]).max()) > 1e-4, kw
     assert float(jnp.abs(want[0][:, 5] - targets[:, 1]).max()) > 1e-3  # pin 5 is free

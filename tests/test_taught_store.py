@@ -56,6 +56,11 @@ def test_round_trip_and_refusals(tmp_path):
     assert taught_path(tmp_path, other) != path
     with pytest.raises(TaughtFileError, match="taught for"):
         load_taught(path, other, like)
+    # a field added later names its value only when it is not the default, so the
+    # files written before it keep their keys (and names)
+    assert "side_friction" not in key
+    low = taught_key(dataclasses.replace(SETUP, side_friction=0.5), TAUGHT_DRESSINGS, TAUGHT_RADIUS)
+    assert low == key | {"side_friction": 0.5} and taught_path(tmp_path, low) != path
     # a cell state of another shape (another mesh)
     with pytest.raises(TaughtFileError, match="do not fit"):
         load_taught(path, key, _like(dataclasses.replace(SETUP, spacing=0.09)))

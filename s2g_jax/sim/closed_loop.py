@@ -300,6 +300,8 @@ class AlignmentSetup:
         pull: how far past the laid-flat hem the grippers hold it (m).
         friction: Coulomb coefficient of the cloth on the board and table
             (`ClothParams.friction`).
+        side_friction: `ClothParams.side_friction_scale`, the share of ``friction``
+            on the board's ends, sides and edges (1: the same everywhere).
         distance_pass: how the cloth is stepped (`ClothModel.distance_pass`):
             ``"xla"``, or ``"fused"`` (the whole step as one Pallas kernel; GPUs; on
             an H100 the coupled scene stepped 2.8x faster for one world and 1.4x for
@@ -318,6 +320,7 @@ class AlignmentSetup:
     held_steps: int = 120
     pull: float = 0.02
     friction: float = 0.4
+    side_friction: float = 1.0
     distance_pass: str = "xla"
 
     def __post_init__(self) -> None:
@@ -333,6 +336,8 @@ class AlignmentSetup:
             raise ValueError("num_ticks and steps_per_tick must be positive")
         if not self.friction >= 0:
             raise ValueError(f"friction must be >= 0, got {self.friction}")
+        if not 0 <= self.side_friction <= 1:
+            raise ValueError(f"side_friction must be in [0, 1], got {self.side_friction}")
 
     def quick(self) -> AlignmentSetup:
         """A coarse, short version of this setup for a minute-sized CPU check."""
@@ -365,7 +370,7 @@ def setup_cell(setup: AlignmentSetup):
     mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
     scene = scene.replace(cloth=scene.cloth.replace(distance_pass=setup.distance_pass))
-    params = ClothParams(friction=setup.friction)
+    params = ClothParams(friction=setup.friction, side_friction_scale=setup.side_friction)
     return mesh, scene, params, dressed_start(setup, mesh, scene, params)
 
 

@@ -76,6 +76,13 @@ class ClothParams:
         damping: () linear velocity damping rate (1/s).
         gravity: (3,) m/s^2.
         friction: () Coulomb coefficient against board and table.
+        side_friction_scale: () multiplies ``friction`` where the contact normal is
+            not +z: the board's ends, sides, underside and rounded edges (blended by
+            the normal's z component). 1 is one coefficient everywhere. A coarse mesh
+            wraps the board's end with edges whose chord cuts the corner, so a vertex
+            on the end face is pulled straight into it and friction holds it however
+            hard the cloth is pulled (docs/paper_results.md, "Where the floor comes
+            from"); 0 lets it slide.
         thickness: () collision margin kept between cloth and solids (m).
         edge_radius: () rounding of the board's edges (m).
         layer_gap: () minimum separation of the two layers off the board (m).
@@ -91,6 +98,7 @@ class ClothParams:
     damping: jax.Array | float = 1.0
     gravity: jax.Array = struct.field(default_factory=lambda: jnp.array([0.0, 0.0, -9.81]))
     friction: jax.Array | float = 0.4
+    side_friction_scale: jax.Array | float = 1.0
     thickness: jax.Array | float = 0.003
     edge_radius: jax.Array | float = 0.005
     layer_gap: jax.Array | float = 0.003
@@ -468,9 +476,18 @@ def _collide(params: ClothParams, x, x_prev, w):
     dp = x - x_prev
     tang = dp - dot3(dp, n)[..., None] * n
     tl = jnp.sqrt(dot3(tang, tang))
-    mu_d = jnp.asarray(params.friction) * d
+    mu_d = contact_friction(params, n[..., 2]) * d
     scale = jnp.where(tl <= mu_d, 1.0, mu_d / jnp.maximum(tl, 1e-12))
     return x - jnp.where((d > 0)[:, None], scale[:, None] * tang, 0.0)
+
+
+def contact_friction(params: ClothParams, normal_z: jax.Array) -> jax.Array:
+    """Coulomb coefficient of a contact whose unit normal has z component
+    ``normal_z`` (any shape): ``friction`` on the board's top and the table (z = 1),
+    ``friction * side_friction_scale`` on vertical faces, blended in between."""
+    top = jnp.clip(normal_z, 0.0, 1.0)
+    mu = jnp.asarray(params.friction)
+    return mu * (top + (1.0 - top) * jnp.asarray(params.side_friction_scale))
 
 
 def cloth_step(

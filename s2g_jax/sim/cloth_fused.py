@@ -45,7 +45,7 @@ from s2g_jax.sim.cloth import _TOPOLOGY, _box, _edge_rounding
 #: per-world scalars, one row of `_NS` floats per world (see `_world_scalars`)
 _NS = 32
 _H, _DECAY, _VMAX, _GH, _ALPHA, _ALPHA_B, _R, _TABLE, _MU = 0, 1, 2, 3, 6, 7, 8, 9, 10
-_LO, _HI, _RHO, _GAP, _PUSH = 11, 14, 17, 18, 19
+_LO, _HI, _RHO, _GAP, _PUSH, _SIDE = 11, 14, 17, 18, 19, 20
 _CHUNK = 256  # vertices (or layer pairs) per vector in the per-vertex phases
 
 
@@ -198,7 +198,8 @@ def _kernel(n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpre
             dn = sum(dp[c] * n[c] for c in range(3))
             tang = [dp[c] - dn * n[c] for c in range(3)]
             tl = jnp.sqrt(tang[0] * tang[0] + tang[1] * tang[1] + tang[2] * tang[2])
-            mu_d = s(_MU) * dd
+            top = jnp.clip(n[2], 0.0, 1.0)  # `cloth.contact_friction`
+            mu_d = s(_MU) * (top + (1.0 - top) * s(_SIDE)) * dd
             scale = jnp.where(tl <= mu_d, 1.0, mu_d / jnp.maximum(tl, 1e-12))
             for c in range(3):
                 xc = x[c] - jnp.where(dd > 0, scale * tang[c], 0.0)
@@ -255,6 +256,7 @@ def _world_scalars(params, dt, n_sub: int, n_b: int) -> jax.Array:
             rho,
             col(params.layer_gap),
             col(params.layer_push_speed) * h,
+            col(params.side_friction_scale),
         ],
         axis=1,
     )

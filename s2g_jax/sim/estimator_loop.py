@@ -337,13 +337,13 @@ def estimated_trials(
             out["estimates"][:, -1], out["features"][:, -1], desired, goal_f,
             bound_ids, bound_mask, cell.platen,
         )  # fmt: skip
+        strains = _strains(out["features"][:, -1], goal_f)  # affine floor, stretch
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
             "rigid_floor": np.asarray(_rigid_floors(out["features"][:, -1], goal_f)),
             "initial_rigid_floor": np.asarray(_rigid_floors(out["features"][:, 0], goal_f)),
-            **dict(zip(("affine_floor", "print_stretch"),
-                       map(np.asarray, _strains(out["features"][:, -1], goal_f)))),  # fmt: skip
+            **dict(zip(("affine_floor", "print_stretch"), map(np.asarray, strains), strict=True)),
             "skeleton_bound": np.asarray(bounds),
             "estimate_bound": np.asarray(est_bounds),
             "loops": np.asarray(servo.regional_loops),

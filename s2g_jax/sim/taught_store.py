@@ -35,6 +35,8 @@ from s2g_jax._io import write_atomic
 FORMAT = 1
 #: `AlignmentSetup` fields that decide how the taught shirt is dressed.
 KEY_FIELDS = ("garment", "spacing", "num_substeps", "free_steps", "held_steps", "pull", "friction")
+#: later dressing fields and their defaults (part of the key only when not the default)
+OPTIONAL_KEY_FIELDS = {"side_friction": 1.0}
 DEFAULT_DIR = Path(__file__).resolve().parent.parent / "assets" / "taught"
 
 
@@ -55,6 +57,10 @@ def taught_key(setup: Any, num_dressings: int, radius: float) -> dict:
     """The JSON-able description of a taught dressing: ``setup``'s dressing fields
     (`KEY_FIELDS`) and `dress_taught`'s ``num_dressings`` and ``radius``."""
     key = {f: getattr(setup, f) for f in KEY_FIELDS}
+    # fields added later enter the key only when set, so that older files keep theirs
+    for f, default in OPTIONAL_KEY_FIELDS.items():
+        if getattr(setup, f, default) != default:
+            key[f] = getattr(setup, f)
     return {"format": FORMAT, **key, "num_dressings": num_dressings, "radius": radius}
 
 
