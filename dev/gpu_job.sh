@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -49,6 +49,10 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run align_pm_truth bash -c "cd experiments && python3 alignment.py $A --print-model models/print_model_M-short.npz --out $R/align_pm_truth"
         run align_pm_full bash -c "cd experiments && python3 alignment.py $A --print-model models/print_model_M-short_full.npz --estimators ../s2g_jax/assets/tshirt_short_full.s2g --labels Full --out $R/align_pm_full" ;;
   pm_sizes) run pm_sizes bash dev/pm_sizes.sh ;;
+  spacing) G=../s2g_jax/assets/servo_gains.json  # the print floor against the mesh (true marks)
+        for sp in ${SPACINGS:-0.04 0.03 0.02}; do
+          run spacing_$sp bash -c "cd experiments && python3 alignment.py --garments M-short --methods global --regions print --spacing $sp --trials ${ALIGN_TRIALS:-100} --batch-size 100 --gains $G --out $R/spacing_$sp" &
+        done; wait ;;
   pm_rows) run pm_rows bash -c 'PM_FIT=0 PM_GARMENTS="S-short L-short" bash dev/pm_sizes.sh &
         PM_FIT=0 PM_GARMENTS=L-long PM_FULL=../s2g_jax/assets/tshirt_long_full.s2g bash dev/pm_sizes.sh &
         wait' ;;
