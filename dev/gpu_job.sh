@@ -51,7 +51,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   pm_sizes) run pm_sizes bash dev/pm_sizes.sh ;;
   spacing) G=../s2g_jax/assets/servo_gains.json  # the print floor against the mesh (true marks)
         for sp in ${SPACINGS:-0.04 0.03 0.02}; do
-          run spacing_$sp env XLA_PYTHON_CLIENT_PREALLOCATE=false bash -c "cd experiments && python3 alignment.py --garments M-short --methods global --regions print --spacing $sp --trials ${ALIGN_TRIALS:-100} --batch-size 100 --gains $G --out $R/spacing_$sp" &
+          run spacing_$sp env XLA_PYTHON_CLIENT_PREALLOCATE=false bash -c "cd experiments && python3 alignment.py --garments M-short --methods global --regions print --spacing $sp --trials ${ALIGN_TRIALS:-100} --batch-size ${ALIGN_TRIALS:-100} --gains $G --out $R/spacing_$sp" &
         done; wait ;;
   pm_rows) run pm_rows bash -c 'PM_FIT=0 PM_GARMENTS="S-short L-short" bash dev/pm_sizes.sh &
         PM_FIT=0 PM_GARMENTS=L-long PM_FULL=../s2g_jax/assets/tshirt_long_full.s2g bash dev/pm_sizes.sh &
