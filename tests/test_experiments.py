@@ -162,3 +162,29 @@ def test_compare_runs_pairs_rows_of_separate_runs_and_refuses_other_starts(monke
             compare_runs.main(compare_runs.Config(runs=(a, bad)))
     with pytest.raises(SystemExit, match="at least two"):
         compare_runs.main(compare_runs.Config(runs=(a,)))
+
+
+def test_print_floor_finds_the_print_area_and_its_long_edges(monkeypatch):
+    """`print_floor.py`'s helpers on the flat pattern: the print area holds the marks'
+    faces, every edge at rest is reported at zero elongation, and moving one print
+    vertex lengthens edges inside the area (and off every board face)."""
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import numpy as np
+    import print_floor
+
+    from s2g_jax.sim import tshirt_mesh
+    from s2g_jax.sim.cloth import ClothParams, build_cloth
+
+    mesh = tshirt_mesh("M", spacing=0.08)
+    inside = print_floor.print_area(mesh)
+    assert inside.any() and np.all(mesh.layer[inside] == 0)
+    cloth = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
+    x = np.c_[mesh.flat, np.full(len(mesh.flat), 0.003)].astype(np.float32)
+    params = ClothParams()
+    rest = print_floor.edge_report(cloth, params, x, inside)
+    assert abs(rest["print_edges_max"]) < 1e-5 and rest["edges_over_20pc"] == 0
+    v = int(np.flatnonzero(inside)[0])
+    x[v, :2] += 0.5 * 0.08  # half an edge length
+    moved = print_floor.edge_report(cloth, params, x, inside)
+    assert moved["mesh_edges_max"] > 0.2 and moved["edges_over_20pc"] >= 1
+    assert moved["share_on_a_side_face"] == 0.0  # the shirt lies flat, on no side face

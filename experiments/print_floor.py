@@ -1,0 +1,186 @@
+"""Where the print's floor comes from: how the print area and the cloth's edges end up
+deformed after the servo, and where the cloth is held (docs/paper_results.md, "Where
+the floor comes from").
+
+N trials of the global servo on the true print marks (+ noise; `alignment.py
+--regions print` without a print model) run from the starts of ``--seed``. For each
+trial, and for the taught state, it prints the feature RMSE, the rigid and affine
+floors and the stretch along x / y (`closed_loop.print_strain_xy`), the elongation of
+the mesh edges inside the print area (p95, max) and over the whole shirt (max), and
+the share of the edges elongated more than 20 % that touch one of the board's
+vertical faces (its ends and sides). With ``--hold-steps`` the final state is stepped
+on with the grippers still and the largest edge elongation and vertex speed after
+it are printed too (a static, stretched state is held by friction).
+
+    python experiments/print_floor.py --trials 3
+    python experiments/print_floor.py --trials 3 --spacing 0.02 --side-friction 0.25
+    python experiments/print_floor.py --quick      # a small CPU run of the whole path
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from _timing import parse_config  # experiments/_timing.py
+
+from s2g_jax.compile_cache import enable_compilation_cache
+from s2g_jax.servo import ServoParams
+from s2g_jax.servo.gains import load_gains
+from s2g_jax.sim.closed_loop import (
+    AlignmentSetup,
+    TrialConfig,
+    feature_rmse_xy,
+    print_strain_xy,
+    rigid_floor_xy,
+    servo_trial,
+    setup_cell,
+    taught_state,
+    trial_starts,
+)
+from s2g_jax.sim.cloth import board_distance, edge_stretch
+from s2g_jax.sim.control_regions import servo_skeleton
+from s2g_jax.sim.dress import grasp_vertices
+from s2g_jax.sim.scene import observe, scene_step
+
+
+@dataclasses.dataclass
+class Config:
+    garment: str = "M-short"
+    trials: int = 3
+    seed: int = 0
+    spacing: float = 0.04
+    substeps: int = 8
+    side_friction: float = 1.0
+    ticks: int = 40
+    steps_per_tick: int = 180
+    gains: str = ""
+    hold_steps: int = 0  # cell steps (1/240 s) held still after the servo; 0: none
+    out: str = "outputs/print_floor/print_floor.json"
+    quick: bool = False
+
+
+def print_area(mesh) -> np.ndarray:
+    """(V,) bool, the front-layer vertices inside the printed marks' rectangle in the
+    flat pattern."""
+    flat = np.c_[mesh.flat, np.zeros(len(mesh.flat))]
+    marks = np.einsum("fk,fkd->fd", mesh.feature_bary, flat[mesh.faces[mesh.feature_faces]])
+    lo, hi = marks[:, :2].min(0), marks[:, :2].max(0)
+    return np.all((mesh.flat >= lo) & (mesh.flat <= hi), axis=1) & (mesh.layer == 0)
+
+
+def edge_report(cloth, params, x, inside: np.ndarray) -> dict:
+    """Elongation statistics of the stretch edges at positions ``x`` (V, 3)."""
+    e = np.asarray(edge_stretch(cloth, x))
+    ij = np.asarray(cloth.con_idx)
+    ok = np.isfinite(e)
+    both = ok & inside[ij[..., 0]] & inside[ij[..., 1]]
+    sdf, n = (np.asarray(a) for a in board_distance(params, x))
+    on_side = (sdf < 2 * float(params.thickness)) & (np.abs(n[:, 2]) < 0.5)
+    long = ok & (e > 0.2)
+    touching = on_side[ij[..., 0]] | on_side[ij[..., 1]]
+    return {
+        "print_edges_p95": float(np.percentile(e[both], 95)),
+        "print_edges_max": float(e[both].max()),
+        "mesh_edges_max": float(e[ok].max()),
+        "edges_over_20pc": int(long.sum()),
+        "share_on_a_side_face": float(touching[long].mean()) if long.any() else 0.0,
+    }
+
+
+def main(cfg: Config) -> dict:
+    if cfg.quick:
+        cfg = dataclasses.replace(cfg, trials=2, hold_steps=10)
+    setup = AlignmentSetup(
+        garment=cfg.garment, method="global", regions="print", spacing=cfg.spacing,
+        num_ticks=cfg.ticks, steps_per_tick=cfg.steps_per_tick,
+        num_substeps=cfg.substeps, side_friction=cfg.side_friction,
+    )  # fmt: skip
+    setup = setup.quick() if cfg.quick else setup
+    servo_params = load_gains(cfg.gains) if cfg.gains else ServoParams()
+    mesh, scene, params, start = setup_cell(setup)
+    skeleton = servo_skeleton(setup)
+    grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
+    taught = taught_state(setup)
+    seen = jax.jit(observe)(scene, taught)
+    config = TrialConfig()
+    # the goal exactly as `alignment_trials` builds it (one fixed noise draw)
+    goal = jnp.concatenate([seen["skeleton"], seen["features"]])
+    goal = goal + config.estimate_noise * jax.random.normal(jax.random.PRNGKey(7), goal.shape)
+    desired = seen["features"]
+
+    @jax.jit
+    def trials(offsets, keys):
+        def one(offset, key):
+            final, _, _ = servo_trial(
+                scene, skeleton, params, servo_params, config, start(offset, grasp_ids),
+                goal, key, setup.num_ticks, setup.steps_per_tick, setup.num_substeps,
+                print_marks=True,
+            )  # fmt: skip
+            return final
+
+        return jax.vmap(one)(offsets, keys)
+
+    @jax.jit
+    def hold(state):
+        step = lambda _, s: scene_step(scene, params, s, setup.num_substeps)  # noqa: E731
+        return jax.lax.fori_loop(0, cfg.hold_steps, step, state)
+
+    offsets, keys = trial_starts(cfg.seed, cfg.trials)
+    finals = trials(offsets, keys)
+    inside = print_area(mesh)
+    rows = {"taught": taught}
+    for i in range(cfg.trials):
+        rows[f"trial {i}"] = jax.tree.map(lambda a, i=i: a[i], finals)
+    report = {}
+    for name, state in rows.items():
+        feats = observe(scene, state)["features"]
+        floor, stretch = print_strain_xy(feats, desired)
+        r = {
+            "rmse_mm": 1e3 * float(feature_rmse_xy(feats, desired)),
+            "rigid_floor_mm": 1e3 * float(rigid_floor_xy(feats, desired)),
+            "affine_floor_mm": 1e3 * float(floor),
+            "stretch_xy": np.asarray(stretch).round(4).tolist(),
+            **edge_report(scene.cloth, params, state.cloth.x, inside),
+        }
+        if cfg.hold_steps and name != "taught":
+            held = hold(state)
+            r["held_mesh_edges_max"] = edge_report(scene.cloth, params, held.cloth.x, inside)[
+                "mesh_edges_max"
+            ]
+            r["held_max_speed"] = float(jnp.abs(held.cloth.v).max())
+        report[name] = r
+    print(
+        f"\n{setup.garment}, {setup.spacing * 100:g} cm mesh, {setup.num_substeps} substeps, "
+        f"side friction {setup.side_friction:g}; global servo on the true marks + noise"
+    )
+    print("state      RMSE  floor affine  stretch x/y   print edges p95/max  mesh max"
+          "  >20%  on side")  # fmt: skip
+    for name, r in report.items():
+        sx, sy = r["stretch_xy"]
+        print(
+            f"{name:9s} {r['rmse_mm']:5.1f} {r['rigid_floor_mm']:6.1f} {r['affine_floor_mm']:6.2f}"
+            f"  {sx:5.3f}/{sy:5.3f}   {100 * r['print_edges_p95']:6.1f} / "
+            f"{100 * r['print_edges_max']:5.1f} %   {100 * r['mesh_edges_max']:6.1f} % "
+            f"{r['edges_over_20pc']:5d}  {100 * r['share_on_a_side_face']:5.0f} %"
+        )
+        if "held_max_speed" in r:
+            print(
+                f"{'':9s} held {cfg.hold_steps} steps: mesh max "
+                f"{100 * r['held_mesh_edges_max']:.1f} %, largest speed "
+                f"{1e3 * r['held_max_speed']:.2f} mm/s"
+            )
+    doc = {"config": dataclasses.asdict(cfg), "report": report}
+    os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
+    with open(cfg.out, "w") as f:
+        json.dump(doc, f, indent=1)
+    return doc
+
+
+if __name__ == "__main__":
+    enable_compilation_cache()
+    main(parse_config(Config, __doc__))
