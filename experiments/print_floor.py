@@ -37,6 +37,7 @@ from s2g_jax.sim.closed_loop import (
     feature_rmse_xy,
     print_strain_xy,
     rigid_floor_xy,
+    servo_goal,
     servo_trial,
     setup_cell,
     taught_state,
@@ -108,9 +109,7 @@ def main(cfg: Config) -> dict:
     taught = taught_state(setup)
     seen = jax.jit(observe)(scene, taught)
     config = TrialConfig()
-    # the goal exactly as `alignment_trials` builds it (one fixed noise draw)
-    goal = jnp.concatenate([seen["skeleton"], seen["features"]])
-    goal = goal + config.estimate_noise * jax.random.normal(jax.random.PRNGKey(7), goal.shape)
+    goal = servo_goal(seen["skeleton"], seen["features"], config.estimate_noise, True)
     desired = seen["features"]
 
     @jax.jit

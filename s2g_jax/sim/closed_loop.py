@@ -175,8 +175,19 @@ def skeleton_bound_xy(
     return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired_features)
 
 
-def _strain(features: jax.Array, desired: jax.Array) -> dict[str, jax.Array]:
-    """`print_strain_xy` as the two result entries of a trial (or, vmapped, a batch)."""
+def servo_goal(
+    taught_skeleton: jax.Array, taught_features: jax.Array, estimate_noise, marks: bool
+) -> jax.Array:
+    """What the servo aligns to: the taught skeleton (Vs, 3), with ``marks`` the taught
+    features (4, 3) appended, plus one fixed noise draw of std ``estimate_noise`` (the
+    same for every trial, batch and resumed run)."""
+    goal = jnp.concatenate([taught_skeleton, taught_features]) if marks else taught_skeleton
+    return goal + estimate_noise * jax.random.normal(jax.random.PRNGKey(7), goal.shape)
+
+
+def strain_entries(features: jax.Array, desired: jax.Array) -> dict[str, jax.Array]:
+    """`print_strain_xy` as the two result entries of a trial (or, vmapped, a batch):
+    ``affine_floor`` and ``print_stretch``."""
     floor, stretch = print_strain_xy(features, desired)
     return {"affine_floor": floor, "print_stretch": stretch}
 
@@ -529,7 +540,7 @@ def alignment_trials(setup: AlignmentSetup):
             "initial_rmse": feature_rmse_xy(f0, desired_features),
             "rigid_floor": rigid_floor_xy(recs["features"][-1], desired_features),
             "initial_rigid_floor": rigid_floor_xy(f0, desired_features),
-            **_strain(recs["features"][-1], desired_features),
+            **strain_entries(recs["features"][-1], desired_features),
             "first_errors": recs["errors"][0],
             "errors_per_tick": recs["errors"],
             "region_per_tick": recs["region"],
@@ -549,9 +560,7 @@ def alignment_trials(setup: AlignmentSetup):
     def batch(offsets, keys, servo_params, config, taught_skeleton, taught_features):
         # One fixed noise draw for the goal, so every trial in every batch (and every
         # resumed run) servos toward the same estimated taught skeleton.
-        k_desired = jax.random.PRNGKey(7)
-        goal = jnp.concatenate([taught_skeleton, taught_features]) if marks else taught_skeleton
-        goal = goal + config.estimate_noise * jax.random.normal(k_desired, goal.shape)
+        goal = servo_goal(taught_skeleton, taught_features, config.estimate_noise, marks)
         return jax.vmap(one, in_axes=(0, 0, None, None, 0, None, None))(
             offsets, keys, goal, taught_features, servo_params, config, taught_skeleton
         )

@@ -485,9 +485,14 @@ def contact_friction(params: ClothParams, normal_z: jax.Array) -> jax.Array:
     """Coulomb coefficient of a contact whose unit normal has z component
     ``normal_z`` (any shape): ``friction`` on the board's top and the table (z = 1),
     ``friction * side_friction_scale`` on vertical faces, blended in between."""
+    return friction_coefficient(params.friction, params.side_friction_scale, normal_z)
+
+
+def friction_coefficient(mu, side_scale, normal_z: jax.Array) -> jax.Array:
+    """`contact_friction` from its two coefficients (also used inside `cloth_fused`'s
+    kernel)."""
     top = jnp.clip(normal_z, 0.0, 1.0)
-    mu = jnp.asarray(params.friction)
-    return mu * (top + (1.0 - top) * jnp.asarray(params.side_friction_scale))
+    return jnp.asarray(mu) * (top + (1.0 - top) * jnp.asarray(side_scale))
 
 
 def cloth_step(

@@ -40,7 +40,7 @@ from jax.experimental import pallas as pl
 
 from s2g_jax import _pallas
 from s2g_jax._checks import check_shape
-from s2g_jax.sim.cloth import _TOPOLOGY, _box, _edge_rounding
+from s2g_jax.sim.cloth import _TOPOLOGY, _box, _edge_rounding, friction_coefficient
 
 #: per-world scalars, one row of `_NS` floats per world (see `_world_scalars`)
 _NS = 32
@@ -198,8 +198,7 @@ def _kernel(n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpre
             dn = sum(dp[c] * n[c] for c in range(3))
             tang = [dp[c] - dn * n[c] for c in range(3)]
             tl = jnp.sqrt(tang[0] * tang[0] + tang[1] * tang[1] + tang[2] * tang[2])
-            top = jnp.clip(n[2], 0.0, 1.0)  # `cloth.contact_friction`
-            mu_d = s(_MU) * (top + (1.0 - top) * s(_SIDE)) * dd
+            mu_d = friction_coefficient(s(_MU), s(_SIDE), n[2]) * dd
             scale = jnp.where(tl <= mu_d, 1.0, mu_d / jnp.maximum(tl, 1e-12))
             for c in range(3):
                 xc = x[c] - jnp.where(dd > 0, scale * tang[c], 0.0)

@@ -38,10 +38,10 @@ from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
     feature_rmse_xy,
-    print_strain_xy,
     rigid_floor_xy,
     setup_cell,
     skeleton_bound_xy,
+    strain_entries,
     taught_state,
 )
 from s2g_jax.sim.control_regions import bound_vertices, servo_skeleton
@@ -109,7 +109,7 @@ def _over_worlds(f, *args):
 
 _feature_rmse = jax.jit(feature_rmse_xy)  # jitted: eager, each op compiles on its own
 _rigid_floors = jax.jit(jax.vmap(rigid_floor_xy, (0, None)))  # (N, 4, 3), (4, 3) -> (N,)
-_strains = jax.jit(jax.vmap(print_strain_xy, (0, None)))  # -> (N,), (N, 2)
+_strains = jax.jit(jax.vmap(strain_entries, (0, None)))  # affine_floor (N,), print_stretch (N, 2)
 # (N, Vs, 3), (N, 4, 3), (Vs, 3), (4, 3), ids, mask, platen -> (N,)
 _skeleton_bounds = jax.jit(jax.vmap(skeleton_bound_xy, (0, 0, None, None, None, None, None)))
 _unfold = jax.jit(unfold_to_platen)
@@ -337,13 +337,12 @@ def estimated_trials(
             out["estimates"][:, -1], out["features"][:, -1], desired, goal_f,
             bound_ids, bound_mask, cell.platen,
         )  # fmt: skip
-        strains = _strains(out["features"][:, -1], goal_f)  # affine floor, stretch
         res = {
             "rmse": per_tick[:, -1],
             "initial_rmse": per_tick[:, 0],
             "rigid_floor": np.asarray(_rigid_floors(out["features"][:, -1], goal_f)),
             "initial_rigid_floor": np.asarray(_rigid_floors(out["features"][:, 0], goal_f)),
-            **dict(zip(("affine_floor", "print_stretch"), map(np.asarray, strains), strict=True)),
+            **{k: np.asarray(v) for k, v in _strains(out["features"][:, -1], goal_f).items()},
             "skeleton_bound": np.asarray(bounds),
             "estimate_bound": np.asarray(est_bounds),
             "loops": np.asarray(servo.regional_loops),
