@@ -30,8 +30,9 @@ from s2g_jax.sim.taught_store import save_taught, taught_dir, taught_key, taught
 @dataclasses.dataclass
 class Config:
     garments: str = "S-short,M-short,L-short,M-long"
-    # 0.04: alignment.py, grasp_offsets.py; 0.05: the demo and s2g tune
-    spacings: str = "0.04,0.05"
+    # 0.04: alignment.py, grasp_offsets.py; 0.05: the demo and s2g tune; 0.02: the
+    # finer cell (alignment.py --spacing 0.02, docs/paper_results.md)
+    spacings: str = "0.02,0.04,0.05"
     out: str = ""  # default: $S2G_TAUGHT_DIR, else s2g_jax/assets/taught
     force: bool = False  # rewrite files that exist
 

@@ -111,8 +111,8 @@ def test_state_shapes_are_the_dressed_states_without_dressing():
 def test_the_shipped_goals_fit_their_setups():
     # Every shipped file loads for its setup with this version's cell state.
     files = sorted(DEFAULT_DIR.glob("*.npz"))
-    assert len(files) == 8
-    pairs = (("S-short", 0.04), ("M-short", 0.05), ("L-short", 0.04), ("M-long", 0.05))
+    assert len(files) == 12
+    pairs = (("S-short", 0.04), ("M-short", 0.05), ("L-short", 0.04), ("M-long", 0.02))
     for garment, spacing in pairs:
         setup = AlignmentSetup(garment=garment, spacing=spacing)
         key = taught_key(setup, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
