@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -53,19 +53,18 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         for sp in ${SPACINGS:-0.04 0.03 0.02}; do
           run spacing_$sp env XLA_PYTHON_CLIENT_PREALLOCATE=false bash -c "cd experiments && python3 alignment.py --garments M-short --methods global --regions print --spacing $sp --trials ${ALIGN_TRIALS:-100} --batch-size ${ALIGN_TRIALS:-100} --gains $G --out $R/spacing_$sp" &
         done; wait ;;
-  cell2cm) G=../s2g_jax/assets/servo_gains.json; S=0.02; N=${ALIGN_TRIALS:-100}  # the cell at a 2 cm mesh
+  cell2cm) G=../s2g_jax/assets/servo_gains.json; S=0.02; N=${ALIGN_TRIALS:-100}  # the paper's rows at a 2 cm mesh
         export XLA_PYTHON_CLIENT_PREALLOCATE=false
-        A="--regions board --spacing $S --trials $N --batch-size $N"
-        run tune2 timeout ${TUNE_LIMIT:-900} python3 -m s2g_jax.cli tune --out $R/tune2 --method global --regions board \
-          --spacing $S --candidates ${CANDS:-64} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-6} --validation-trials ${VALN:-32} &
-        run a2_ship bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical,open_loop $A --gains $G --out $R/a2_ship" &
-        run a2_paper bash -c "cd experiments && python3 alignment.py --garments M-short --methods hierarchical --regions paper --spacing $S --trials $N --batch-size $N --gains $G --out $R/a2_paper" &
+        A="--regions board --spacing $S --trials $N --batch-size $N --gains ${GAINS2:-$G}"
+        run a2_est bash -c "cd experiments && python3 alignment.py --garments M-short --methods global $A --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g --labels truth,Full,WoS --out $R/a2_est" &
+        run a2_open bash -c "cd experiments && python3 alignment.py --garments M-short --methods open_loop,hierarchical $A --out $R/a2_open" &
+        run a2_paper bash -c "cd experiments && python3 alignment.py --garments M-short --methods hierarchical --regions paper --spacing $S --trials $N --batch-size $N --gains ${GAINS2:-$G} --out $R/a2_paper" &
         wait
-        T=$R/tune2/gains.json; [ -f $T ] || T=$G
-        run a2_est bash -c "cd experiments && python3 alignment.py --garments M-short --methods global,hierarchical $A --gains $T --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g --labels truth,Full,WoS --out $R/a2_est" &
-        run a2_sizes bash -c "cd experiments && python3 alignment.py --garments S-short,L-short --methods global $A --gains $T --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g --labels truth,Full --out $R/a2_sizes" &
-        run a2_long bash -c "cd experiments && python3 alignment.py --garments M-long --methods global $A --gains $T --estimators truth,../s2g_jax/assets/tshirt_long_full.s2g --labels truth,Full --out $R/a2_long" &
+        run a2_sizes bash -c "cd experiments && python3 alignment.py --garments S-short,L-short --methods global $A --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g --labels truth,Full --out $R/a2_sizes" &
+        run a2_long bash -c "cd experiments && python3 alignment.py --garments M-long --methods global $A --estimators truth,../s2g_jax/assets/tshirt_long_full.s2g --labels truth,Full --out $R/a2_long" &
         wait ;;
+  tune2) run tune2 timeout ${TUNE_LIMIT:-900} python3 -m s2g_jax.cli tune --out $R/tune2 --method global --regions board \
+          --spacing 0.02 --candidates ${CANDS:-64} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-6} --validation-trials ${VALN:-32} ;;
   pm_rows) run pm_rows bash -c 'PM_FIT=0 PM_GARMENTS="S-short L-short" bash dev/pm_sizes.sh &
         PM_FIT=0 PM_GARMENTS=L-long PM_FULL=../s2g_jax/assets/tshirt_long_full.s2g bash dev/pm_sizes.sh &
         wait' ;;
