@@ -10,7 +10,10 @@ the mesh edges inside the print area (p95, max) and over the whole shirt (max), 
 the share of the edges elongated more than 20 % that touch one of the board's
 vertical faces (its ends and sides). With ``--hold-steps`` the final state is stepped
 on with the grippers still and the largest edge elongation and vertex speed after
-it are printed too (a static, stretched state is held by friction).
+it are printed too (a static, stretched state is held by friction). Last, the
+history: the median rigid floor and stretch along x after each tick, and Spearman's
+rho between a trial's number of moves and its final rigid floor (does every
+correction add stretch?).
 
     python experiments/print_floor.py --trials 3
     python experiments/print_floor.py --trials 3 --spacing 0.02 --side-friction 0.25
@@ -30,6 +33,7 @@ from _timing import parse_config  # experiments/_timing.py
 
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.servo import ServoParams
+from s2g_jax.servo.controller import MOVING
 from s2g_jax.servo.gains import load_gains
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
@@ -47,6 +51,7 @@ from s2g_jax.sim.cloth import board_distance, edge_stretch
 from s2g_jax.sim.control_regions import servo_skeleton
 from s2g_jax.sim.dress import grasp_vertices
 from s2g_jax.sim.scene import observe, scene_step
+from s2g_jax.stats import spearman_rho
 
 
 @dataclasses.dataclass
@@ -93,6 +98,28 @@ def edge_report(cloth, params, x, inside: np.ndarray) -> dict:
     }
 
 
+def history_report(history: dict, every: int = 4) -> dict:
+    """Medians over trials of the per-tick rigid floor (mm) and stretch along x, at
+    every ``every``-th tick and the last; the moves per trial and Spearman's rho
+    between moves and the final floor (None with fewer than 3 trials or no spread).
+
+    history: ``floor`` (N, T) m, ``stretch_x`` (N, T), ``moves`` (N,)."""
+    floor, sx, moves = (np.asarray(history[k]) for k in ("floor", "stretch_x", "moves"))
+    n_t = floor.shape[1]
+    ticks = sorted(set(range(every - 1, n_t, every)) | {n_t - 1})
+    rho = p = None
+    if len(moves) >= 3 and np.ptp(moves) > 0 and np.ptp(floor[:, -1]) > 0:
+        rho, p = spearman_rho(moves.astype(float), floor[:, -1])
+    return {
+        "ticks": [t + 1 for t in ticks],
+        "floor_mm": [float(1e3 * np.median(floor[:, t])) for t in ticks],
+        "stretch_x": [float(np.median(sx[:, t])) for t in ticks],
+        "moves": moves.astype(int).tolist(),
+        "rho_moves_floor": rho,
+        "rho_p": p,
+    }
+
+
 def main(cfg: Config) -> dict:
     if cfg.quick:
         cfg = dataclasses.replace(cfg, trials=2, hold_steps=10)
@@ -115,12 +142,15 @@ def main(cfg: Config) -> dict:
     @jax.jit
     def trials(offsets, keys):
         def one(offset, key):
-            final, _, _ = servo_trial(
+            final, _, recs = servo_trial(
                 scene, skeleton, params, servo_params, config, start(offset, grasp_ids),
                 goal, key, setup.num_ticks, setup.steps_per_tick, setup.num_substeps,
                 print_marks=True,
             )  # fmt: skip
-            return final
+            floor = jax.vmap(lambda f: rigid_floor_xy(f, desired))(recs["features"])
+            stretch = jax.vmap(lambda f: print_strain_xy(f, desired)[1])(recs["features"])
+            moves = jnp.sum(recs["reason"] == MOVING)
+            return final, {"floor": floor, "stretch_x": stretch[:, 0], "moves": moves}
 
         return jax.vmap(one)(offsets, keys)
 
@@ -130,7 +160,7 @@ def main(cfg: Config) -> dict:
         return jax.lax.fori_loop(0, cfg.hold_steps, step, state)
 
     offsets, keys = trial_starts(cfg.seed, cfg.trials)
-    finals = trials(offsets, keys)
+    finals, history = trials(offsets, keys)
     inside = print_area(mesh)
     rows = {"taught": taught}
     for i in range(cfg.trials):
@@ -173,7 +203,14 @@ def main(cfg: Config) -> dict:
                 f"{100 * r['held_mesh_edges_max']:.1f} %, largest speed "
                 f"{1e3 * r['held_max_speed']:.2f} mm/s"
             )
-    doc = {"config": dataclasses.asdict(cfg), "report": report}
+    hist = history_report(jax.tree.map(np.asarray, history))
+    print("\nafter tick      " + " ".join(f"{t:5d}" for t in hist["ticks"]))
+    print("rigid floor mm  " + " ".join(f"{v:5.2f}" for v in hist["floor_mm"]))
+    print("stretch x       " + " ".join(f"{v:5.3f}" for v in hist["stretch_x"]))
+    if hist["rho_moves_floor"] is not None:
+        print(f"moves per trial {hist['moves']}; Spearman rho(moves, final rigid floor) = "
+              f"{hist['rho_moves_floor']:.2f} (p = {hist['rho_p']:.2g})")  # fmt: skip
+    doc = {"config": dataclasses.asdict(cfg), "report": report, "history": hist}
     os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
     with open(cfg.out, "w") as f:
         json.dump(doc, f, indent=1)

@@ -188,3 +188,27 @@ def test_print_floor_finds_the_print_area_and_its_long_edges(monkeypatch):
     moved = print_floor.edge_report(cloth, params, x, inside)
     assert moved["mesh_edges_max"] > 0.2 and moved["edges_over_20pc"] >= 1
     assert moved["share_on_a_side_face"] == 0.0  # the shirt lies flat, on no side face
+
+
+def test_print_floor_history_report(monkeypatch):
+    """`print_floor.history_report`: per-tick medians at every 4th tick and the last,
+    and the moves-floor rank correlation against scipy; none without spread."""
+    import numpy as np
+    from scipy import stats
+
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import print_floor
+
+    rng = np.random.default_rng(0)
+    floor = rng.uniform(0.001, 0.005, (7, 10))
+    sx = rng.uniform(0.99, 1.03, (7, 10))
+    moves = rng.integers(1, 20, 7)
+    h = print_floor.history_report({"floor": floor, "stretch_x": sx, "moves": moves})
+    assert h["ticks"] == [4, 8, 10]
+    np.testing.assert_allclose(h["floor_mm"], 1e3 * np.median(floor[:, [3, 7, 9]], axis=0))
+    np.testing.assert_allclose(h["stretch_x"], np.median(sx[:, [3, 7, 9]], axis=0))
+    want = stats.spearmanr(moves, floor[:, -1])
+    np.testing.assert_allclose(h["rho_moves_floor"], want.statistic, rtol=1e-6)
+    np.testing.assert_allclose(h["rho_p"], want.pvalue, rtol=1e-4)
+    same = print_floor.history_report({"floor": floor, "stretch_x": sx, "moves": 0 * moves})
+    assert same["rho_moves_floor"] is None and same["moves"] == [0] * 7
