@@ -101,19 +101,22 @@ def edge_report(cloth, params, x, inside: np.ndarray) -> dict:
 def history_report(history: dict, every: int = 4) -> dict:
     """Medians over trials of the per-tick rigid floor (mm) and stretch along x, at
     every ``every``-th tick and the last; the moves per trial and Spearman's rho
-    between moves and the final floor (None with fewer than 3 trials or no spread).
+    between moves and the final floor over the trials with a finite one (None with
+    fewer than 3 or no spread).
 
     history: ``floor`` (N, T) m, ``stretch_x`` (N, T), ``moves`` (N,)."""
     floor, sx, moves = (np.asarray(history[k]) for k in ("floor", "stretch_x", "moves"))
     n_t = floor.shape[1]
     ticks = sorted(set(range(every - 1, n_t, every)) | {n_t - 1})
     rho = p = None
-    if len(moves) >= 3 and np.ptp(moves) > 0 and np.ptp(floor[:, -1]) > 0:
-        rho, p = spearman_rho(moves.astype(float), floor[:, -1])
+    ok = np.isfinite(floor[:, -1])  # a failed trial (non-finite state) has no floor
+    m, f = moves[ok].astype(float), floor[ok, -1]
+    if len(m) >= 3 and np.ptp(m) > 0 and np.ptp(f) > 0:
+        rho, p = spearman_rho(m, f)
     return {
         "ticks": [t + 1 for t in ticks],
-        "floor_mm": [float(1e3 * np.median(floor[:, t])) for t in ticks],
-        "stretch_x": [float(np.median(sx[:, t])) for t in ticks],
+        "floor_mm": [float(1e3 * np.nanmedian(floor[:, t])) for t in ticks],
+        "stretch_x": [float(np.nanmedian(sx[:, t])) for t in ticks],
         "moves": moves.astype(int).tolist(),
         "rho_moves_floor": rho,
         "rho_p": p,

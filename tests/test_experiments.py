@@ -212,3 +212,8 @@ def test_print_floor_history_report(monkeypatch):
     np.testing.assert_allclose(h["rho_p"], want.pvalue, rtol=1e-4)
     same = print_floor.history_report({"floor": floor, "stretch_x": sx, "moves": 0 * moves})
     assert same["rho_moves_floor"] is None and same["moves"] == [0] * 7
+    floor[0, -1] = np.nan  # a failed trial drops out of the correlation
+    h = print_floor.history_report({"floor": floor, "stretch_x": sx, "moves": moves})
+    want = stats.spearmanr(moves[1:], floor[1:, -1])
+    np.testing.assert_allclose(h["rho_moves_floor"], want.statistic, rtol=1e-6)
+    np.testing.assert_allclose(h["floor_mm"][-1], 1e3 * np.median(floor[1:, -1]))
