@@ -58,7 +58,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         A="--regions board --spacing $S --trials $N --batch-size $N --gains ${GAINS2:-$G}"
         run a2_est bash -c "cd experiments && python3 alignment.py --garments M-short --methods global $A --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g,models/tshirt_short_wo_s.s2g --labels truth,Full,WoS --out $R/a2_est" &
         run a2_open bash -c "cd experiments && python3 alignment.py --garments M-short --methods open_loop,hierarchical $A --out $R/a2_open" &
-        run a2_paper bash -c "cd experiments && python3 alignment.py --garments M-short --methods hierarchical --regions paper --spacing $S --trials $N --batch-size $N --gains ${GAINS2:-$G} --out $R/a2_paper" &
+        run a2_paper bash -c "cd experiments && python3 alignment.py --garments M-short --methods hierarchical $A --regions paper --out $R/a2_paper" &
         wait
         run a2_sizes bash -c "cd experiments && python3 alignment.py --garments S-short,L-short --methods global $A --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g --labels truth,Full --out $R/a2_sizes" &
         run a2_long bash -c "cd experiments && python3 alignment.py --garments M-long --methods global $A --estimators truth,../s2g_jax/assets/tshirt_long_full.s2g --labels truth,Full --out $R/a2_long" &
