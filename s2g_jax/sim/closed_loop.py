@@ -225,8 +225,8 @@ def servo_trial(
 
     Returns:
         final scene state, final servo state, and per-tick records: ``reason``,
-        ``region`` (commanded, -1 none), ``errors`` (R, 3), ``features`` (4, 3)
-        after the tick.
+        ``region`` (commanded, -1 none), ``errors`` (R, 3), and after the tick
+        ``features`` (4, 3) and ``tools`` (2, 3), the tool points (m).
     """
     platen = cloth_params.platen
 
@@ -272,11 +272,13 @@ def servo_trial(
         st = jax.lax.fori_loop(
             0, steps_per_tick, lambda _, s: scene_step(scene, cloth_params, s, num_substeps), st
         )
+        after = observe(scene, st)
         rec = {
             "reason": reason,
             "region": region,
             "errors": errors,
-            "features": observe(scene, st)["features"],
+            "features": after["features"],
+            "tools": after["tools"],
         }
         return (st, servo), rec
 
