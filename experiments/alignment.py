@@ -68,6 +68,9 @@ class Config:
     # or "fused" (the whole cloth step as one kernel; GPUs only)
     distance_pass: str = "xla"
     gains: str = ""
+    # ServoParams.swing_compensation for every row, in [0, 1]; negative: the gains
+    # file's (1, Eq. 17 in full, without one)
+    swing: float = -1.0
     # Comma list of estimators in the loop: "truth" (ground truth + estimate_noise)
     # and/or exported artifacts (.s2g), named by --labels (default: file stems).
     estimators: str = "truth"
@@ -194,6 +197,12 @@ def main(cfg: Config) -> dict:
         cfg = dataclasses.replace(cfg, trials=4, batch_size=4)
         garments = ["M-short"]
     params = load_gains(cfg.gains) if cfg.gains else ServoParams()
+    if cfg.swing >= 0:
+        if cfg.swing > 1:
+            raise SystemExit(
+                f"--swing must be in [0, 1] (or negative: the gains'), got {cfg.swing}"
+            )
+        params = params.replace(swing_compensation=cfg.swing)
     estimators = _estimators(cfg)
     if cfg.print_model and cfg.regions != "print":
         raise SystemExit("--print-model needs --regions print")

@@ -349,7 +349,8 @@ def _tune_parser(sub, full: bool) -> None:
     p = sub.add_parser(
         "tune",
         help="tune the servo gains on batched simulated trials (resumes in --out)",
-        description="Random search over k_min, k_max, epsilon and tolerances; prints the "
+        description="Random search over k_min, k_max, epsilon, tolerances, the stall ratio "
+        "and the swing compensation (each a LOW HIGH range; equal ends fix it); prints the "
         "Pareto front of final feature RMSE vs regional loops and writes <out>/gains.json.",
     )
     if not full:
@@ -377,19 +378,19 @@ def _cmd_tune(a) -> int:
     print(f"Pareto front ({summary['trials']} trials): median final feature RMSE vs loops")
     print(
         f"{'cand':>5s} {'rmse mm':>8s} {'loops':>6s} {'aligned':>8s} {'k_min':>6s} "
-        f"{'k_max':>6s} {'stall':>6s}"
+        f"{'k_max':>6s} {'stall':>6s} {'swing':>6s}"
     )
     for r in summary["front"]:
         print(
             f"{r['candidate']:5d} {r['median_rmse_mm']:8.2f} {r['mean_loops']:6.2f} "
             f"{100 * r['aligned_share']:7.0f}% {r['k_min']:6.2f} {r['k_max']:6.2f} "
-            f"{r['stall_ratio']:6.2f}"
+            f"{r['stall_ratio']:6.2f} {r['swing_compensation']:6.2f}"
         )
     n_v = summary["config"]["validation_trials"]
     print(f"\nvalidation on {n_v} other starts (-1: the default gains)")
     print(
         f"{'cand':>5s} {'search mm':>9s} {'valid mm':>9s} {'loops':>6s} {'aligned':>8s} "
-        f"{'stall':>6s}"
+        f"{'stall':>6s} {'swing':>6s}"
     )
     for r in summary["validation"]:
         mark = "  <- chosen" if r["candidate"] == summary["chosen"] else ""
@@ -397,7 +398,8 @@ def _cmd_tune(a) -> int:
         print(
             f"{r['candidate']:5d} {'-' if s_mm is None else f'{s_mm:.2f}':>9s} "
             f"{r['median_rmse_mm']:9.2f} {r['mean_loops']:6.2f} "
-            f"{100 * r['aligned_share']:7.0f}% {r['stall_ratio']:6.2f}{mark}"
+            f"{100 * r['aligned_share']:7.0f}% {r['stall_ratio']:6.2f} "
+            f"{r['swing_compensation']:6.2f}{mark}"
         )
     best = next(r for r in summary["validation"] if r["candidate"] == summary["chosen"])
     print(json.dumps({"gains": os.path.join(a.out, "gains.json"), "chosen": best,

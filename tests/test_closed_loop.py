@@ -272,6 +272,18 @@ def test_candidates_lie_in_their_ranges():
     for bad in ((0.9, np.inf), (0.0, 1.0), (1.0, 0.9)):
         with pytest.raises(ValueError, match="stall_ratio"):
             TuneConfig(stall_ratio=bad)
+    # the swing compensation: fixed at Eq. 17's 1 unless given a range, drawn on its
+    # own so that the other gains of a seed do not change with it
+    assert np.all(np.asarray(c.swing_compensation) == 1.0)
+    swung = TuneConfig(candidates=200, swing_compensation=(0.0, 1.0))
+    sw = sample_candidates(jax.random.PRNGKey(0), swung)
+    swing = np.asarray(sw.swing_compensation)
+    assert np.all((swing >= 0) & (swing <= 1)) and np.ptp(swing) > 0.5
+    for name in ("k_min", "k_max", "epsilon", "tolerance", "stall_ratio"):
+        np.testing.assert_array_equal(getattr(sw, name), getattr(c, name))
+    for bad in ((-0.1, 1.0), (0.5, 1.2), (0.8, 0.2)):
+        with pytest.raises(ValueError, match="swing_compensation"):
+            TuneConfig(swing_compensation=bad)
 
 
 def test_gains_file_round_trip_and_bad_files(tmp_path):
@@ -282,6 +294,9 @@ def test_gains_file_round_trip_and_bad_files(tmp_path):
     assert float(q.k_min) == pytest.approx(0.7) and float(q.k_max) == pytest.approx(1.9)
     np.testing.assert_allclose(q.epsilon, [0.004, 0.004, 0.02], rtol=1e-6)
     assert int(q.max_regional_loops) == 10
+    assert float(q.swing_compensation) == 1.0  # absent from older files: Eq. 17
+    save_gains(path, p.replace(swing_compensation=0.25))
+    assert float(load_gains(path).swing_compensation) == pytest.approx(0.25)
     with pytest.raises(GainsFileError, match="no such"):
         load_gains(str(tmp_path / "missing.json"))
     bad = tmp_path / "bad.json"
@@ -294,6 +309,8 @@ def test_gains_file_round_trip_and_bad_files(tmp_path):
         ({"k_min": float("nan")}, "finite"),
         ({"max_inner_ticks": 2.5}, "integer"),
         ({"gain": 1}, "unknown"),
+        ({"swing_compensation": 1.5}, r"\[0, 1\]"),
+        ({"swing_compensation": float("nan")}, "finite"),
     ):
         bad.write_text(json.dumps({"version": 1, "servo": servo}))
         with pytest.raises(GainsFileError, match=msg):

@@ -18,6 +18,7 @@ from s2g_jax.servo import (
     arm_displacements,
     compensate,
     init_servo,
+    region_centroids,
     regional_errors,
     servo_update,
 )
@@ -87,6 +88,56 @@ def test_compensation_rotates_about_the_control_point(rng):
         assert ec[2] == pytest.approx(e[2])
 
 
+def test_partial_compensation_blends_eq17_with_the_pivots_translation(rng):
+    for _ in range(10):
+        e = np.array([*rng.uniform(-0.05, 0.05, 2), rng.uniform(-0.3, 0.3)])
+        c, piv = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.5, 0.5, 2)
+        R = rot(e[2])
+        full = c @ R.T + e[:2] - c  # Eq. 17: the motion of the control point
+        own = piv @ R.T + e[:2] - piv  # the pivot's own translation
+        for w in (0.0, 0.3, 1.0):
+            got = np.asarray(compensate(*map(jnp.asarray, (e, c, piv)), w), np.float64)
+            np.testing.assert_allclose(got[:2], own + w * (full - own), atol=1e-6)
+            assert got[2] == pytest.approx(e[2])
+
+
+def test_region_centroids_are_masked_means_of_the_unfolded_regions(rng):
+    x = FLAT.copy()
+    x[:, :2] += rng.normal(0, 0.01, (len(x), 2))
+    x[:, 2] = rng.uniform(0.0, 0.01, len(x))  # above the top: unfolding drops z
+    got = np.asarray(region_centroids(jnp.asarray(x), SK.region_vertices, SK.region_mask,
+                                      Platen()), np.float64)  # fmt: skip
+    idx, mask = np.asarray(SK.region_vertices), np.asarray(SK.region_mask)
+    for r in range(len(idx)):
+        want = x[idx[r][mask[r]], :2].astype(np.float64).mean(0)
+        np.testing.assert_allclose(got[r], want, atol=1e-6)
+
+
+def test_without_swing_compensation_the_grasps_midpoint_takes_the_regions_translation(rng):
+    arms = jnp.array([[-0.4, 0.2], [-0.4, -0.2]])
+    c = region_centroids(jnp.asarray(FLAT), SK.region_vertices, SK.region_mask, Platen())
+    for _ in range(5):
+        e = jnp.asarray(np.c_[rng.uniform(-0.02, 0.02, (4, 2)), rng.uniform(-0.05, 0.05, 4)],
+                        jnp.float32)  # fmt: skip
+        ok = jnp.ones(4, bool)
+        p = ServoParams(k_min=1.0, k_max=1.0, tolerance=jnp.full(3, 1e-9))
+        _, d_none, _ = servo_update(p, init_servo(), e, ok, True, arms)
+        _, d_one, _ = servo_update(p, init_servo(), e, ok, True, arms, c)
+        np.testing.assert_allclose(d_one, d_none, atol=1e-6)  # weight 1 is Eq. 17
+        p0 = p.replace(swing_compensation=0.0)
+        _, d0, info = servo_update(p0, init_servo(), e, ok, True, arms, c)
+        r = int(info.region)
+        R = rot(float(e[r, 2]))
+        piv = np.asarray(c[r], np.float64)
+        want = piv @ R.T + np.asarray(e[r, :2], np.float64) - piv
+        np.testing.assert_allclose(np.asarray(d0).mean(0), want, atol=1e-6)
+    # a non-finite centroid is a bad estimate: no motion
+    _, d, info = servo_update(p0, init_servo(), e, ok, True, arms, c.at[0, 0].set(jnp.nan))
+    assert int(info.reason) == INVALID_ESTIMATE and float(jnp.abs(d).max()) == 0.0
+    with pytest.raises(ValueError, match="centroids"):
+        servo_update(p0, init_servo(), e, ok, True, arms, c[:2])
+
+
 def test_adaptive_gain_formula_and_limits(rng):
     e = rng.normal(0, 0.01, (20, 3))
     eps = np.array([0.005, 0.005, 0.01])
@@ -111,7 +162,7 @@ def test_arm_displacements_are_a_rigid_motion_about_the_control_point(rng):
         assert np.linalg.norm(q[0] - q[1]) == pytest.approx(np.linalg.norm(p[0] - p[1]), abs=1e-6)
 
 
-def _rigid_loop(params, th, t, max_ticks=200):
+def _rigid_loop(params, th, t, max_ticks=200, centroids=False):
     """Servo a rigid flat garment held at two hem points until the servo stops."""
     desired = jnp.asarray(FLAT, jnp.float32)
     hem = [SK.vertex_index("hem_front_0"), SK.vertex_index("hem_front_2")]
@@ -122,7 +173,8 @@ def _rigid_loop(params, th, t, max_ticks=200):
     def body(c):
         x, arms, s = c
         e, ok = regional_errors(x, desired, SK.region_vertices, SK.region_mask, Platen())
-        s, disp, _ = servo_update(params, s, e, ok, True, arms)
+        c = region_centroids(x, SK.region_vertices, SK.region_mask, Platen()) if centroids else None
+        s, disp, _ = servo_update(params, s, e, ok, True, arms, c)
         # The rigid garment follows the planar rigid motion of its two grasps.
         a0, a1 = arms, arms + disp
         ang = jnp.arctan2(*(a1[0] - a1[1])[::-1]) - jnp.arctan2(*(a0[0] - a0[1])[::-1])
@@ -149,6 +201,17 @@ def test_loop_converges_on_a_rigid_garment(rng):
     assert bool(jnp.all(s.done)) and bool(jnp.all(s.stop_reason == ALIGNED))
     assert bool(jnp.all(jnp.abs(e) <= params.tolerance + 1e-6))
     assert int(jnp.max(s.regional_loops)) <= 10
+
+
+def test_loop_without_swing_compensation_converges_on_a_rigid_garment(rng):
+    # on a rigid garment the uncompensated swing is corrected by the next commands
+    params = ServoParams(swing_compensation=0.0)
+    run = jax.jit(jax.vmap(lambda th, t: _rigid_loop(params, th, t, centroids=True)))
+    th = jnp.asarray(rng.uniform(-0.17, 0.17, 8), jnp.float32)
+    t = jnp.asarray(rng.uniform(-0.05, 0.05, (8, 2)), jnp.float32)
+    s, e = run(th, t)
+    assert bool(jnp.all(s.stop_reason == ALIGNED))
+    assert bool(jnp.all(jnp.abs(e) <= params.tolerance + 1e-6))
 
 
 def test_zero_gain_stops_after_max_loops():

@@ -44,6 +44,15 @@ class ServoParams:
             ``stall_ratio`` times its value at the previous command: with only the
             hem held, a far region may not follow the grasps, and pushing on
             only drags the others away. inf (the default) is the paper's loop.
+        swing_compensation: () in [0, 1], how much of Eq. 17's compensation is
+            applied (`compensate`): 1 (the default) is the paper's rigid garment,
+            where turning the grasps about their midpoint swings the region round
+            it and the command's translation cancels that swing; 0 commands the
+            region's own translation (of its centroid) and turns the grasps in
+            place. A cloth that turns little when its hem is turned gets a lateral
+            push out of the full compensation (docs/paper_results.md, "How the
+            print follows the grasps"). Needs the regions' centroids
+            (`servo_update`'s ``centroids``); without them it has no effect.
     """
 
     k_min: jax.Array | float = 0.4
@@ -53,6 +62,7 @@ class ServoParams:
     max_regional_loops: jax.Array | int = 10
     max_inner_ticks: jax.Array | int = 25
     stall_ratio: jax.Array | float = float("inf")
+    swing_compensation: jax.Array | float = 1.0
 
 
 def regional_errors(
@@ -89,16 +99,54 @@ def regional_errors(
     return jax.vmap(one)(region_vertices, region_mask)
 
 
-def compensate(error: jax.Array, p_ctrl: jax.Array) -> jax.Array:
+def compensate(
+    error: jax.Array,
+    p_ctrl: jax.Array,
+    pivot: jax.Array | None = None,
+    weight: jax.Array | float = 1.0,
+) -> jax.Array:
     """Eq. 17: express the region's correction as a rotation about the control point.
 
     error (3,) = (t_x, t_y, theta); p_ctrl (2,) -> e' (3,) with
     t' = t - (I - R(theta)) p_ctrl, so that R(theta) (p - p_ctrl) + p_ctrl + t' equals
     R(theta) p + t for every p.
+
+    With a ``pivot`` (2,), the region's centroid, t' is blended between that and the
+    translation the error gives the pivot, t_c = R(theta) pivot + t - pivot:
+    t' = t_c + weight (R(theta) - I)(p_ctrl - pivot); weight 1 is Eq. 17 for any pivot,
+    0 is t_c (`ServoParams.swing_compensation`).
+
+    Example:
+        >>> e_comp = compensate(jnp.array([0.01, 0.0, 0.02]), jnp.array([-0.4, 0.0]))
     """
     R = rot2(error[2])
-    t = error[:2] - (jnp.eye(2, dtype=error.dtype) - R) @ p_ctrl
+    eye = jnp.eye(2, dtype=error.dtype)
+    if pivot is None:
+        t = error[:2] - (eye - R) @ p_ctrl
+    else:
+        t_c = (R - eye) @ pivot + error[:2]
+        t = t_c + jnp.asarray(weight, error.dtype) * ((R - eye) @ (p_ctrl - pivot))
     return jnp.concatenate([t, error[2:]])
+
+
+def region_centroids(
+    current: jax.Array,
+    region_vertices: jax.Array,
+    region_mask: jax.Array,
+    platen: Platen,
+) -> jax.Array:
+    """(R, 2) centroid of each control region of ``current`` (V, 3) unfolded onto the
+    platen plane (m), the masked mean of its vertices (the point `regional_errors`'
+    Kabsch fit turns about); 0 for a region with no vertex.
+
+    Example:
+        >>> c = region_centroids(x, sk.region_vertices, sk.region_mask, Platen())
+    """
+    check_shape("current", current, ("V", 3))
+    cur2 = unfold_to_platen(current, platen)
+    w = region_mask.astype(cur2.dtype)  # (R, M)
+    total = jnp.sum(w, axis=1, keepdims=True)
+    return jnp.einsum("rm,rmd->rd", w, cur2[region_vertices]) / jnp.maximum(total, 1.0)
 
 
 def adaptive_gain(
@@ -182,6 +230,7 @@ def servo_update(
     errors_valid: jax.Array,
     estimate_valid: jax.Array | bool,
     p_arms: jax.Array,
+    centroids: jax.Array | None = None,
 ) -> tuple[ServoState, jax.Array, ServoInfo]:
     """One servo tick of Algorithm 1 for fresh regional errors.
 
@@ -203,6 +252,8 @@ def servo_update(
         errors: (R, 3) regional errors; errors_valid: (R,) bool.
         estimate_valid: () bool, False if the skeleton estimate is flagged.
         p_arms: (2, 2) grasp positions in the plane (m), left arm first.
+        centroids: (R, 2) the regions' centroids (`region_centroids`), for
+            ``params.swing_compensation``; None applies Eq. 17 in full.
 
     Returns:
         (new state, displacement (2, 2) of the two grasps in the plane (m), info);
@@ -212,6 +263,9 @@ def servo_update(
     check_shape("errors_valid", errors_valid, (n_r,))
     check_shape("p_arms", p_arms, (2, 2))
     finite = jnp.all(jnp.isfinite(errors)) & jnp.all(jnp.isfinite(p_arms))
+    if centroids is not None:
+        check_shape("centroids", centroids, (n_r, 2))
+        finite = finite & jnp.all(jnp.isfinite(centroids))
     est_ok = jnp.asarray(estimate_valid) & finite
     err = jnp.where(finite, errors, 0.0)
     ok_r = within_tolerance(err, params.tolerance) & errors_valid
@@ -248,7 +302,11 @@ def servo_update(
     ).astype(jnp.int32)
 
     p_ctrl = jnp.mean(p_arms, axis=0)
-    e_comp = compensate(err[region], p_ctrl)
+    if centroids is None:
+        e_comp = compensate(err[region], p_ctrl)
+    else:
+        pivot = jnp.where(finite, centroids[region], p_ctrl)
+        e_comp = compensate(err[region], p_ctrl, pivot, params.swing_compensation)
     delta = adaptive_gain(e_comp, params.k_min, params.k_max, params.epsilon)
     disp = jnp.where(move, arm_displacements(delta, p_arms, p_ctrl), 0.0)
 

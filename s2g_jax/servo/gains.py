@@ -2,7 +2,8 @@
 the experiments and the demo read.
 
 Format: ``{"version": 1, "servo": {"k_min": .., "k_max": .., "epsilon": [3],
-"tolerance": [3], "max_regional_loops": .., "max_inner_ticks": ..}, ...}``; other
+"tolerance": [3], "max_regional_loops": .., "max_inner_ticks": .., "stall_ratio": ..,
+"swing_compensation": ..}, ...}``; other
 top-level keys (how the gains were chosen) are kept but not interpreted.
 """
 
@@ -19,7 +20,7 @@ from s2g_jax._io import write_atomic
 from s2g_jax.servo.controller import ServoParams
 
 GAINS_VERSION = 1
-_SCALARS = ("k_min", "k_max", "stall_ratio")
+_SCALARS = ("k_min", "k_max", "stall_ratio", "swing_compensation")
 _VECTORS = ("epsilon", "tolerance")
 _COUNTS = ("max_regional_loops", "max_inner_ticks")
 
@@ -64,12 +65,14 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         if isinstance(e, GainsFileError):
             raise
         raise GainsFileError(f"bad servo gain value: {e}") from e
-    finite = [kw[k] for k in ("k_min", "k_max") if k in kw]
+    finite = [kw[k] for k in ("k_min", "k_max", "swing_compensation") if k in kw]
     finite += [x for k in _VECTORS if k in kw for x in kw[k]]
     if not all(math.isfinite(v) for v in finite):
         raise GainsFileError("servo gains must be finite")
     if "stall_ratio" in kw and not kw["stall_ratio"] > 0:  # inf (never stall) is allowed
         raise GainsFileError("stall_ratio must be positive")
+    if not 0.0 <= kw.get("swing_compensation", 1.0) <= 1.0:
+        raise GainsFileError("swing_compensation must be in [0, 1]")
     p = ServoParams()
     k_min, k_max = kw.get("k_min", p.k_min), kw.get("k_max", p.k_max)
     if not 0.0 < k_min <= k_max:
@@ -88,6 +91,7 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         max_regional_loops=kw.get("max_regional_loops", p.max_regional_loops),
         max_inner_ticks=kw.get("max_inner_ticks", p.max_inner_ticks),
         stall_ratio=kw.get("stall_ratio", p.stall_ratio),
+        swing_compensation=kw.get("swing_compensation", p.swing_compensation),
     )
 
 

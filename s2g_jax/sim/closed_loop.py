@@ -39,6 +39,7 @@ from s2g_jax.servo.controller import (
     arm_displacements,
     compensate,
     init_servo,
+    region_centroids,
     regional_errors,
     servo_update,
 )
@@ -263,7 +264,12 @@ def servo_trial(
                 ticks=servo.ticks + 1,
             )
         else:
-            servo, disp, info = servo_update(servo_params, servo, errors, ok, True, tools)
+            centroids = region_centroids(
+                estimate, skeleton.region_vertices, skeleton.region_mask, platen
+            )
+            servo, disp, info = servo_update(
+                servo_params, servo, errors, ok, True, tools, centroids
+            )
             reason, region = info.reason, info.region
         disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
         st, _ = command_move(

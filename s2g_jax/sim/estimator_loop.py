@@ -29,6 +29,7 @@ from s2g_jax.servo.controller import (
     REASONS,
     ServoParams,
     init_servo,
+    region_centroids,
     regional_errors,
     servo_update,
 )
@@ -166,7 +167,10 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
                 x, desired, skeleton.region_vertices, skeleton.region_mask, platen
             )
             tools = s.tool_points(scene)
-            sv, disp, info = servo_update(servo_params, sv, errors, ok, ok_est, tools[:, :2])
+            centroids = region_centroids(x, skeleton.region_vertices, skeleton.region_mask, platen)
+            sv, disp, info = servo_update(
+                servo_params, sv, errors, ok, ok_est, tools[:, :2], centroids
+            )
             disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
             s, _ = command_move(s, scene, disp3, config.move_duration, config.workspace,
                                 valid=info.reason == MOVING)  # fmt: skip

@@ -35,7 +35,9 @@ class TuneConfig:
     """What to search and on which trials (ranges are (low, high); the epsilons are
     sampled log-uniformly, the rest uniformly; k_max is drawn in [k_min, high]).
     ``stall_ratio`` (`ServoParams.stall_ratio`) is a range too; (inf, inf) keeps the
-    paper's loop, which never gives a stalled region up."""
+    paper's loop, which never gives a stalled region up. ``swing_compensation``
+    (`ServoParams.swing_compensation`) is a range in [0, 1]; the default (1, 1) keeps
+    Eq. 17 in full."""
 
     garment: str = "M-short"
     method: str = "hierarchical"
@@ -57,6 +59,7 @@ class TuneConfig:
     tolerance_rot: tuple[float, float] = (0.003, 0.02)
     max_inner_ticks: int = 8
     stall_ratio: tuple[float, float] = (0.8, 1.0)
+    swing_compensation: tuple[float, float] = (1.0, 1.0)
     finalists: int = 8
     validation_trials: int = 8
     # the cloth's distance pass (`AlignmentSetup.distance_pass`): it changes rounding
@@ -91,6 +94,11 @@ class TuneConfig:
             )
         if self.k_min[1] > self.k_max[1]:
             raise ValueError("the k_min range must not reach above the k_max range")
+        lo, hi = self.swing_compensation
+        if not 0 <= lo <= hi <= 1:
+            raise ValueError(
+                f"swing_compensation range must satisfy 0 <= low <= high <= 1, got {(lo, hi)}"
+            )
 
 
 def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
@@ -110,6 +118,10 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
     t_t, t_r = lin(cfg.tolerance_trans, u[4]), lin(cfg.tolerance_rot, u[5])
     lo, hi = cfg.stall_ratio
     stall = jnp.full((n,), lo, jnp.float32) if lo == hi else lin(cfg.stall_ratio, u[6])
+    # its own draw, so the other gains of a seed stay what they were before it existed
+    lo, hi = cfg.swing_compensation
+    u_s = jax.random.uniform(jax.random.fold_in(key, 1), (n,))
+    swing = jnp.full((n,), lo, jnp.float32) if lo == hi else lin(cfg.swing_compensation, u_s)
     return ServoParams(
         k_min=k_min,
         k_max=k_max,
@@ -118,6 +130,7 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
         max_regional_loops=jnp.full((n,), 10, jnp.int32),
         max_inner_ticks=jnp.full((n,), cfg.max_inner_ticks, jnp.int32),
         stall_ratio=stall,
+        swing_compensation=swing,
     )
 
 
@@ -214,6 +227,7 @@ def _row(params: ServoParams, i: int, **extra) -> dict:
         "epsilon": np.asarray(params.epsilon[i]).tolist(),
         "tolerance": np.asarray(params.tolerance[i]).tolist(),
         "stall_ratio": float(params.stall_ratio[i]),
+        "swing_compensation": float(params.swing_compensation[i]),
     }
 
 
