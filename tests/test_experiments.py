@@ -217,3 +217,20 @@ def test_print_floor_history_report(monkeypatch):
     want = stats.spearmanr(moves[1:], floor[1:, -1])
     np.testing.assert_allclose(h["rho_moves_floor"], want.statistic, rtol=1e-6)
     np.testing.assert_allclose(h["floor_mm"][-1], 1e3 * np.median(floor[1:, -1]))
+
+
+def test_print_response_reads_moves_and_picks_each_moves_axis(monkeypatch):
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import print_response
+
+    m = print_response.parse_moves("-10,0,0; 0,0,2.3")
+    np.testing.assert_allclose(m, [[-0.01, 0, 0], [0, 0, np.radians(2.3)]], rtol=1e-6)
+    answers = np.array([[-0.0034, 0.001, 0.0], [0.0, 0.0, np.radians(0.16)]])
+    ratio = print_response.transmission(m, answers)
+    assert ratio == pytest.approx([0.34, 0.16 / 2.3], rel=1e-5)
+    assert print_response.transmission(np.zeros((1, 3), np.float32), np.ones((1, 3))) == [None]
+    for bad in ("", "1,2", "a,b,c"):
+        with pytest.raises((SystemExit, ValueError)):
+            print_response.parse_moves(bad)

@@ -61,6 +61,8 @@ _LAZY = {
     "MoveReport": "s2g_jax.sim.scene",
     "Scene": "s2g_jax.sim.scene",
     "SceneState": "s2g_jax.sim.scene",
+    "pair_move": "s2g_jax.sim.response",
+    "print_response": "s2g_jax.sim.response",
     "Workspace": "s2g_jax.sim.scene",
     "command_move": "s2g_jax.sim.scene",
     "init_state": "s2g_jax.sim.scene",

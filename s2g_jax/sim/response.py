@@ -1,0 +1,65 @@
+"""How the print follows the grasps: the plant the servo drives, measured.
+
+The servo's Eq. 17 assumes a rigid garment, so that turning and shifting the two hem
+grasps turns and shifts the print alike. `print_response` measures what the simulated
+cloth does instead: from one state, the tool pair makes one rigid in-plane move about
+its midpoint, the cloth settles, and the print's rigid motion (2D Kabsch of its four
+marks) is expressed as the same kind of move, so a rigid garment gives back the
+command and the ratio of the two is the transmission of each axis.
+
+One world: ``print_response(scene, params, state, move, ...) -> (3,)``; vmap over moves.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from s2g_jax._checks import check_shape
+from s2g_jax.geometry.kabsch import kabsch_2d, rot2, se2_error
+from s2g_jax.sim.cloth import ClothParams
+from s2g_jax.sim.scene import Scene, SceneState, Workspace, command_move, observe, scene_step
+
+
+def pair_move(tools: jax.Array, move: jax.Array) -> jax.Array:
+    """(2, 3) displacement of the tool points ``tools`` (2, 3) for the rigid in-plane
+    move ``move`` (3,) = (dx, dy, dtheta) (m, m, rad) about their midpoint; z stays."""
+    check_shape("tools", tools, (2, 3))
+    check_shape("move", move, (3,))
+    xy = tools[:, :2]
+    mid = jnp.mean(xy, axis=0)
+    new = (xy - mid) @ rot2(move[2]).T + mid + move[:2]
+    return jnp.concatenate([new - xy, jnp.zeros((2, 1), tools.dtype)], axis=1)
+
+
+def print_response(
+    scene: Scene,
+    params: ClothParams,
+    state: SceneState,
+    move: jax.Array,
+    num_steps: int = 360,
+    num_substeps: int = 8,
+    duration: jax.Array | float = 0.5,
+    workspace: Workspace = Workspace(),
+) -> jax.Array:
+    """(3,) the print's rigid motion (dx, dy, dtheta) about the tools' midpoint after
+    the tools move by ``move`` (3,) (`pair_move`) over ``duration`` s and the cell runs
+    ``num_steps`` steps (static) from the start of the move. A rigid garment that
+    follows its grasps gives back ``move``; NaN where the marks' fit is degenerate.
+
+    Example:
+        >>> r = print_response(scene, ClothParams(), taught, jnp.array([0.0, 0.01, 0.0]))
+    """
+    before = observe(scene, state)
+    st, _ = command_move(state, scene, pair_move(before["tools"], move), duration, workspace)
+    st = jax.lax.fori_loop(
+        0, num_steps, lambda _, s: scene_step(scene, params, s, num_substeps), st
+    )
+    after = observe(scene, st)
+    fit = kabsch_2d(before["features"][:, :2], after["features"][:, :2])
+    e = se2_error(fit)
+    # the fitted motion as a move about the tools' midpoint: where it takes that point
+    mid = jnp.mean(before["tools"][:, :2], axis=0)
+    t_mid = fit.R @ mid + fit.t - mid
+    out = jnp.concatenate([t_mid, e[2:]])
+    return jnp.where(fit.valid, out, jnp.nan)

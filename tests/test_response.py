@@ -1,0 +1,55 @@
+"""sim.response: the rigid pair move against float64 NumPy, and the print's measured
+motion against a rollout and a float64 SVD Kabsch done here."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from references import kabsch_svd_reference
+
+from s2g_jax.sim.response import pair_move, print_response
+
+
+def test_pair_move_is_a_rigid_move_about_the_midpoint(rng):
+    for _ in range(10):
+        tools = rng.uniform(-0.5, 0.5, (2, 3))
+        m = np.array([*rng.uniform(-0.03, 0.03, 2), rng.uniform(-0.2, 0.2)])
+        got = np.asarray(pair_move(jnp.asarray(tools), jnp.asarray(m)), np.float64)
+        c, s = np.cos(m[2]), np.sin(m[2])
+        mid = tools[:, :2].mean(0)
+        want = (tools[:, :2] - mid) @ np.array([[c, -s], [s, c]]).T + mid + m[:2] - tools[:, :2]
+        np.testing.assert_allclose(got[:, :2], want, atol=1e-6)
+        assert np.all(got[:, 2] == 0)
+    with pytest.raises(ValueError, match="move"):
+        pair_move(jnp.zeros((2, 3)), jnp.zeros(2))
+
+
+def test_print_response_is_the_marks_rigid_motion_about_the_grasps(tiny_setup):
+    from s2g_jax.sim.closed_loop import setup_cell, taught_state
+    from s2g_jax.sim.scene import command_move, observe, scene_step
+
+    setup = tiny_setup()
+    _, scene, params, _ = setup_cell(setup)
+    taught = taught_state(setup)
+    move = jnp.array([0.0, 0.01, 0.02])
+    steps = 12
+    got = np.asarray(
+        jax.jit(lambda m: print_response(scene, params, taught, m, steps, setup.num_substeps))(
+            move
+        ),
+        np.float64,
+    )
+    # the same rollout written out here, and the fit in float64
+    before = jax.tree.map(np.asarray, observe(scene, taught))
+    st, _ = command_move(taught, scene, pair_move(jnp.asarray(before["tools"]), move), 0.5)
+
+    @jax.jit
+    def roll(s):
+        return jax.lax.fori_loop(0, steps, lambda _, q: scene_step(scene, params, q, 2), s)
+
+    after = jax.tree.map(np.asarray, observe(scene, roll(st)))
+    R, t = kabsch_svd_reference(before["features"][:, :2], after["features"][:, :2])
+    mid = before["tools"][:, :2].astype(np.float64).mean(0)
+    want = np.r_[R @ mid + t - mid, np.arctan2(R[1, 0], R[0, 0])]
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    assert np.abs(got).max() > 1e-5  # the print moved at all
