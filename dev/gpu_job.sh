@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -62,6 +62,15 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         wait
         run a2_sizes bash -c "cd experiments && python3 alignment.py --garments S-short,L-short --methods global $A --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g --labels truth,Full --out $R/a2_sizes" &
         run a2_long bash -c "cd experiments && python3 alignment.py --garments M-long --methods global $A --estimators truth,../s2g_jax/assets/tshirt_long_full.s2g --labels truth,Full --out $R/a2_long" &
+        wait ;;
+  swing2) G=../s2g_jax/assets/servo_gains.json; N=${ALIGN_TRIALS:-100}  # Eq. 17 in full vs no swing compensation, 2 cm
+        export XLA_PYTHON_CLIENT_PREALLOCATE=false
+        A="--garments M-short --methods global --regions print --spacing 0.02 --trials $N --batch-size $N --gains $G"
+        P="--print-model models/print_model_M-short_2cm.npz"
+        run sw_print_s1 bash -c "cd experiments && python3 alignment.py $A --out $R/sw_print_s1" &
+        run sw_print_s0 bash -c "cd experiments && python3 alignment.py $A --swing 0 --out $R/sw_print_s0" &
+        run sw_pm_s1 bash -c "cd experiments && python3 alignment.py $A $P --out $R/sw_pm_s1" &
+        run sw_pm_s0 bash -c "cd experiments && python3 alignment.py $A $P --swing 0 --out $R/sw_pm_s0" &
         wait ;;
   tune2) run tune2 timeout ${TUNE_LIMIT:-900} python3 -m s2g_jax.cli tune --out $R/tune2 --method global --regions board \
           --spacing 0.02 --candidates ${CANDS:-64} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-6} --validation-trials ${VALN:-32} ;;
