@@ -51,12 +51,14 @@ def parse_moves(text: str) -> np.ndarray:
 
 def transmission(moves: np.ndarray, answers: np.ndarray) -> list[float | None]:
     """Per move, the print's motion over the command along the commanded axis (the
-    largest component of the move in mm / degrees); None for a zero move."""
+    largest component of the move in mm / degrees); None for a zero move or a motion
+    that could not be measured (NaN)."""
     out = []
     for m, a in zip(moves, answers, strict=True):
         scaled = np.abs(np.r_[m[:2] * 1e3, np.degrees(m[2])])
         k = int(np.argmax(scaled))
-        out.append(None if scaled[k] == 0 else float(a[k] / m[k]))
+        ok = scaled[k] > 0 and np.isfinite(a[k])
+        out.append(float(a[k] / m[k]) if ok else None)
     return out
 
 
@@ -71,7 +73,10 @@ def main(cfg: Config) -> dict:
     run = jax.jit(
         jax.vmap(lambda m: print_response(scene, params, taught, m, cfg.steps, setup.num_substeps))
     )
-    answers = np.asarray(run(jnp.asarray(moves)), np.float64)
+    answers, valid = (np.asarray(a) for a in run(jnp.asarray(moves)))
+    answers = np.where(valid[:, None], answers.astype(np.float64), np.nan)
+    if not valid.all():
+        print(f"{int((~valid).sum())} moves left the marks degenerate (no fit): NaN below")
     ratio = transmission(moves, answers)
     head = f"{setup.garment}, {setup.spacing * 100:g} cm mesh, {cfg.steps} steps"
     print(f"\n{head}: the print's rigid motion about the grasps' midpoint after one rigid move")
@@ -81,7 +86,8 @@ def main(cfg: Config) -> dict:
               f"        {1e3 * a[0]:6.2f} {1e3 * a[1]:6.2f} {np.degrees(a[2]):7.3f}  |"
               f" {'-' if r is None else f'{r:.2f}'}")  # fmt: skip
     doc = {"config": dataclasses.asdict(cfg), "moves": moves.tolist(),
-           "print_motion": answers.tolist(), "transmission": ratio}  # fmt: skip
+           "print_motion": [None if np.isnan(a).any() else a.tolist() for a in answers],
+           "transmission": ratio}  # fmt: skip
     os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
     with open(cfg.out, "w") as f:
         json.dump(doc, f, indent=1)

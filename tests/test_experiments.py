@@ -231,6 +231,7 @@ def test_print_response_reads_moves_and_picks_each_moves_axis(monkeypatch):
     ratio = print_response.transmission(m, answers)
     assert ratio == pytest.approx([0.34, 0.16 / 2.3], rel=1e-5)
     assert print_response.transmission(np.zeros((1, 3), np.float32), np.ones((1, 3))) == [None]
+    assert print_response.transmission(m[:1], np.full((1, 3), np.nan)) == [None]
     for bad in ("", "1,2", "a,b,c"):
         with pytest.raises((SystemExit, ValueError)):
             print_response.parse_moves(bad)

@@ -33,12 +33,11 @@ def test_print_response_is_the_marks_rigid_motion_about_the_grasps(tiny_setup):
     taught = taught_state(setup)
     move = jnp.array([0.0, 0.01, 0.02])
     steps = 12
-    got = np.asarray(
-        jax.jit(lambda m: print_response(scene, params, taught, m, steps, setup.num_substeps))(
-            move
-        ),
-        np.float64,
-    )
+    got, ok = jax.jit(
+        lambda m: print_response(scene, params, taught, m, steps, setup.num_substeps)
+    )(move)
+    got = np.asarray(got, np.float64)
+    assert bool(ok)
     # the same rollout written out here, and the fit in float64
     before = jax.tree.map(np.asarray, observe(scene, taught))
     st, _ = command_move(taught, scene, pair_move(jnp.asarray(before["tools"]), move), 0.5)

@@ -136,8 +136,8 @@ def region_centroids(
     platen: Platen,
 ) -> jax.Array:
     """(R, 2) centroid of each control region of ``current`` (V, 3) unfolded onto the
-    platen plane (m), the masked mean of its vertices (the point `regional_errors`'
-    Kabsch fit turns about); 0 for a region with no vertex.
+    platen plane (m), the masked mean of its vertices (the centre of `regional_errors`'
+    Kabsch fit); 0 for a region with no vertex.
 
     Example:
         >>> c = region_centroids(x, sk.region_vertices, sk.region_mask, Platen())

@@ -7,7 +7,8 @@ its midpoint, the cloth settles, and the print's rigid motion (2D Kabsch of its 
 marks) is expressed as the same kind of move, so a rigid garment gives back the
 command and the ratio of the two is the transmission of each axis.
 
-One world: ``print_response(scene, params, state, move, ...) -> (3,)``; vmap over moves.
+One world: ``print_response(scene, params, state, move, ...) -> ((3,), ())``; vmap over
+moves.
 """
 
 from __future__ import annotations
@@ -41,14 +42,15 @@ def print_response(
     num_substeps: int = 8,
     duration: jax.Array | float = 0.5,
     workspace: Workspace = Workspace(),
-) -> jax.Array:
-    """(3,) the print's rigid motion (dx, dy, dtheta) about the tools' midpoint after
+) -> tuple[jax.Array, jax.Array]:
+    """The print's rigid motion (3,) = (dx, dy, dtheta) about the tools' midpoint after
     the tools move by ``move`` (3,) (`pair_move`) over ``duration`` s and the cell runs
-    ``num_steps`` steps (static) from the start of the move. A rigid garment that
-    follows its grasps gives back ``move``; NaN where the marks' fit is degenerate.
+    ``num_steps`` steps (static) from the start of the move, and whether it is valid
+    (); a rigid garment that follows its grasps gives back ``move``. Where the marks'
+    fit is degenerate (collinear or non-finite marks) the motion is 0 and not valid.
 
     Example:
-        >>> r = print_response(scene, ClothParams(), taught, jnp.array([0.0, 0.01, 0.0]))
+        >>> r, ok = print_response(scene, ClothParams(), taught, jnp.array([0.0, 0.01, 0.0]))
     """
     before = observe(scene, state)
     st, _ = command_move(state, scene, pair_move(before["tools"], move), duration, workspace)
@@ -62,4 +64,4 @@ def print_response(
     mid = jnp.mean(before["tools"][:, :2], axis=0)
     t_mid = fit.R @ mid + fit.t - mid
     out = jnp.concatenate([t_mid, e[2:]])
-    return jnp.where(fit.valid, out, jnp.nan)
+    return jnp.where(fit.valid, out, 0.0), fit.valid
