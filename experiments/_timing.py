@@ -1,4 +1,6 @@
-"""Shared timing for the benchmarks: median wall time of a jitted call after warm-up."""
+"""Shared pieces of the experiment scripts: median wall time of a jitted call after
+warm-up (and device time from a trace), the command line from a config dataclass, and
+writing a JSON result."""
 
 from __future__ import annotations
 
@@ -18,6 +20,17 @@ def median_time(fn, *args, repeats: int) -> float:
         jax.block_until_ready(fn(*args))
         ts.append(time.perf_counter() - t)
     return float(np.median(ts))
+
+
+def write_json(path: str, doc) -> None:
+    """Write ``doc`` as indented JSON to ``path`` atomically, making its folder."""
+    import json
+    import os
+
+    from s2g_jax._io import write_atomic
+
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    write_atomic(path, json.dumps(doc, indent=1).encode())
 
 
 def parse_config(config_cls, doc: str | None):

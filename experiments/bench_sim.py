@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import write_json  # experiments/_timing.py
 from mujoco import mjx
 
 from s2g_jax.sim import (
@@ -152,9 +151,7 @@ def main(cfg: Config) -> list[dict]:
         print(f"{r['part']:8s} {r['pass']:16s} {r['envs']:6d} {r['env_steps_s']:14.4g} "
               f"{vs:>18s} {t30:>13s}")  # fmt: skip
     if cfg.out:
-        os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
-        with open(cfg.out, "w") as f:
-            json.dump({"device": str(dev), "jax": jax.__version__, "rows": rows}, f, indent=1)
+        write_json(cfg.out, {"device": str(dev), "jax": jax.__version__, "rows": rows})
     return rows
 
 

@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from _timing import write_json  # experiments/_timing.py
 
 from s2g_jax.sim import ClothParams, ClothState, Pins, board_distance, build_cloth, cloth_step
 from s2g_jax.sim.arms import min_jerk
@@ -193,9 +192,7 @@ def main(cfg: Config) -> list[dict]:
         }
     )
     if cfg.out:
-        os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
-        with open(cfg.out, "w") as f:
-            json.dump({"config": dataclasses.asdict(cfg), "rows": rows}, f, indent=1)
+        write_json(cfg.out, {"config": dataclasses.asdict(cfg), "rows": rows})
     return rows
 
 

@@ -23,13 +23,11 @@ correction add stretch?).
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import parse_config  # experiments/_timing.py
+from _timing import parse_config, write_json  # experiments/_timing.py
 
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.servo import ServoParams
@@ -214,9 +212,7 @@ def main(cfg: Config) -> dict:
         print(f"moves per trial {hist['moves']}; Spearman rho(moves, final rigid floor) = "
               f"{hist['rho_moves_floor']:.2f} (p = {hist['rho_p']:.2g})")  # fmt: skip
     doc = {"config": dataclasses.asdict(cfg), "report": report, "history": hist}
-    os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
-    with open(cfg.out, "w") as f:
-        json.dump(doc, f, indent=1)
+    write_json(cfg.out, doc)
     return doc
 
 

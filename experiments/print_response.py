@@ -15,13 +15,11 @@ Eq. 17's compensation assumes.
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import parse_config  # experiments/_timing.py
+from _timing import parse_config, write_json  # experiments/_timing.py
 
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state
@@ -88,9 +86,7 @@ def main(cfg: Config) -> dict:
     doc = {"config": dataclasses.asdict(cfg), "moves": moves.tolist(),
            "print_motion": [None if np.isnan(a).any() else a.tolist() for a in answers],
            "transmission": ratio}  # fmt: skip
-    os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
-    with open(cfg.out, "w") as f:
-        json.dump(doc, f, indent=1)
+    write_json(cfg.out, doc)
     return doc
 
 
