@@ -111,16 +111,14 @@ def test_state_shapes_are_the_dressed_states_without_dressing():
 def test_the_shipped_goals_fit_their_setups():
     # Every shipped file loads for its setup with this version's cell state.
     # The set is experiments/teach.py's: S, M, L short and M long at 2, 4 and 5 cm.
-    pairs = [
-        (g, sp) for g in ("S-short", "M-short", "L-short", "M-long") for sp in (0.02, 0.04, 0.05)
+    setups = [
+        AlignmentSetup(garment=g, spacing=sp)
+        for g in ("S-short", "M-short", "L-short", "M-long")
+        for sp in (0.02, 0.04, 0.05)
     ]
-    keys = [
-        taught_key(AlignmentSetup(garment=g, spacing=sp), TAUGHT_DRESSINGS, TAUGHT_RADIUS)
-        for g, sp in pairs
-    ]
+    keys = [taught_key(s, TAUGHT_DRESSINGS, TAUGHT_RADIUS) for s in setups]
     assert sorted(DEFAULT_DIR.glob("*.npz")) == sorted(taught_path(DEFAULT_DIR, k) for k in keys)
-    for (garment, spacing), key in zip(pairs, keys, strict=True):
-        setup = AlignmentSetup(garment=garment, spacing=spacing)
+    for setup, key in zip(setups, keys, strict=True):
         mesh, scene, _, _ = setup_cell(setup)
         like = state_shapes(scene, grasp_vertices(mesh, 0.0))
         state, offset = load_taught(taught_path(DEFAULT_DIR, key), key, like)

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 from s2g_jax import _struct as struct
 from s2g_jax._checks import check_shape
+from s2g_jax.geometry.distance import masked_mean
 from s2g_jax.geometry.kabsch import kabsch_2d, rot2, se2_error
 from s2g_jax.geometry.platen import Platen, unfold_to_platen
 
@@ -144,9 +145,8 @@ def region_centroids(
     """
     check_shape("current", current, ("V", 3))
     cur2 = unfold_to_platen(current, platen)
-    w = region_mask.astype(cur2.dtype)  # (R, M)
-    total = jnp.sum(w, axis=1, keepdims=True)
-    return jnp.einsum("rm,rmd->rd", w, cur2[region_vertices]) / jnp.maximum(total, 1.0)
+    per_axis = jax.vmap(masked_mean, in_axes=(1, None))  # (M, 2), (M,) -> (2,)
+    return jax.vmap(lambda idx, mask: per_axis(cur2[idx], mask))(region_vertices, region_mask)
 
 
 def adaptive_gain(
