@@ -36,9 +36,6 @@ from s2g_jax.servo.gains import load_gains
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
-    feature_rmse_xy,
-    print_strain_xy,
-    rigid_floor_xy,
     servo_goal,
     servo_trial,
     setup_cell,
@@ -48,6 +45,7 @@ from s2g_jax.sim.closed_loop import (
 from s2g_jax.sim.cloth import board_distance, edge_stretch
 from s2g_jax.sim.control_regions import servo_skeleton
 from s2g_jax.sim.dress import grasp_vertices
+from s2g_jax.sim.print_metrics import feature_rmse_xy, print_strain_xy, rigid_floor_xy
 from s2g_jax.sim.scene import observe, scene_step
 from s2g_jax.stats import spearman_rho
 

@@ -146,8 +146,8 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     for k in ("initial_rmse", "rmse", "rmse_per_tick", "loops", "skeleton_bound"):
         np.testing.assert_allclose(swapped[k][::-1], res[k], rtol=0, atol=1e-6, err_msg=k)
     # The bound with the servo's own view: the last estimate aligned onto the goal.
-    from s2g_jax.sim.closed_loop import skeleton_bound_xy
     from s2g_jax.sim.control_regions import bound_vertices
+    from s2g_jax.sim.print_metrics import skeleton_bound_xy
 
     ids, mask = bound_vertices(setup)
     for i in range(2):

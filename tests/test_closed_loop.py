@@ -17,10 +17,6 @@ from s2g_jax.servo.gains import GainsFileError, load_gains, save_gains
 from s2g_jax.sim.closed_loop import (
     METHODS,
     AlignmentSetup,
-    feature_rmse_xy,
-    print_strain_xy,
-    rigid_floor_xy,
-    skeleton_bound_xy,
     trial_starts,
 )
 from s2g_jax.sim.control_regions import (
@@ -28,6 +24,12 @@ from s2g_jax.sim.control_regions import (
     global_skeleton,
     servo_skeleton,
     with_global_region,
+)
+from s2g_jax.sim.print_metrics import (
+    feature_rmse_xy,
+    print_strain_xy,
+    rigid_floor_xy,
+    skeleton_bound_xy,
 )
 from s2g_jax.sim.tuning import TuneConfig, pareto_front, sample_candidates, tune
 from s2g_jax.skeleton import BOARD_REGIONS, tshirt_skeleton, with_regions

@@ -107,7 +107,8 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world, move_once):
 
 def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world, move_once):
     from s2g_jax.servo import ALIGNED, ServoParams
-    from s2g_jax.sim.closed_loop import TrialConfig, feature_rmse_xy, servo_trial
+    from s2g_jax.sim.closed_loop import TrialConfig, servo_trial
+    from s2g_jax.sim.print_metrics import feature_rmse_xy
     from s2g_jax.skeleton import tshirt_skeleton
 
     _, scene, params, start = world

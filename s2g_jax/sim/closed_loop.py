@@ -28,8 +28,6 @@ import numpy as np
 
 from s2g_jax import _struct as struct
 from s2g_jax.garment import SIZES
-from s2g_jax.geometry.kabsch import kabsch_2d
-from s2g_jax.geometry.platen import Platen, unfold_to_platen
 from s2g_jax.servo.controller import (
     ALIGNED,
     MAX_LOOPS,
@@ -50,6 +48,12 @@ from s2g_jax.sim.control_regions import (
     servo_skeleton,
 )
 from s2g_jax.sim.dress import dress, grasp_vertices
+from s2g_jax.sim.print_metrics import (
+    feature_rmse_xy,
+    rigid_floor_xy,
+    skeleton_bound_xy,
+    strain_entries,
+)
 from s2g_jax.sim.scene import (
     Scene,
     SceneState,
@@ -91,91 +95,6 @@ class TrialConfig:
     print_model: PrintModel | None = None
 
 
-def feature_rmse_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
-    """() RMS distance in the xy-plane of the feature points (4, 3) to their desired
-    positions (m)."""
-    d = features[..., :2] - desired[..., :2]
-    return jnp.sqrt(jnp.mean(jnp.sum(d * d, -1), -1))
-
-
-def rigid_floor_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
-    """() feature RMSE in the xy-plane (m) left after the best in-plane rigid motion of
-    ``features`` (4, 3) onto ``desired``: the part of the error that no rigid move of
-    the garment can remove (it deformed differently, e.g. a drape set by friction)."""
-    fit = kabsch_2d(features[..., :2], desired[..., :2])
-    return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired)
-
-
-def _affine_fit(src: jax.Array, dst: jax.Array) -> jax.Array:
-    """(2, 2) least-squares A with dst ~ src A^T for centred (n, 2) point sets; the
-    identity when ``src`` is collinear or not finite."""
-    gram = src.T @ src
-    ok = (jnp.linalg.det(gram) > 1e-12 * jnp.trace(gram) ** 2 + 1e-20) & jnp.all(
-        jnp.isfinite(gram) & jnp.isfinite(dst.T @ src)
-    )
-    eye = jnp.eye(2, dtype=src.dtype)
-    a = jnp.linalg.solve(jnp.where(ok, gram, eye), jnp.where(ok, src.T @ dst, eye)).T
-    return jnp.where(ok, a, eye)
-
-
-def print_strain_xy(features: jax.Array, desired: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """How the print area of ``features`` (4, 3) is deformed against ``desired`` (4, 3),
-    in the xy-plane.
-
-    The best affine map (least squares) takes the centred desired marks onto the
-    centred current ones, current ~ A desired; A = R S with R a rotation and S
-    symmetric (polar decomposition). Returns:
-
-    - ``affine_floor`` (): the feature RMSE (m) left after the best affine map of
-      ``features`` onto ``desired``: what even a uniform stretch and shear of the
-      print area would not remove (wrinkles, non-linear drape).
-    - ``stretch`` (2,): diag(S), the print area's length along the board's x and y
-      axes relative to the taught one (1.05: 5 % longer).
-
-    With collinear desired marks the map is the identity (stretch 1); non-finite
-    marks give a NaN floor, as they give a NaN RMSE.
-
-    Example:
-        >>> floor, (sx, sy) = print_strain_xy(final_features, taught_features)
-    """
-    cur, des = features[..., :2], desired[..., :2]
-    c0, d0 = cur - cur.mean(0), des - des.mean(0)
-    _, sv, vt = jnp.linalg.svd(_affine_fit(d0, c0))  # current ~ A desired
-    stretch = jnp.diagonal(vt.T @ (sv[:, None] * vt))
-    back = c0 @ _affine_fit(c0, d0).T  # the best affine map of current onto desired
-    floor = jnp.sqrt(jnp.mean(jnp.sum((back - d0) ** 2, -1)))
-    return floor, stretch
-
-
-def skeleton_bound_xy(
-    skeleton: jax.Array,
-    features: jax.Array,
-    desired_skeleton: jax.Array,
-    desired_features: jax.Array,
-    vertex_ids: jax.Array,
-    vertex_mask: jax.Array,
-    platen: Platen,
-) -> jax.Array:
-    """() feature RMSE in the xy-plane (m) that would be left if the servo's skeleton
-    vertices were moved exactly onto the desired ones by one rigid in-plane motion.
-
-    The servo sees the skeleton, not the print: this is how far the print can be off
-    while the skeleton says aligned. The skeletons (Vs, 3) are unfolded onto the
-    board (`unfold_to_platen`, as the servo does), the best 2D rigid fit of
-    ``skeleton[vertex_ids]`` onto ``desired_skeleton[vertex_ids]`` (``vertex_mask``
-    (M,) bool weights them) is applied to ``features`` (4, 3), and the result is
-    compared with ``desired_features`` (4, 3). With fewer than 2 valid vertices the
-    fit is the identity (`kabsch_2d`'s flag), and the result is the plain RMSE.
-
-    Example:
-        >>> b = skeleton_bound_xy(sk_now, f_now, sk_goal, f_goal, ids, mask, Platen())
-    """
-    cur = unfold_to_platen(skeleton, platen)[vertex_ids]
-    des = unfold_to_platen(desired_skeleton, platen)[vertex_ids]
-    fit = kabsch_2d(cur, des, vertex_mask.astype(cur.dtype))
-    return feature_rmse_xy(features[..., :2] @ fit.R.T + fit.t, desired_features)
-
-
 def servo_goal(
     taught_skeleton: jax.Array, taught_features: jax.Array, estimate_noise, marks: bool
 ) -> jax.Array:
@@ -184,13 +103,6 @@ def servo_goal(
     same for every trial, batch and resumed run)."""
     goal = jnp.concatenate([taught_skeleton, taught_features]) if marks else taught_skeleton
     return goal + estimate_noise * jax.random.normal(jax.random.PRNGKey(7), goal.shape)
-
-
-def strain_entries(features: jax.Array, desired: jax.Array) -> dict[str, jax.Array]:
-    """`print_strain_xy` as the two result entries of a trial (or, vmapped, a batch):
-    ``affine_floor`` and ``print_stretch``."""
-    floor, stretch = print_strain_xy(features, desired)
-    return {"affine_floor": floor, "print_stretch": stretch}
 
 
 def servo_trial(

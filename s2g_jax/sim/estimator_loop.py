@@ -38,16 +38,18 @@ from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
-    feature_rmse_xy,
-    rigid_floor_xy,
     setup_cell,
-    skeleton_bound_xy,
-    strain_entries,
     taught_state,
 )
 from s2g_jax.sim.control_regions import bound_vertices, servo_skeleton
 from s2g_jax.sim.dress import grasp_vertices
 from s2g_jax.sim.observation import Randomization, fast_observation
+from s2g_jax.sim.print_metrics import (
+    feature_rmse_xy,
+    rigid_floor_xy,
+    skeleton_bound_xy,
+    strain_entries,
+)
 from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
 from s2g_jax.sim.scene import command_move, observe, scene_step
 
