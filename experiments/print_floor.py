@@ -12,8 +12,11 @@ vertical faces (its ends and sides). With ``--hold-steps`` the final state is st
 on with the grippers still and the largest edge elongation and vertex speed after
 it are printed too (a static, stretched state is held by friction). Last, the
 history: the median rigid floor and stretch along x after each tick, and Spearman's
-rho between a trial's number of moves and its final rigid floor (does every
-correction add stretch?).
+rho between the final rigid floor and a trial's number of moves (does every
+correction add stretch?), the path its grasps travelled along the board (x, summed
+over the ticks) and how far its print travelled (the marks' mean, start to end): a
+drag stretches the print in proportion to its length (`print_response.py`'s
+sequences).
 
     python experiments/print_floor.py --trials 3
     python experiments/print_floor.py --trials 3 --spacing 0.02 --side-friction 0.25
@@ -96,27 +99,33 @@ def edge_report(cloth, params, x, inside: np.ndarray) -> dict:
 
 def history_report(history: dict, every: int = 4) -> dict:
     """Medians over trials of the per-tick rigid floor (mm) and stretch along x, at
-    every ``every``-th tick and the last; the moves per trial and Spearman's rho
-    between moves and the final floor over the trials with a finite one (None with
-    fewer than 3 or no spread).
+    every ``every``-th tick and the last; per trial the moves, the grasps' path along x
+    and the print's travel (mm), and Spearman's rho (and p) between each of the three
+    and the final floor over the trials with a finite one (None with fewer than 3 or
+    no spread).
 
-    history: ``floor`` (N, T) m, ``stretch_x`` (N, T), ``moves`` (N,)."""
-    floor, sx, moves = (np.asarray(history[k]) for k in ("floor", "stretch_x", "moves"))
+    history: ``floor`` (N, T) m, ``stretch_x`` (N, T), ``moves`` (N,), ``hem_path_x``
+    (N,) m, ``print_travel`` (N,) m."""
+    floor, sx = np.asarray(history["floor"]), np.asarray(history["stretch_x"])
     n_t = floor.shape[1]
     ticks = sorted(set(range(every - 1, n_t, every)) | {n_t - 1})
-    rho = p = None
     ok = np.isfinite(floor[:, -1])  # a failed trial (non-finite state) has no floor
-    m, f = moves[ok].astype(float), floor[ok, -1]
-    if len(m) >= 3 and np.ptp(m) > 0 and np.ptp(f) > 0:
-        rho, p = spearman_rho(m, f)
-    return {
+    out = {
         "ticks": [t + 1 for t in ticks],
         "floor_mm": [float(1e3 * np.nanmedian(floor[:, t])) for t in ticks],
         "stretch_x": [float(np.nanmedian(sx[:, t])) for t in ticks],
-        "moves": moves.astype(int).tolist(),
-        "rho_moves_floor": rho,
-        "rho_p": p,
+        "moves": np.asarray(history["moves"]).astype(int).tolist(),
     }
+    for k, scale in (("moves", 1.0), ("hem_path_x", 1e3), ("print_travel", 1e3)):
+        v = np.asarray(history[k], np.float64)
+        if k != "moves":
+            out[f"{k}_mm"] = np.round(scale * v, 2).tolist()
+        m, f = v[ok], floor[ok, -1]
+        rho = p = None
+        if len(m) >= 3 and np.ptp(m) > 0 and np.ptp(f) > 0:
+            rho, p = spearman_rho(m, f)
+        out[f"rho_{k}_floor"], out[f"rho_{k}_p"] = rho, p
+    return out
 
 
 def main(cfg: Config) -> dict:
@@ -141,15 +150,21 @@ def main(cfg: Config) -> dict:
     @jax.jit
     def trials(offsets, keys):
         def one(offset, key):
+            first = start(offset, grasp_ids)
             final, _, recs = servo_trial(
-                scene, skeleton, params, servo_params, config, start(offset, grasp_ids),
+                scene, skeleton, params, servo_params, config, first,
                 goal, key, setup.num_ticks, setup.steps_per_tick, setup.num_substeps,
                 print_marks=True,
             )  # fmt: skip
+            seen0 = observe(scene, first)
+            tools_x = jnp.concatenate([seen0["tools"][None, :, 0], recs["tools"][:, :, 0]])
+            path = jnp.mean(jnp.sum(jnp.abs(jnp.diff(tools_x, axis=0)), axis=0))
+            travel = jnp.linalg.norm(jnp.mean(recs["features"][-1] - seen0["features"], 0)[:2])
             floor = jax.vmap(lambda f: rigid_floor_xy(f, desired))(recs["features"])
             stretch = jax.vmap(lambda f: print_strain_xy(f, desired)[1])(recs["features"])
             moves = jnp.sum(recs["reason"] == MOVING)
-            return final, {"floor": floor, "stretch_x": stretch[:, 0], "moves": moves}
+            return final, {"floor": floor, "stretch_x": stretch[:, 0], "moves": moves,
+                           "hem_path_x": path, "print_travel": travel}  # fmt: skip
 
         return jax.vmap(one)(offsets, keys)
 
@@ -206,9 +221,15 @@ def main(cfg: Config) -> dict:
     print("\nafter tick      " + " ".join(f"{t:5d}" for t in hist["ticks"]))
     print("rigid floor mm  " + " ".join(f"{v:5.2f}" for v in hist["floor_mm"]))
     print("stretch x       " + " ".join(f"{v:5.3f}" for v in hist["stretch_x"]))
-    if hist["rho_moves_floor"] is not None:
-        print(f"moves per trial {hist['moves']}; Spearman rho(moves, final rigid floor) = "
-              f"{hist['rho_moves_floor']:.2f} (p = {hist['rho_p']:.2g})")  # fmt: skip
+    print(f"moves per trial {hist['moves']}")
+    print(f"grasps' path along x per trial (mm) {hist['hem_path_x_mm']}")
+    print(f"print travel per trial (mm) {hist['print_travel_mm']}")
+    for k, what in (("moves", "moves"), ("hem_path_x", "grasps' path x"),
+                    ("print_travel", "print travel")):  # fmt: skip
+        rho = hist[f"rho_{k}_floor"]
+        if rho is not None:
+            print(f"Spearman rho({what}, final rigid floor) = {rho:.2f} "
+                  f"(p = {hist[f'rho_{k}_p']:.2g})")  # fmt: skip
     doc = {"config": dataclasses.asdict(cfg), "report": report, "history": hist}
     write_json(cfg.out, doc)
     return doc

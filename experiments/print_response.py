@@ -8,7 +8,14 @@ The table gives each move, the print's answer and the transmission per axis (pri
 over command); a rigid garment has 1 on the diagonal and 0 elsewhere, which is what
 Eq. 17's compensation assumes.
 
+The second table runs sequences of such moves (`sim.response.after_moves`): several
+pulls in a row, a pull and a step back, and says how far the print travelled, how its
+shape changed (stretch along x and y, the rigid and affine floors against its start)
+and how far the top layer moved at the hem's end of the board and at the collar's.
+Sequences are padded with pauses (zero moves) to the longest one.
+
     python experiments/print_response.py --spacing 0.02
+    python experiments/print_response.py --spacing 0.02 --move-side-friction 0
     python experiments/print_response.py --quick      # a small CPU run of the whole path
 """
 
@@ -23,7 +30,9 @@ from _timing import parse_config, write_json  # experiments/_timing.py
 
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state
-from s2g_jax.sim.response import print_response
+from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy
+from s2g_jax.sim.response import after_moves, print_response
+from s2g_jax.sim.scene import observe
 
 
 @dataclasses.dataclass
@@ -32,7 +41,15 @@ class Config:
     spacing: float = 0.04
     # moves (dx mm, dy mm, dtheta deg), ";"-separated
     moves: str = "-10,0,0;-20,0,0;10,0,0;0,10,0;0,20,0;0,-20,0;0,0,1.15;0,0,2.3;0,0,-2.3"
+    # sequences of moves, ";" between sequences, "|" between the moves of one
+    sequences: str = (
+        "-10,0,0;-10,0,0|-10,0,0|-10,0,0;-10,0,0|-10,0,0|-10,0,0|-10,0,0|-10,0,0|-10,0,0;"
+        "-10,0,0|3,0,0;-10,0,0|6,0,0;-10,0,0|-20,0,0|6,0,0;0,10,0|0,10,0|0,10,0"
+    )
     steps: int = 360  # cell steps (1/240 s) from the start of the move to the measurement
+    # the friction scale on the board's ends and sides during the moves (-1: the
+    # cell's, as the shirt was dressed; `ClothParams.side_friction_scale`)
+    move_side_friction: float = -1.0
     substeps: int = 8
     out: str = "outputs/print_response/print_response.json"
     quick: bool = False
@@ -45,6 +62,41 @@ def parse_moves(text: str) -> np.ndarray:
         raise SystemExit(f"--moves needs 'dx,dy,dth;...' triples (mm, mm, deg), got {text!r}")
     a = np.asarray(rows, np.float64)
     return np.c_[a[:, :2] * 1e-3, np.radians(a[:, 2])].astype(np.float32)
+
+
+def parse_sequences(text: str) -> np.ndarray:
+    """(S, N, 3) move sequences from "m|m|...;m|...", each m as in `parse_moves`,
+    padded with zero moves (pauses) to the longest."""
+    seqs = [parse_moves(s.replace("|", ";")) for s in text.split(";") if s.strip()]
+    if not seqs:
+        raise SystemExit("--sequences needs at least one 'dx,dy,dth|...' sequence")
+    n = max(len(s) for s in seqs)
+    return np.stack([np.pad(s, ((0, n - len(s)), (0, 0))) for s in seqs])
+
+
+def sequence_table(scene, params, start, seqs: np.ndarray, cfg) -> list[dict]:
+    """Per sequence: the print's travel and shape change, and the top layer's motion
+    at the two ends of the board (see the module docstring)."""
+    x0 = start.cloth.x
+    top = x0[:, 2] > 0.0  # lying on the board's top at the start
+    half = params.platen.length / 2
+    hem_end, collar_end = top & (x0[:, 0] < 0.06 - half), top & (x0[:, 0] > half - 0.06)
+
+    def one(moves):
+        st = after_moves(scene, params, start, moves, cfg.steps, cfg.substeps)
+        f0, f1 = observe(scene, start)["features"], observe(scene, st)["features"]
+        affine, stretch = print_strain_xy(f1, f0)
+        dx = st.cloth.x[:, 0] - x0[:, 0]
+        ends = jnp.stack([jnp.sum(jnp.where(m, dx, 0)) / jnp.sum(m) for m in (hem_end, collar_end)])
+        return jnp.mean(f1 - f0, 0)[:2], stretch, rigid_floor_xy(f1, f0), affine, ends
+
+    out = [np.asarray(a, np.float64) for a in jax.jit(jax.vmap(one))(jnp.asarray(seqs))]
+    return [
+        {"travel_mm": (1e3 * out[0][i]).tolist(), "stretch": out[1][i].tolist(),
+         "rigid_floor_mm": 1e3 * out[2][i], "affine_floor_mm": 1e3 * out[3][i],
+         "top_dx_hem_collar_mm": (1e3 * out[4][i]).tolist()}
+        for i in range(len(seqs))
+    ]  # fmt: skip
 
 
 def transmission(moves: np.ndarray, answers: np.ndarray) -> list[float | None]:
@@ -62,12 +114,16 @@ def transmission(moves: np.ndarray, answers: np.ndarray) -> list[float | None]:
 
 def main(cfg: Config) -> dict:
     if cfg.quick:
-        cfg = dataclasses.replace(cfg, moves="0,10,0;0,0,2.3", steps=60)
-    moves = parse_moves(cfg.moves)
+        cfg = dataclasses.replace(
+            cfg, moves="0,10,0;0,0,2.3", sequences="-10,0,0|3,0,0;0,10,0", steps=60
+        )
+    moves, seqs = parse_moves(cfg.moves), parse_sequences(cfg.sequences)
     setup = AlignmentSetup(garment=cfg.garment, spacing=cfg.spacing, num_substeps=cfg.substeps)
     setup = setup.quick() if cfg.quick else setup
     _, scene, params, _ = setup_cell(setup)
     taught = taught_state(setup)
+    if cfg.move_side_friction >= 0:
+        params = params.replace(side_friction_scale=cfg.move_side_friction)
     run = jax.jit(
         jax.vmap(lambda m: print_response(scene, params, taught, m, cfg.steps, setup.num_substeps))
     )
@@ -83,9 +139,19 @@ def main(cfg: Config) -> dict:
         print(f"        {1e3 * m[0]:6.1f} {1e3 * m[1]:6.1f} {np.degrees(m[2]):7.2f}  |"
               f"        {1e3 * a[0]:6.2f} {1e3 * a[1]:6.2f} {np.degrees(a[2]):7.3f}  |"
               f" {'-' if r is None else f'{r:.2f}'}")  # fmt: skip
+    rows = sequence_table(scene, params, taught, seqs, cfg)
+    print(f"\n{head}: the print after each sequence of moves (dx mm, dy mm, dth deg)")
+    print(f"{'sequence':<44} travel x / y mm | stretch x / y | floor rigid / affine mm |"
+          " top dx hem / collar end mm")  # fmt: skip
+    for s, r in zip(cfg.sequences.split(";"), rows, strict=True):
+        ends = r["top_dx_hem_collar_mm"]
+        print(f"{s:<44} {r['travel_mm'][0]:6.2f} {r['travel_mm'][1]:6.2f} |"
+              f" {r['stretch'][0]:.4f} {r['stretch'][1]:.4f} |"
+              f" {r['rigid_floor_mm']:5.2f} {r['affine_floor_mm']:5.2f} |"
+              f" {ends[0]:7.2f} {ends[1]:7.2f}")  # fmt: skip
     doc = {"config": dataclasses.asdict(cfg), "moves": moves.tolist(),
            "print_motion": [None if np.isnan(a).any() else a.tolist() for a in answers],
-           "transmission": ratio}  # fmt: skip
+           "transmission": ratio, "sequences": rows}  # fmt: skip
     write_json(cfg.out, doc)
     return doc
 

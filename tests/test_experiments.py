@@ -192,7 +192,8 @@ def test_print_floor_finds_the_print_area_and_its_long_edges(monkeypatch):
 
 def test_print_floor_history_report(monkeypatch):
     """`print_floor.history_report`: per-tick medians at every 4th tick and the last,
-    and the moves-floor rank correlation against scipy; none without spread."""
+    and the rank correlations of moves, grasp path and print travel with the final
+    floor against scipy; none without spread."""
     import numpy as np
     from scipy import stats
 
@@ -202,20 +203,30 @@ def test_print_floor_history_report(monkeypatch):
     rng = np.random.default_rng(0)
     floor = rng.uniform(0.001, 0.005, (7, 10))
     sx = rng.uniform(0.99, 1.03, (7, 10))
-    moves = rng.integers(1, 20, 7)
-    h = print_floor.history_report({"floor": floor, "stretch_x": sx, "moves": moves})
+    hist = {
+        "floor": floor,
+        "stretch_x": sx,
+        "moves": rng.integers(1, 20, 7),
+        "hem_path_x": rng.uniform(0.0, 0.05, 7),
+        "print_travel": rng.uniform(0, 0.03, 7),
+    }
+    h = print_floor.history_report(hist)
     assert h["ticks"] == [4, 8, 10]
     np.testing.assert_allclose(h["floor_mm"], 1e3 * np.median(floor[:, [3, 7, 9]], axis=0))
     np.testing.assert_allclose(h["stretch_x"], np.median(sx[:, [3, 7, 9]], axis=0))
-    want = stats.spearmanr(moves, floor[:, -1])
-    np.testing.assert_allclose(h["rho_moves_floor"], want.statistic, rtol=1e-6)
-    np.testing.assert_allclose(h["rho_p"], want.pvalue, rtol=1e-4)
-    same = print_floor.history_report({"floor": floor, "stretch_x": sx, "moves": 0 * moves})
+    np.testing.assert_allclose(h["print_travel_mm"], 1e3 * hist["print_travel"], atol=0.006)
+    for k in ("moves", "hem_path_x", "print_travel"):
+        want = stats.spearmanr(hist[k], floor[:, -1])
+        np.testing.assert_allclose(h[f"rho_{k}_floor"], want.statistic, rtol=1e-6)
+        np.testing.assert_allclose(h[f"rho_{k}_p"], want.pvalue, rtol=1e-4)
+    same = print_floor.history_report({**hist, "moves": 0 * hist["moves"]})
     assert same["rho_moves_floor"] is None and same["moves"] == [0] * 7
-    floor[0, -1] = np.nan  # a failed trial drops out of the correlation
-    h = print_floor.history_report({"floor": floor, "stretch_x": sx, "moves": moves})
-    want = stats.spearmanr(moves[1:], floor[1:, -1])
-    np.testing.assert_allclose(h["rho_moves_floor"], want.statistic, rtol=1e-6)
+    assert same["rho_print_travel_floor"] is not None
+    floor[0, -1] = np.nan  # a failed trial drops out of the correlations
+    h = print_floor.history_report(hist)
+    for k in ("moves", "print_travel"):
+        want = stats.spearmanr(hist[k][1:], floor[1:, -1])
+        np.testing.assert_allclose(h[f"rho_{k}_floor"], want.statistic, rtol=1e-6)
     np.testing.assert_allclose(h["floor_mm"][-1], 1e3 * np.median(floor[1:, -1]))
 
 
@@ -235,3 +246,10 @@ def test_print_response_reads_moves_and_picks_each_moves_axis(monkeypatch):
     for bad in ("", "1,2", "a,b,c"):
         with pytest.raises((SystemExit, ValueError)):
             print_response.parse_moves(bad)
+    seqs = print_response.parse_sequences("-10,0,0|3,0,0; 0,10,0")
+    assert seqs.shape == (2, 2, 3)  # the shorter one padded with a pause
+    np.testing.assert_allclose(seqs[0], [[-0.01, 0, 0], [0.003, 0, 0]], rtol=1e-6)
+    np.testing.assert_allclose(seqs[1], [[0, 0.01, 0], [0, 0, 0]], rtol=1e-6)
+    for bad in ("", ";", "1,2|3,4,5"):
+        with pytest.raises((SystemExit, ValueError)):
+            print_response.parse_sequences(bad)

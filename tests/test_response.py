@@ -52,3 +52,34 @@ def test_print_response_is_the_marks_rigid_motion_about_the_grasps(tiny_setup):
     want = np.r_[R @ mid + t - mid, np.arctan2(R[1, 0], R[0, 0])]
     np.testing.assert_allclose(got, want, atol=2e-5)
     assert np.abs(got).max() > 1e-5  # the print moved at all
+
+
+def test_after_moves_runs_the_moves_one_after_another(tiny_setup):
+    from s2g_jax.sim.closed_loop import setup_cell, taught_state
+    from s2g_jax.sim.response import after_moves
+    from s2g_jax.sim.scene import command_move, observe, scene_step
+
+    setup = tiny_setup()
+    _, scene, params, _ = setup_cell(setup)
+    taught = taught_state(setup)
+    moves = jnp.array([[-0.01, 0.0, 0.0], [0.003, 0.002, 0.01], [0.0, 0.0, 0.0]])
+    steps = 8
+    got = jax.jit(lambda m: after_moves(scene, params, taught, m, steps, setup.num_substeps))(moves)
+
+    @jax.jit
+    def roll(s, move):  # each move from where the tools are when it starts
+        disp = pair_move(observe(scene, s)["tools"], move)
+        s, _ = command_move(s, scene, disp, 0.5)
+        return jax.lax.fori_loop(0, steps, lambda _, q: scene_step(scene, params, q, 2), s)
+
+    want = taught
+    for m in moves:
+        want = roll(want, m)
+    # float32 cloth, one program against three: rounding grows a few um in 24 steps
+    np.testing.assert_allclose(np.asarray(got.cloth.x), np.asarray(want.cloth.x), atol=5e-5)
+    np.testing.assert_allclose(
+        np.asarray(got.time), float(taught.time) + 3 * steps * scene.layout.timestep, rtol=1e-5
+    )
+    assert np.abs(np.asarray(got.cloth.x) - np.asarray(taught.cloth.x)).max() > 2e-3
+    with pytest.raises(ValueError, match="moves"):
+        after_moves(scene, params, taught, jnp.zeros(3), steps, setup.num_substeps)

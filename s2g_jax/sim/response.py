@@ -8,7 +8,8 @@ marks) is expressed as the same kind of move, so a rigid garment gives back the
 command and the ratio of the two is the transmission of each axis.
 
 One world: ``print_response(scene, params, state, move, ...) -> ((3,), ())``; vmap over
-moves.
+moves. `after_moves` runs a sequence of such moves (a drag in several pulls, a pull
+and a step back), whose end state says how the print's shape changed on the way.
 """
 
 from __future__ import annotations
@@ -33,6 +34,35 @@ def pair_move(tools: jax.Array, move: jax.Array) -> jax.Array:
     return jnp.concatenate([new - xy, jnp.zeros((2, 1), tools.dtype)], axis=1)
 
 
+def after_moves(
+    scene: Scene,
+    params: ClothParams,
+    state: SceneState,
+    moves: jax.Array,
+    num_steps: int = 360,
+    num_substeps: int = 8,
+    duration: jax.Array | float = 0.5,
+    workspace: Workspace = Workspace(),
+) -> SceneState:
+    """The cell after the tool pair makes the rigid moves ``moves`` (N, 3) (`pair_move`,
+    each about the pair's midpoint at its start) one after another, each over
+    ``duration`` s and followed by the rest of ``num_steps`` steps (static) from its
+    start. An all-zero row is a pause of ``num_steps`` steps.
+
+    Example:
+        >>> st = after_moves(scene, ClothParams(), taught, jnp.array([[-0.01, 0, 0]] * 3))
+    """
+    check_shape("moves", moves, (None, 3))
+
+    def one(st, move):
+        disp = pair_move(observe(scene, st)["tools"], move)
+        st, _ = command_move(st, scene, disp, duration, workspace)
+        step = lambda _, s: scene_step(scene, params, s, num_substeps)  # noqa: E731
+        return jax.lax.fori_loop(0, num_steps, step, st), None
+
+    return jax.lax.scan(one, state, moves)[0]
+
+
 def print_response(
     scene: Scene,
     params: ClothParams,
@@ -52,11 +82,9 @@ def print_response(
     Example:
         >>> r, ok = print_response(scene, ClothParams(), taught, jnp.array([0.0, 0.01, 0.0]))
     """
+    check_shape("move", move, (3,))
     before = observe(scene, state)
-    st, _ = command_move(state, scene, pair_move(before["tools"], move), duration, workspace)
-    st = jax.lax.fori_loop(
-        0, num_steps, lambda _, s: scene_step(scene, params, s, num_substeps), st
-    )
+    st = after_moves(scene, params, state, move[None], num_steps, num_substeps, duration, workspace)
     after = observe(scene, st)
     fit = kabsch_2d(before["features"][:, :2], after["features"][:, :2])
     e = se2_error(fit)
