@@ -5,18 +5,19 @@ the floor comes from").
 N trials of the global servo on the true print marks (+ noise; `alignment.py
 --regions print` without a print model) run from the starts of ``--seed``. For each
 trial, and for the taught state, it prints the feature RMSE, the rigid and affine
-floors and the stretch along x / y (`closed_loop.print_strain_xy`), the elongation of
-the mesh edges inside the print area (p95, max) and over the whole shirt (max), and
-the share of the edges elongated more than 20 % that touch one of the board's
-vertical faces (its ends and sides). With ``--hold-steps`` the final state is stepped
-on with the grippers still and the largest edge elongation and vertex speed after
-it are printed too (a static, stretched state is held by friction). Last, the
-history: the median rigid floor and stretch along x after each tick, and Spearman's
-rho between the final rigid floor and a trial's number of moves (does every
-correction add stretch?), the path its grasps travelled along the board (x, summed
-over the ticks) and how far its print travelled (the marks' mean, start to end): a
-drag stretches the print in proportion to its length (`print_response.py`'s
-sequences).
+floors and the stretch along x / y (`print_metrics.print_strain_xy`), the elongation
+of the mesh edges inside the print area (p95, max) and over the whole shirt (max), the
+share of the edges elongated more than 20 % that touch one of the board's vertical
+faces (its ends and sides), and the rigid part of its error
+(`print_metrics.rigid_offset_xy`): the marks' centroid shift and turn. With
+``--hold-steps`` the final state is stepped on with the grippers still and the
+largest edge elongation and vertex speed after it are printed too (a static,
+stretched state is held by friction). Last, the history: the median rigid floor and
+stretch along x after each tick, and Spearman's rho between the final rigid floor and
+a trial's number of moves (does every correction add stretch?), the path its grasps
+travelled along the board (x, summed over the ticks) and how far its print travelled
+(the marks' mean, start to end): a drag stretches the print in proportion to its
+length (`print_response.py`'s sequences).
 
     python experiments/print_floor.py --trials 3
     python experiments/print_floor.py --trials 3 --spacing 0.02 --side-friction 0.25
@@ -48,7 +49,12 @@ from s2g_jax.sim.closed_loop import (
 from s2g_jax.sim.cloth import board_distance, edge_stretch
 from s2g_jax.sim.control_regions import servo_skeleton
 from s2g_jax.sim.dress import grasp_vertices
-from s2g_jax.sim.print_metrics import feature_rmse_xy, print_strain_xy, rigid_floor_xy
+from s2g_jax.sim.print_metrics import (
+    feature_rmse_xy,
+    print_strain_xy,
+    rigid_floor_xy,
+    rigid_offset_xy,
+)
 from s2g_jax.sim.scene import observe, scene_step
 from s2g_jax.stats import spearman_rho
 
@@ -146,6 +152,7 @@ def main(cfg: Config) -> dict:
     config = TrialConfig()
     goal = servo_goal(seen["skeleton"], seen["features"], config.estimate_noise, True)
     desired = seen["features"]
+    radius = float(jnp.sqrt(jnp.mean(jnp.sum((desired[:, :2] - desired[:, :2].mean(0)) ** 2, -1))))
 
     @jax.jit
     def trials(offsets, keys):
@@ -183,7 +190,11 @@ def main(cfg: Config) -> dict:
     for name, state in rows.items():
         feats = observe(scene, state)["features"]
         floor, stretch = print_strain_xy(feats, desired)
+        off = np.asarray(rigid_offset_xy(feats, desired), np.float64)
         r = {
+            "shift_mm": float(1e3 * np.hypot(*off[:2])),
+            "turn_deg": float(np.degrees(off[2])),
+            "turn_share_mm": float(1e3 * abs(off[2]) * radius),
             "rmse_mm": 1e3 * float(feature_rmse_xy(feats, desired)),
             "rigid_floor_mm": 1e3 * float(rigid_floor_xy(feats, desired)),
             "affine_floor_mm": 1e3 * float(floor),
@@ -202,7 +213,7 @@ def main(cfg: Config) -> dict:
         f"side friction {setup.side_friction:g}; global servo on the true marks + noise"
     )
     print("state      RMSE  floor affine  stretch x/y   print edges p95/max  mesh max"
-          "  >20%  on side")  # fmt: skip
+          "  >20%  on side   shift mm  turn deg (mm)")  # fmt: skip
     for name, r in report.items():
         sx, sy = r["stretch_xy"]
         print(
@@ -210,6 +221,7 @@ def main(cfg: Config) -> dict:
             f"  {sx:5.3f}/{sy:5.3f}   {100 * r['print_edges_p95']:6.1f} / "
             f"{100 * r['print_edges_max']:5.1f} %   {100 * r['mesh_edges_max']:6.1f} % "
             f"{r['edges_over_20pc']:5d}  {100 * r['share_on_a_side_face']:5.0f} %"
+            f"   {r['shift_mm']:6.2f}  {r['turn_deg']:+6.2f} ({r['turn_share_mm']:.2f})"
         )
         if "held_max_speed" in r:
             print(
@@ -217,6 +229,12 @@ def main(cfg: Config) -> dict:
                 f"{100 * r['held_mesh_edges_max']:.1f} %, largest speed "
                 f"{1e3 * r['held_max_speed']:.2f} mm/s"
             )
+    trial_rows = [r for k, r in report.items() if k != "taught"]
+    med = {k: float(np.median([r[k] for r in trial_rows]))
+           for k in ("rmse_mm", "rigid_floor_mm", "shift_mm", "turn_share_mm")}  # fmt: skip
+    print(f"medians over the trials: RMSE {med['rmse_mm']:.2f} mm, rigid floor "
+          f"{med['rigid_floor_mm']:.2f}, centroid shift {med['shift_mm']:.2f}, turn x RMS "
+          f"radius ({1e3 * radius:.0f} mm) {med['turn_share_mm']:.2f}")  # fmt: skip
     hist = history_report(jax.tree.map(np.asarray, history))
     print("\nafter tick      " + " ".join(f"{t:5d}" for t in hist["ticks"]))
     print("rigid floor mm  " + " ".join(f"{v:5.2f}" for v in hist["floor_mm"]))

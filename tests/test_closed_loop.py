@@ -29,6 +29,7 @@ from s2g_jax.sim.print_metrics import (
     feature_rmse_xy,
     print_strain_xy,
     rigid_floor_xy,
+    rigid_offset_xy,
     skeleton_bound_xy,
 )
 from s2g_jax.sim.tuning import TuneConfig, pareto_front, sample_candidates, tune
@@ -148,6 +149,33 @@ def test_rigid_floor_matches_a_brute_force_fit(seed, scale):
     assert floor <= float(feature_rmse_xy(jnp.asarray(moved), jnp.asarray(desired))) + 1e-6
     if scale == 0.0:
         assert floor < 1e-5
+
+
+@settings(deadline=None, max_examples=25)
+@given(seed=st.integers(0, 2**16), scale=st.floats(0.0, 0.01))
+def test_rigid_offset_is_the_centroid_shift_and_the_best_turn(seed, scale):
+    """Against float64: the centroids' difference, and the angle of a brute-force
+    search for the best turn about the centroid; a rigid motion gives itself back."""
+    rng = np.random.default_rng(seed)
+    desired = np.c_[rng.uniform(-0.1, 0.1, (4, 2)), np.zeros(4)]
+    th, t = rng.uniform(-0.3, 0.3), rng.uniform(-0.05, 0.05, 2)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    cur = desired.copy()  # desired = R (cur - c) + c + shift, c the current centroid
+    cur[:, :2] = (desired[:, :2] - t) @ rot + scale * rng.normal(size=(4, 2))
+    got = np.asarray(rigid_offset_xy(jnp.asarray(cur, jnp.float32), jnp.asarray(desired)))
+    c0, d0 = cur[:, :2] - cur[:, :2].mean(0), desired[:, :2] - desired[:, :2].mean(0)
+    grid = np.linspace(-np.pi, np.pi, 200001)
+    res = [np.sum((c0 @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T - d0) ** 2)
+           for a in grid[::100]]  # fmt: skip
+    a0 = grid[::100][int(np.argmin(res))]
+    fine = np.linspace(a0 - 4e-3, a0 + 4e-3, 8001)
+    cs, sn = np.cos(fine)[:, None], np.sin(fine)[:, None]
+    err = np.sum((cs * c0[:, 0] - sn * c0[:, 1] - d0[:, 0]) ** 2
+                 + (sn * c0[:, 0] + cs * c0[:, 1] - d0[:, 1]) ** 2, axis=1)  # fmt: skip
+    np.testing.assert_allclose(got[:2], desired[:, :2].mean(0) - cur[:, :2].mean(0), atol=1e-6)
+    assert got[2] == pytest.approx(fine[np.argmin(err)], abs=2e-5)
+    if scale == 0.0:
+        np.testing.assert_allclose(got[2], th, atol=2e-5)
 
 
 @settings(deadline=None, max_examples=25)

@@ -64,6 +64,7 @@ _LAZY = {
     "feature_rmse_xy": "s2g_jax.sim.print_metrics",
     "print_strain_xy": "s2g_jax.sim.print_metrics",
     "rigid_floor_xy": "s2g_jax.sim.print_metrics",
+    "rigid_offset_xy": "s2g_jax.sim.print_metrics",
     "skeleton_bound_xy": "s2g_jax.sim.print_metrics",
     "pair_move": "s2g_jax.sim.response",
     "print_response": "s2g_jax.sim.response",

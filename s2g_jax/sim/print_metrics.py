@@ -105,3 +105,18 @@ def strain_entries(features: jax.Array, desired: jax.Array) -> dict[str, jax.Arr
     ``affine_floor`` and ``print_stretch``."""
     floor, stretch = print_strain_xy(features, desired)
     return {"affine_floor": floor, "print_stretch": stretch}
+
+
+def rigid_offset_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
+    """(3,) the rigid part of the print's error in the xy-plane: the shift (m) of the
+    marks' centroid from ``features`` (4, 3) to ``desired`` (4, 3) and the turn (rad)
+    of the best rigid fit between them, about that centroid. Its RMSE share is
+    sqrt(shift^2 + (turn x the marks' RMS radius)^2) when the deformation is small.
+
+    Example:
+        >>> dx, dy, dth = rigid_offset_xy(final_features, taught_features)
+    """
+    cur, des = features[..., :2], desired[..., :2]
+    fit = kabsch_2d(cur, des)
+    turn = jnp.arctan2(fit.R[1, 0], fit.R[0, 0])
+    return jnp.concatenate([des.mean(0) - cur.mean(0), turn[None]])
