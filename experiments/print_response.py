@@ -5,8 +5,9 @@ From the taught state of a cell, the tool pair makes one rigid move about its mi
 (a pull or push along x, a shift along y, a turn), the cloth settles, and the print's
 rigid motion is measured as the same kind of move (`sim.response.print_response`).
 The table gives each move, the print's answer and the transmission per axis (print
-over command); a rigid garment has 1 on the diagonal and 0 elsewhere, which is what
-Eq. 17's compensation assumes.
+over command, net of the drift of the resting state over the same steps); a rigid
+garment has 1 on the diagonal and 0 elsewhere, which is what Eq. 17's compensation
+assumes.
 
 The second table runs sequences of such moves (`sim.response.after_moves`): several
 pulls in a row, a pull and a step back, and says how far the print travelled, how its
@@ -80,14 +81,16 @@ def sequence_table(scene, params, start, seqs: np.ndarray, cfg) -> list[dict]:
     x0 = start.cloth.x
     top = x0[:, 2] > 0.0  # lying on the board's top at the start
     half = params.platen.length / 2
-    hem_end, collar_end = top & (x0[:, 0] < 0.06 - half), top & (x0[:, 0] > half - 0.06)
+    ends_masks = (top & (x0[:, 0] < 0.06 - half), top & (x0[:, 0] > half - 0.06))  # hem, collar
 
     def one(moves):
         st = after_moves(scene, params, start, moves, cfg.steps, cfg.substeps)
         f0, f1 = observe(scene, start)["features"], observe(scene, st)["features"]
         affine, stretch = print_strain_xy(f1, f0)
         dx = st.cloth.x[:, 0] - x0[:, 0]
-        ends = jnp.stack([jnp.sum(jnp.where(m, dx, 0)) / jnp.sum(m) for m in (hem_end, collar_end)])
+        ends = jnp.stack(  # 0 where a coarse mesh has no vertex there
+            [jnp.sum(jnp.where(m, dx, 0)) / jnp.maximum(jnp.sum(m), 1) for m in ends_masks]
+        )
         return jnp.mean(f1 - f0, 0)[:2], stretch, rigid_floor_xy(f1, f0), affine, ends
 
     out = [np.asarray(a, np.float64) for a in jax.jit(jax.vmap(one))(jnp.asarray(seqs))]
@@ -127,12 +130,16 @@ def main(cfg: Config) -> dict:
     run = jax.jit(
         jax.vmap(lambda m: print_response(scene, params, taught, m, cfg.steps, setup.num_substeps))
     )
-    answers, valid = (np.asarray(a) for a in run(jnp.asarray(moves)))
+    # the first row is a zero move: how the resting state drifts in the same steps
+    answers, valid = (np.asarray(a) for a in run(jnp.asarray(np.r_[np.zeros((1, 3)), moves])))
     answers = np.where(valid[:, None], answers.astype(np.float64), np.nan)
+    drift, answers = answers[0], answers[1:]
     if not valid.all():
         print(f"{int((~valid).sum())} moves left the marks degenerate (no fit): NaN below")
-    ratio = transmission(moves, answers)
+    ratio = transmission(moves, answers - drift)
     head = f"{setup.garment}, {setup.spacing * 100:g} cm mesh, {cfg.steps} steps"
+    print(f"\n{head}: at rest the print drifts {1e3 * drift[0]:.2f} / {1e3 * drift[1]:.2f} mm,"
+          f" {np.degrees(drift[2]):.3f} deg (the transmissions below are net of it)")  # fmt: skip
     print(f"\n{head}: the print's rigid motion about the grasps' midpoint after one rigid move")
     print("   tools: dx mm  dy mm  dth deg |  print: dx mm  dy mm  dth deg | transmission")
     for m, a, r in zip(moves, answers, ratio, strict=True):
@@ -149,7 +156,7 @@ def main(cfg: Config) -> dict:
               f" {r['stretch'][0]:.4f} {r['stretch'][1]:.4f} |"
               f" {r['rigid_floor_mm']:5.2f} {r['affine_floor_mm']:5.2f} |"
               f" {ends[0]:7.2f} {ends[1]:7.2f}")  # fmt: skip
-    doc = {"config": dataclasses.asdict(cfg), "moves": moves.tolist(),
+    doc = {"config": dataclasses.asdict(cfg), "moves": moves.tolist(), "drift": drift.tolist(),
            "print_motion": [None if np.isnan(a).any() else a.tolist() for a in answers],
            "transmission": ratio, "sequences": rows}  # fmt: skip
     write_json(cfg.out, doc)

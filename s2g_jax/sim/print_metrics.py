@@ -112,6 +112,8 @@ def rigid_offset_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
     marks' centroid from ``features`` (4, 3) to ``desired`` (4, 3) and the turn (rad)
     of the best rigid fit between them, about that centroid. Its RMSE share is
     sqrt(shift^2 + (turn x the marks' RMS radius)^2) when the deformation is small.
+    Collinear marks give turn 0 (`kabsch_2d`'s identity); non-finite marks give NaN,
+    as they give a NaN RMSE.
 
     Example:
         >>> dx, dy, dth = rigid_offset_xy(final_features, taught_features)
