@@ -166,7 +166,8 @@ def main(cfg: Config) -> dict:
             seen0 = observe(scene, first)
             tools_x = jnp.concatenate([seen0["tools"][None, :, 0], recs["tools"][:, :, 0]])
             path = jnp.mean(jnp.sum(jnp.abs(jnp.diff(tools_x, axis=0)), axis=0))
-            travel = jnp.linalg.norm(jnp.mean(recs["features"][-1] - seen0["features"], 0)[:2])
+            # the marks' centroid shift from the start to the end
+            travel = jnp.linalg.norm(rigid_offset_xy(seen0["features"], recs["features"][-1])[:2])
             floor = jax.vmap(lambda f: rigid_floor_xy(f, desired))(recs["features"])
             stretch = jax.vmap(lambda f: print_strain_xy(f, desired)[1])(recs["features"])
             moves = jnp.sum(recs["reason"] == MOVING)

@@ -83,9 +83,11 @@ def sequence_table(scene, params, start, seqs: np.ndarray, cfg) -> list[dict]:
     half = params.platen.length / 2
     ends_masks = (top & (x0[:, 0] < 0.06 - half), top & (x0[:, 0] > half - 0.06))  # hem, collar
 
+    f0 = observe(scene, start)["features"]
+
     def one(moves):
         st = after_moves(scene, params, start, moves, cfg.steps, cfg.substeps)
-        f0, f1 = observe(scene, start)["features"], observe(scene, st)["features"]
+        f1 = observe(scene, st)["features"]
         affine, stretch = print_strain_xy(f1, f0)
         dx = st.cloth.x[:, 0] - x0[:, 0]
         ends = jnp.stack(  # 0 where a coarse mesh has no vertex there

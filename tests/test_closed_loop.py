@@ -174,8 +174,10 @@ def test_rigid_offset_is_the_centroid_shift_and_the_best_turn(seed, scale):
                  + (sn * c0[:, 0] + cs * c0[:, 1] - d0[:, 1]) ** 2, axis=1)  # fmt: skip
     np.testing.assert_allclose(got[:2], desired[:, :2].mean(0) - cur[:, :2].mean(0), atol=1e-6)
     assert got[2] == pytest.approx(fine[np.argmin(err)], abs=2e-5)
-    if scale == 0.0:
+    if scale == 0.0:  # desired = R cur + t: the centroid moves by (R - I) c + t
         np.testing.assert_allclose(got[2], th, atol=2e-5)
+        c = cur[:, :2].mean(0)
+        np.testing.assert_allclose(got[:2], (rot - np.eye(2)) @ c + t, atol=1e-6)
 
 
 @settings(deadline=None, max_examples=25)
