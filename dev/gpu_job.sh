@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -77,6 +77,12 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         for g in ${TOL_GAINS:-swing0 tol07 tol04 tol04_long}; do
           run fl_$g bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --gains ../dev/gains/$g.json --out $R/fl_$g/print_floor.json" &
         done
+        wait ;;
+  passes) N=${ALIGN_TRIALS:-100}  # the print floor against the cloth's distance passes, 2 cm (dev/gains)
+        export XLA_PYTHON_CLIENT_PREALLOCATE=false
+        for p in ${PASSES:-2 4}; do for g in ${TOL_GAINS:-swing0 tol07_long}; do
+          run fp${p}_$g bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes $p --gains ../dev/gains/$g.json --out $R/fp${p}_$g/print_floor.json" &
+        done; done
         wait ;;
   tune2) run tune2 timeout ${TUNE_LIMIT:-900} python3 -m s2g_jax.cli tune --out $R/tune2 --method global --regions board \
           --spacing 0.02 --candidates ${CANDS:-64} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-6} --validation-trials ${VALN:-32} ;;

@@ -67,6 +67,9 @@ class Config:
     side_friction: float = 1.0
     # or "fused" (the whole cloth step as one kernel; GPUs only)
     distance_pass: str = "xla"
+    # Gauss-Seidel passes over the cloth's distance constraints per substep
+    # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
+    distance_passes: int = 1
     gains: str = ""
     # ServoParams.swing_compensation for every row, in [0, 1]; negative: the gains
     # file's (1, Eq. 17 in full, without one)
@@ -220,6 +223,7 @@ def main(cfg: Config) -> dict:
                 friction=cfg.friction,
                 side_friction=cfg.side_friction,
                 distance_pass=cfg.distance_pass,
+                distance_passes=cfg.distance_passes,
             )
             setups[g, m] = setup.quick() if cfg.quick else setup
     # per garment, the print model checked against its setups before anything runs

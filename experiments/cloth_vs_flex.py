@@ -39,6 +39,7 @@ class Config:
     thickness: float = 0.0007  # m (MuJoCo elasticity)
     mj_timestep: float = 1 / 480
     substeps: int = 8  # XPBD substeps per 1/240 s
+    distance_passes: int = 1  # XPBD Gauss-Seidel passes per substep
     bend_compliance: float = 1.0  # XPBD (m/N)
     out: str = ""
 
@@ -108,7 +109,9 @@ def run_mujoco(cfg: Config, snapshots: list[float]):
 def run_xpbd(cfg: Config, x0: np.ndarray, held_traj: np.ndarray, snapshots: list[float]):
     """XPBD run with the two held vertices following held_traj (K, 2, 3) at 1/240 s."""
     n = cfg.n
-    model = build_cloth(x0, grid_faces(n), density=0.17)
+    model = build_cloth(x0, grid_faces(n), density=0.17).replace(
+        distance_passes=cfg.distance_passes
+    )
     params = ClothParams(friction=cfg.friction, bend_compliance=cfg.bend_compliance)
     held = jnp.array([n - 1, 0])
     dt = 1 / 240

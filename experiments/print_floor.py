@@ -67,6 +67,9 @@ class Config:
     spacing: float = 0.04
     substeps: int = 8
     side_friction: float = 1.0
+    # Gauss-Seidel passes over the cloth's distance constraints per substep
+    # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
+    distance_passes: int = 1
     ticks: int = 40
     steps_per_tick: int = 180
     gains: str = ""
@@ -141,6 +144,7 @@ def main(cfg: Config) -> dict:
         garment=cfg.garment, method="global", regions="print", spacing=cfg.spacing,
         num_ticks=cfg.ticks, steps_per_tick=cfg.steps_per_tick,
         num_substeps=cfg.substeps, side_friction=cfg.side_friction,
+        distance_passes=cfg.distance_passes,
     )  # fmt: skip
     setup = setup.quick() if cfg.quick else setup
     servo_params = load_gains(cfg.gains) if cfg.gains else ServoParams()
@@ -211,7 +215,8 @@ def main(cfg: Config) -> dict:
         report[name] = r
     print(
         f"\n{setup.garment}, {setup.spacing * 100:g} cm mesh, {setup.num_substeps} substeps, "
-        f"side friction {setup.side_friction:g}; global servo on the true marks + noise"
+        f"side friction {setup.side_friction:g}, {setup.distance_passes} distance pass(es);"
+        f" global servo on the true marks + noise"
     )
     print("state      RMSE  floor affine  stretch x/y   print edges p95/max  mesh max"
           "  >20%  on side   shift mm  turn deg (mm)")  # fmt: skip

@@ -52,6 +52,9 @@ class Config:
     # cell's, as the shirt was dressed; `ClothParams.side_friction_scale`)
     move_side_friction: float = -1.0
     substeps: int = 8
+    # Gauss-Seidel passes over the cloth's distance constraints per substep
+    # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
+    distance_passes: int = 1
     out: str = "outputs/print_response/print_response.json"
     quick: bool = False
 
@@ -123,7 +126,10 @@ def main(cfg: Config) -> dict:
             cfg, moves="0,10,0;0,0,2.3", sequences="-10,0,0|3,0,0;0,10,0", steps=60
         )
     moves, seqs = parse_moves(cfg.moves), parse_sequences(cfg.sequences)
-    setup = AlignmentSetup(garment=cfg.garment, spacing=cfg.spacing, num_substeps=cfg.substeps)
+    setup = AlignmentSetup(
+        garment=cfg.garment, spacing=cfg.spacing, num_substeps=cfg.substeps,
+        distance_passes=cfg.distance_passes,
+    )  # fmt: skip
     setup = setup.quick() if cfg.quick else setup
     _, scene, params, _ = setup_cell(setup)
     taught = taught_state(setup)

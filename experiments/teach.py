@@ -35,6 +35,7 @@ class Config:
     spacings: str = "0.02,0.04,0.05"
     out: str = ""  # default: $S2G_TAUGHT_DIR, else s2g_jax/assets/taught
     force: bool = False  # rewrite files that exist
+    distance_passes: int = 1  # the cloth's Gauss-Seidel passes (ClothModel.distance_passes)
 
 
 def main(cfg: Config) -> list[str]:
@@ -44,7 +45,9 @@ def main(cfg: Config) -> list[str]:
     written = []
     for garment in cfg.garments.split(","):
         for spacing in (float(s) for s in cfg.spacings.split(",")):
-            setup = AlignmentSetup(garment=garment, spacing=spacing)
+            setup = AlignmentSetup(
+                garment=garment, spacing=spacing, distance_passes=cfg.distance_passes
+            )
             key = taught_key(setup, TAUGHT_DRESSINGS, TAUGHT_RADIUS)
             path = taught_path(folder, key)
             if path.exists() and not cfg.force:

@@ -284,3 +284,33 @@ def test_edge_stretch_vs_numpy_on_a_stretched_grid(rng):
     pairs = sorted(tuple(sorted(p)) for p in idx.tolist())
     assert pairs == sorted(edges) == [tuple(e) for e in mesh_edges(f).tolist()]
     assert float(stretch_ratio(model, jnp.asarray(x, jnp.float32))) == pytest.approx(r.max())
+
+
+def test_more_distance_passes_stretch_less_and_the_kernel_runs_them_alike(rng):
+    """A hanging cloth stretches less with more Gauss-Seidel passes (the solver, not
+    the material, leaves one pass elastic); two passes in the kernel (interpreted)
+    match two in XLA; a count that is not a positive int is refused."""
+    xy, f = grid(9, 0.4)
+    x = np.stack([xy[:, 0], np.zeros(len(xy)), xy[:, 1] + 0.9], 1)
+    state = ClothState(jnp.asarray(x, jnp.float32), jnp.zeros((len(x), 3)))
+    top = np.argsort(-x[:, 2])[:2]
+    pins = Pins(jnp.asarray(top), jnp.asarray(x[top], jnp.float32), jnp.ones(2, bool))
+    stretch = []
+    for passes in (1, 2, 4):
+        model = build_cloth(xy, f).replace(distance_passes=passes)
+        end = run(model, ClothParams(), state, pins, 120)
+        assert np.all(np.isfinite(np.asarray(end.x)))
+        stretch.append(float(stretch_ratio(model, end.x)))
+    assert stretch[0] > 1.3 * stretch[1] > 1.3 * 1.3 * stretch[2] > 0, stretch
+
+    model = build_cloth(xy, f).replace(distance_passes=2)
+    x0 = jnp.asarray(x + rng.normal(0, 0.004, x.shape), jnp.float32)
+    step = jax.jit(lambda m, s: cloth_step(m, ClothParams(), s, pins, num_substeps=2))
+    want = step(model, ClothState(x0, jnp.zeros_like(x0)))
+    got = step(model.replace(distance_pass="fused-interpret"), ClothState(x0, jnp.zeros_like(x0)))
+    np.testing.assert_allclose(got.x, want.x, atol=1e-6)
+    one = step(model.replace(distance_passes=1), ClothState(x0, jnp.zeros_like(x0)))
+    assert float(jnp.abs(one.x - want.x).max()) > 1e-5  # the second pass did something
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="distance_passes must be an int >= 1"):
+            cloth_step(model.replace(distance_passes=bad), ClothParams(), state, pins)

@@ -42,7 +42,7 @@ from s2g_jax.servo.controller import (
     servo_update,
 )
 from s2g_jax.servo.print_model import PrintModel, predict_marks
-from s2g_jax.sim.cloth import ClothParams, check_distance_pass
+from s2g_jax.sim.cloth import ClothParams, check_distance_pass, check_distance_passes
 from s2g_jax.sim.control_regions import (
     bound_vertices,
     servo_skeleton,
@@ -237,6 +237,9 @@ class AlignmentSetup:
             ``"xla"``, or ``"fused"`` (the whole step as one Pallas kernel; GPUs; on
             an H100 the coupled scene stepped 2.8x faster for one world and 1.4x for
             1024).
+        distance_passes: `ClothModel.distance_passes`, Gauss-Seidel passes over the
+            cloth's distance constraints per substep (more: stiffer, closer to
+            MuJoCo C flex, slower).
     """
 
     garment: str = "M-short"
@@ -253,9 +256,11 @@ class AlignmentSetup:
     friction: float = 0.4
     side_friction: float = 1.0
     distance_pass: str = "xla"
+    distance_passes: int = 1
 
     def __post_init__(self) -> None:
         check_distance_pass(self.distance_pass)
+        check_distance_passes(self.distance_passes)
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.regions not in REGION_SETS:
@@ -300,7 +305,10 @@ def setup_cell(setup: AlignmentSetup):
     size, _, sleeves = setup.garment.partition("-")
     mesh = tshirt_mesh(size, sleeves == "long", spacing=setup.spacing)
     scene = make_scene(mesh, ik_iters=2)
-    scene = scene.replace(cloth=scene.cloth.replace(distance_pass=setup.distance_pass))
+    cloth = scene.cloth.replace(
+        distance_pass=setup.distance_pass, distance_passes=setup.distance_passes
+    )
+    scene = scene.replace(cloth=cloth)
     params = ClothParams(friction=setup.friction, side_friction_scale=setup.side_friction)
     return mesh, scene, params, dressed_start(setup, mesh, scene, params)
 

@@ -48,6 +48,11 @@ class ClothModel:
             world, `cloth_fused`; GPUs only), or ``"fused-interpret"`` (that kernel
             in Pallas's interpreter, any backend; slow, for tests). Set with
             ``model.replace(distance_pass="fused")``.
+        distance_passes: static, Gauss-Seidel passes over the distance constraints
+            per substep (>= 1). One pass leaves the near-inextensible edges
+            noticeably elastic: against MuJoCo C flex on a dragged square the
+            cloth stretched 1.9 % with one pass, 0.8 % with two and 0.5 % with four
+            (flex 0.2 %; `experiments/cloth_vs_flex.py --distance-passes`).
     """
 
     inv_mass: jax.Array
@@ -60,6 +65,7 @@ class ClothModel:
     layer_pairs: jax.Array
     faces: jax.Array
     distance_pass: str = struct.field(pytree_node=False, default="xla")
+    distance_passes: int = struct.field(pytree_node=False, default=1)
 
     @property
     def num_vertices(self) -> int:
@@ -389,12 +395,23 @@ def check_distance_pass(name: str) -> None:
         raise ValueError(f"distance_pass must be one of {DISTANCE_PASSES}, got {name!r}")
 
 
+def check_distance_passes(passes: int) -> None:
+    """Raise a ValueError unless ``passes`` is a positive int."""
+    if not isinstance(passes, int) or isinstance(passes, bool) or passes < 1:
+        raise ValueError(f"distance_passes must be an int >= 1, got {passes!r}")
+
+
 def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
-    """One Gauss-Seidel pass over the colours (XPBD, lambda reset every substep)."""
+    """``model.distance_passes`` Gauss-Seidel passes over the colours (XPBD, lambda
+    reset every substep); more than one pass runs as a loop, so the program does not
+    grow with the count."""
     alpha = jnp.asarray(params.stretch_compliance, x.dtype) / h**2
     alpha_b = jnp.asarray(params.bend_compliance, x.dtype) / h**2
     topo = tuple(getattr(model, name) for name in _TOPOLOGY)
-    return _distance_pass_one(topo, x, w, alpha, alpha_b)
+    if model.distance_passes == 1:
+        return _distance_pass_one(topo, x, w, alpha, alpha_b)
+    one = lambda _, y: _distance_pass_one(topo, y, w, alpha, alpha_b)  # noqa: E731
+    return jax.lax.fori_loop(0, model.distance_passes, one, x)
 
 
 def _separate_layers(model: ClothModel, params: ClothParams, x, w, h):
@@ -528,6 +545,7 @@ def cloth_step(
     k = check_shape("pins.index", pins.index, ("K",))["K"]
     check_shape("pins.target", pins.target, (k, 3))
     check_distance_pass(model.distance_pass)
+    check_distance_passes(model.distance_passes)
     if model.distance_pass != "xla":  # the whole step as one kernel (`cloth_fused`)
         run = _fused_step_one(model.distance_pass == "fused-interpret", num_substeps)
         x, v = run(model, params, state.x, state.v, pins, dt)

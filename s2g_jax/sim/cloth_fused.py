@@ -9,8 +9,9 @@ at 1024 worlds that memory traffic caps an H100 at about 2e9 vertex-substeps/s
 
 1. predict: damped velocity plus gravity, clamped to ``max_speed``; x += h v;
 2. pins: the active pinned vertices move to their interpolated targets;
-3. the distance constraints, colour by colour (`_solve_colour`): within a colour no
-   vertex is in two constraints, so the writes by index never collide;
+3. the distance constraints, colour by colour (`_solve_colour`), in
+   ``model.distance_passes`` passes: within a colour no vertex is in two
+   constraints, so the writes by index never collide;
 4. the layer pairs pushed apart off the board (each vertex is in at most one pair,
    which `build_cloth` checks, so the pairs' writes never collide either);
 5. contact with the board and the table, friction, and v = (x - x_prev) / h;
@@ -103,10 +104,13 @@ def _from_vectors(flat: jax.Array, vp: int, n_v: int, dtype) -> jax.Array:
     return flat.reshape(-1, vp, 4)[:, :n_v, :3].astype(dtype)
 
 
-def _kernel(n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpret: bool):
+def _kernel(
+    n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpret: bool, n_pass: int = 1
+):
     """One world per program: ``n_sub`` substeps over ``vp`` vertex slots (the last a
-    dump for padding), ``n_col`` colours of ``mp`` constraints, ``pp`` layer pairs and
-    ``kp`` pins (both padded with the dump). ``_CHUNK`` was not tuned."""
+    dump for padding), ``n_pass`` passes over ``n_col`` colours of ``mp`` constraints,
+    ``pp`` layer pairs and ``kp`` pins (both padded with the dump). ``_CHUNK`` was not
+    tuned."""
     barrier = _pallas.barrier(interpret)
     ch = min(_CHUNK, vp)
     cp = min(_CHUNK, pp)
@@ -217,7 +221,8 @@ def _kernel(n_sub: int, n_col: int, mp: int, vp: int, pp: int, kp: int, interpre
             pa, pb = pin_a[rows], pin_b[rows]  # (kp, 4): start and target, 0 in lane 3
             on = (pin_on[pl.ds(b * kp, kp)] > 0.5)[:, None] & (lane < 3)
             x_ref[at] = jnp.where(on, pa + frac * (pb - pa), x_ref[at])
-            jax.lax.fori_loop(0, n_col, colour, 0)
+            for _ in range(n_pass):  # a few passes at most: unrolled
+                jax.lax.fori_loop(0, n_col, colour, 0)
             barrier()
             jax.lax.fori_loop(0, pp // cp, layers, 0)
             barrier()
@@ -329,7 +334,7 @@ def fused_cloth_step(
     scal = _world_scalars(params, dt, num_substeps, n_b)
     out = jax.ShapeDtypeStruct((n_b * vp * 4,), f32)
     xs, vs, _ = pl.pallas_call(
-        _kernel(num_substeps, n_col, mp, vp, pp, kp, interpret),
+        _kernel(num_substeps, n_col, mp, vp, pp, kp, interpret, model.distance_passes),
         out_shape=(out, out, out),
         grid=(n_b,),
         name="s2g_cloth_step",
