@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes teach4 p4rows tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -83,6 +83,19 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         for p in ${PASSES:-2 4}; do for g in ${TOL_GAINS:-swing0 tol07_long}; do
           run fp${p}_$g bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes $p --gains ../dev/gains/$g.json --out $R/fp${p}_$g/print_floor.json" &
         done; done
+        wait ;;
+  teach4) mkdir -p $R/taught  # taught states of the 4-pass cloth at 2 cm (into the checkout and $R/taught)
+        for g in ${TEACH_GARMENTS:-M-short S-short L-short M-long}; do
+          run teach4_$g python3 experiments/teach.py --garments $g --spacings 0.02 --distance-passes 4 &
+        done; wait
+        cp -n s2g_jax/assets/taught/*.npz $R/taught/ ;;
+  p4rows) G=../s2g_jax/assets/servo_gains.json; N=${ALIGN_TRIALS:-100}  # the issue's rows, 4-pass cloth, 2 cm
+        export XLA_PYTHON_CLIENT_PREALLOCATE=false
+        A="--methods global --regions board --spacing 0.02 --distance-passes 4 --trials $N --batch-size $N --gains $G"
+        run p4_est bash -c "cd experiments && python3 alignment.py --garments M-short $A --estimators truth,../s2g_jax/assets/tshirt_short_full.s2g --labels truth,Full --out $R/p4_est" &
+        run p4_sizes bash -c "cd experiments && python3 alignment.py --garments S-short,L-short,M-long $A --out $R/p4_sizes" &
+        run p4_fl bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes 4 --gains ../dev/gains/tol07_long.json --out $R/p4_fl/print_floor.json" &
+        run p8_fl bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes 8 --gains ../dev/gains/tol07_long.json --out $R/p8_fl/print_floor.json" &
         wait ;;
   tune2) run tune2 timeout ${TUNE_LIMIT:-900} python3 -m s2g_jax.cli tune --out $R/tune2 --method global --regions board \
           --spacing 0.02 --candidates ${CANDS:-64} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-6} --validation-trials ${VALN:-32} ;;
