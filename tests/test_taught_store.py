@@ -110,11 +110,15 @@ def test_state_shapes_are_the_dressed_states_without_dressing():
 
 def test_the_shipped_goals_fit_their_setups():
     # Every shipped file loads for its setup with this version's cell state.
-    # The set is experiments/teach.py's: S, M, L short and M long at 2, 4 and 5 cm.
+    # The set is experiments/teach.py's: S, M, L short and M long at 2, 4 and 5 cm,
+    # and the 4-pass cloth (`--distance-passes 4`) at 2 cm.
     setups = [
         AlignmentSetup(garment=g, spacing=sp)
         for g in ("S-short", "M-short", "L-short", "M-long")
         for sp in (0.02, 0.04, 0.05)
+    ] + [
+        AlignmentSetup(garment=g, spacing=0.02, distance_passes=4)
+        for g in ("S-short", "M-short", "L-short", "M-long")
     ]
     keys = [taught_key(s, TAUGHT_DRESSINGS, TAUGHT_RADIUS) for s in setups]
     assert sorted(DEFAULT_DIR.glob("*.npz")) == sorted(taught_path(DEFAULT_DIR, k) for k in keys)
