@@ -94,18 +94,19 @@ def test_one_simulator_serves_configs_that_simulate_alike():
 
 
 def test_an_older_manifest_reads_and_resumes_as_before(tiny, tmp_path):
-    # Data sets written before `sleeves` and `stored_segments` existed lack them; they
-    # had both sleeves and 64 stored segments.
+    # Data sets written before `sleeves`, `stored_segments` and `distance_passes`
+    # existed lack them; they had both sleeves, 64 stored segments and one pass.
     old = tmp_path / "old"
     old.mkdir()
     for f in os.listdir(tiny):
         (old / f).write_bytes((Path(tiny) / f).read_bytes())
     manifest = json.loads((old / "manifest.json").read_text())
-    for k in ("sleeves", "stored_segments"):
+    for k in ("sleeves", "stored_segments", "distance_passes"):
         del manifest["config"][k]
     (old / "manifest.json").write_text(json.dumps(manifest))
     ds = Dataset(str(old))
     assert ds.config["sleeves"] == "both" and ds.config["stored_segments"] == 64
+    assert ds.config["distance_passes"] == 1
     before = {f: (old / f).stat().st_mtime_ns for f in os.listdir(old) if f.endswith(".npz")}
     generate(dataclasses.replace(TINY, stored_segments=64), str(old), progress=False)
     after = {f: (old / f).stat().st_mtime_ns for f in os.listdir(old) if f.endswith(".npz")}
@@ -113,8 +114,11 @@ def test_an_older_manifest_reads_and_resumes_as_before(tiny, tmp_path):
     # The set stores no observations, so the budget does not change it ...
     generate(TINY, str(old), progress=False)
     # ... but another field does.
-    with pytest.raises(ValueError, match="different config"):
-        generate(dataclasses.replace(TINY, seed=1), str(old), progress=False)
+    for other in ({"seed": 1}, {"distance_passes": 2}):
+        with pytest.raises(ValueError, match="different config"):
+            generate(dataclasses.replace(TINY, **other), str(old), progress=False)
+    with pytest.raises(ValueError, match="distance_passes must be an int >= 1"):
+        dataclasses.replace(TINY, distance_passes=0)
 
 
 def test_generated_shards_are_sound_and_resume_gives_the_same_bytes(tiny, tmp_path):

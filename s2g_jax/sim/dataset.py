@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from s2g_jax._io import NpzError, read_npz, write_atomic
-from s2g_jax.sim.cloth import ClothParams, build_cloth, cloth_step
+from s2g_jax.sim.cloth import ClothParams, build_cloth, check_distance_passes, cloth_step
 from s2g_jax.sim.dress import dress, grasp_vertices, random_offset
 from s2g_jax.sim.tshirt_mesh import TShirtMesh, tshirt_mesh
 
@@ -62,6 +62,8 @@ class GenerateConfig:
         move_steps: steps of the random arm move after dressing (0 for none).
         max_move: largest random tool move in x and y (m).
         num_substeps: XPBD substeps per step.
+        distance_passes: the cloth's Gauss-Seidel passes per substep
+            (`ClothModel.distance_passes`; data sets written before the field have 1).
         max_shift, max_angle: random placement offset (m, rad).
         min_pull, max_pull: how far the grippers pull past the hem (m; < 0 is slack).
         store_observations: also store one observation per state (fast path, default
@@ -84,6 +86,7 @@ class GenerateConfig:
     move_steps: int = 60
     max_move: float = 0.03
     num_substeps: int = 8
+    distance_passes: int = 1
     max_shift: float = 0.05
     max_angle: float = 0.175
     min_pull: float = -0.01
@@ -104,6 +107,7 @@ class GenerateConfig:
             raise ValueError("need min_pull <= max_pull")
         if self.stored_segments < 1:
             raise ValueError(f"stored_segments must be >= 1, got {self.stored_segments}")
+        check_distance_passes(self.distance_passes)
         if self.sleeves not in ("both", "short", "long"):
             raise ValueError(f"sleeves must be both, short or long, got {self.sleeves!r}")
 
@@ -180,6 +184,7 @@ def _simulator(cfg: GenerateConfig, mesh: TShirtMesh):
     offset (on a GPU each compile takes tens of seconds)."""
     params = ClothParams()
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
+    model = model.replace(distance_passes=cfg.distance_passes)
     from s2g_jax.sim.cameras import make_rig
     from s2g_jax.sim.observation import Randomization, fast_observation
     from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
@@ -326,7 +331,7 @@ def generate(
 
 
 # Fields added after the first data sets were written, with the value those sets have.
-_FIELDS_OF_OLDER_MANIFESTS = {"sleeves": "both", "stored_segments": 64}
+_FIELDS_OF_OLDER_MANIFESTS = {"sleeves": "both", "stored_segments": 64, "distance_passes": 1}
 
 
 def _comparable(config: dict) -> dict:
