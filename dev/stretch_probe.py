@@ -27,6 +27,7 @@ def with_passes(k):
         for _ in range(k):
             x = orig(model, params, x, w, h)
         return x
+
     return solve
 
 
@@ -40,19 +41,27 @@ for k in [int(v) for v in os.environ.get("PASSES", "1,2,4").split(",")]:
     cloth._solve_distances = with_passes(k)
     rows = []
     st = taught
-    phases = [("pull", np.array([[-0.01, 0, 0]] * npull, np.float32)),
-              ("hold", np.zeros((nhold, 3), np.float32))]
+    phases = [
+        ("pull", np.array([[-0.01, 0, 0]] * npull, np.float32)),
+        ("hold", np.zeros((nhold, 3), np.float32)),
+    ]
     if k > 1:  # the taught state relaxed under k passes first: its own stretch
         st0 = jax.jit(lambda s: after_moves(scene, params, s, jnp.zeros((4, 3))))(taught)
         f = observe(scene, st0)["features"]
-        print(f"passes {k}: taught held 6 s: stretch {np.asarray(print_strain_xy(f, f0)[1])}"
-              f" floor {1e3 * float(rigid_floor_xy(f, f0)):.2f} mm", flush=True)
+        print(
+            f"passes {k}: taught held 6 s: stretch {np.asarray(print_strain_xy(f, f0)[1])}"
+            f" floor {1e3 * float(rigid_floor_xy(f, f0)):.2f} mm",
+            flush=True,
+        )
     for name, moves in phases:
         st = jax.jit(lambda s, m: after_moves(scene, params, s, m))(st, jnp.asarray(moves))
         f = observe(scene, st)["features"]
         travel = 1e3 * np.asarray(jnp.mean(f - f0, 0)[:2])
         s = np.asarray(print_strain_xy(f, f0)[1])
         fl = 1e3 * float(rigid_floor_xy(f, f0))
-        print(f"passes {k} after {name}: travel {travel.round(2)} mm stretch {s.round(4)}"
-              f" floor {fl:.2f} mm, max edge stretch {float(cloth.stretch_ratio(scene.cloth, st.cloth.x)):.3f}",
-              flush=True)
+        edge = float(cloth.stretch_ratio(scene.cloth, st.cloth.x))
+        print(
+            f"passes {k} after {name}: travel {travel.round(2)} mm stretch {s.round(4)}"
+            f" floor {fl:.2f} mm, max edge stretch {edge:.3f}",
+            flush=True,
+        )
