@@ -24,9 +24,11 @@ from _timing import parse_config  # experiments/_timing.py
 from alignment import comparisons
 
 #: config keys that must agree for two runs to share their trials' starts
-SAME_STARTS = ("seed", "trials", "spacing", "substeps", "friction", "side_friction")
+SAME_STARTS = (
+    "seed", "trials", "spacing", "substeps", "friction", "side_friction", "distance_passes"
+)  # fmt: skip
 #: the value of a key that older results do not record
-DEFAULTS = {"side_friction": 1.0}
+DEFAULTS = {"side_friction": 1.0, "distance_passes": 1}
 
 
 def load_rows(specs: list[str]) -> list[dict]:

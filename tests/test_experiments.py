@@ -155,7 +155,12 @@ def test_compare_runs_pairs_rows_of_separate_runs_and_refuses_other_starts(monke
     assert np.isclose(row["median_diff_mm"], np.median(printed[ok] - board[ok]))
     assert len(json.loads(out.read_text())["runs"]) == 2
     assert len(compare_runs.main(compare_runs.Config(runs=(a, b)))) == 3  # every row of b
+    # a run that does not record its passes had one; four passes dress other starts
+    one = run("one", {"M-short/global": board.tolist()}, distance_passes=1)
+    assert len(compare_runs.main(compare_runs.Config(runs=(a, one)))) == 2
+    stiff = run("stiff", {"M-short/global": board.tolist()}, distance_passes=4)
     for bad, says in [(run("seed", {"M-short/global": board.tolist()}, seed=1), "seed"),
+                      (stiff, "distance_passes"),
                       (run("size", {"L-short/global": board.tolist()}), "garment"),
                       (str(tmp_path / "none.json"), "not an alignment.py result")]:  # fmt: skip
         with pytest.raises(SystemExit, match=says):
