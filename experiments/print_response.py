@@ -15,6 +15,10 @@ shape changed (stretch along x and y, the rigid and affine floors against its st
 and how far the top layer moved at the hem's end of the board and at the collar's.
 Sequences are padded with pauses (zero moves) to the longest one.
 
+Last, the plant (`sim.response.plant_jacobian`): central differences of the answers to
++-10 mm along x and y and +-2.3 degrees, the (3, 3) matrix a plant-aware servo
+(`ServoParams.plant`, `dev/plant_gains.py`) fits its commands to.
+
     python experiments/print_response.py --spacing 0.02
     python experiments/print_response.py --spacing 0.02 --move-side-friction 0
     python experiments/print_response.py --quick      # a small CPU run of the whole path
@@ -32,7 +36,7 @@ from _timing import parse_config, write_json  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state
 from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy
-from s2g_jax.sim.response import after_moves, print_response
+from s2g_jax.sim.response import after_moves, plant_jacobian, print_response
 from s2g_jax.sim.scene import observe
 
 
@@ -164,7 +168,17 @@ def main(cfg: Config) -> dict:
               f" {r['stretch'][0]:.4f} {r['stretch'][1]:.4f} |"
               f" {r['rigid_floor_mm']:5.2f} {r['affine_floor_mm']:5.2f} |"
               f" {ends[0]:7.2f} {ends[1]:7.2f}")  # fmt: skip
+    plant, plant_ok = jax.jit(
+        lambda: plant_jacobian(scene, params, taught, (0.01, 0.01, 0.04), cfg.steps, cfg.substeps)
+    )()
+    plant = np.asarray(plant, np.float64)
+    print(f"\n{head}: the plant (print motion per unit pair move; m/m, m/rad, rad/m, rad/rad)"
+          f"{'' if bool(plant_ok) else ' (some answers degenerate)'}")  # fmt: skip
+    print("        per dx    per dy  per dtheta")
+    for name, row in zip(("dx", "dy", "dtheta"), plant, strict=True):
+        print(f"{name:>6} " + " ".join(f"{v:9.4f}" for v in row))
     doc = {"config": dataclasses.asdict(cfg), "moves": moves.tolist(), "drift": drift.tolist(),
+           "plant": plant.tolist(),
            "print_motion": [None if np.isnan(a).any() else a.tolist() for a in answers],
            "transmission": ratio, "sequences": rows}  # fmt: skip
     write_json(cfg.out, doc)

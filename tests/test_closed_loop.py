@@ -329,6 +329,13 @@ def test_gains_file_round_trip_and_bad_files(tmp_path):
     assert float(q.swing_compensation) == 1.0  # absent from older files: Eq. 17
     save_gains(path, p.replace(swing_compensation=0.25))
     assert float(load_gains(path).swing_compensation) == pytest.approx(0.25)
+    np.testing.assert_array_equal(q.plant, np.eye(3))  # absent: the rigid garment
+    plant = jnp.array([[0.35, 0.04, 0.01], [0.15, 0.9, 0.07], [-0.2, -1.1, -0.03]])
+    save_gains(path, p.replace(plant=plant, plant_damping=0.01, plant_radius=0.11))
+    q = load_gains(path)
+    np.testing.assert_allclose(q.plant, plant, rtol=1e-6)
+    assert float(q.plant_damping) == pytest.approx(0.01)
+    assert float(q.plant_radius) == pytest.approx(0.11)
     with pytest.raises(GainsFileError, match="no such"):
         load_gains(str(tmp_path / "missing.json"))
     bad = tmp_path / "bad.json"
@@ -343,6 +350,11 @@ def test_gains_file_round_trip_and_bad_files(tmp_path):
         ({"gain": 1}, "unknown"),
         ({"swing_compensation": 1.5}, r"\[0, 1\]"),
         ({"swing_compensation": float("nan")}, "finite"),
+        ({"plant": [[1, 0], [0, 1]]}, "3 x 3"),
+        ({"plant": [[1, 0, 0], [0, 1, 0], [0, 0, float("nan")]]}, "finite"),
+        ({"plant": [[1, 0, 0], [0, 1, 0], [0, 0, 0]]}, "singular"),
+        ({"plant_damping": -1.0}, "plant_damping"),
+        ({"plant_radius": 0.0}, "plant_radius"),
     ):
         bad.write_text(json.dumps({"version": 1, "servo": servo}))
         with pytest.raises(GainsFileError, match=msg):

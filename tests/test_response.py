@@ -83,3 +83,25 @@ def test_after_moves_runs_the_moves_one_after_another(tiny_setup):
     assert np.abs(np.asarray(got.cloth.x) - np.asarray(taught.cloth.x)).max() > 2e-3
     with pytest.raises(ValueError, match="moves"):
         after_moves(scene, params, taught, jnp.zeros(3), steps, setup.num_substeps)
+
+
+def test_plant_jacobian_columns_are_central_differences_of_the_answers(tiny_setup):
+    from s2g_jax.sim.closed_loop import setup_cell, taught_state
+    from s2g_jax.sim.response import plant_jacobian
+
+    setup = tiny_setup()
+    _, scene, params, _ = setup_cell(setup)
+    taught = taught_state(setup)
+    step, n, dur = np.array([0.01, 0.008, 0.05]), 16, 0.05  # the move done in 12 steps
+    plant, ok = jax.jit(lambda: plant_jacobian(scene, params, taught, step, n, 2, dur))()
+    assert bool(ok) and plant.shape == (3, 3) and bool(jnp.all(jnp.isfinite(plant)))
+    answer = jax.jit(lambda m: print_response(scene, params, taught, m, n, 2, dur)[0])
+    for j in range(3):  # column j: the answers to +-step along axis j, one at a time
+        e = np.zeros(3)
+        e[j] = step[j]
+        plus, minus = (
+            np.asarray(answer(jnp.asarray(s * e, jnp.float32)), np.float64) for s in (1, -1)
+        )
+        want = (plus - minus) / (2 * step[j])
+        np.testing.assert_allclose(np.asarray(plant)[:, j], want, rtol=1e-4, atol=1e-4)
+    assert np.abs(np.asarray(plant)).max() > 1e-3  # the print answered at all

@@ -18,6 +18,7 @@ from s2g_jax.servo import (
     arm_displacements,
     compensate,
     init_servo,
+    invert_plant,
     region_centroids,
     regional_errors,
     servo_update,
@@ -289,3 +290,77 @@ def test_a_region_given_up_hands_over_to_the_next_one_out_of_tolerance():
     s, _, info = servo_update(q, init_servo(), errors, ok, True, arms)
     s, _, info = servo_update(q, s, errors * 0.5, ok, True, arms)
     assert int(info.region) == 2
+
+
+def _plant_fit_reference(wanted, plant, damping, radius):
+    w = np.array([1.0, 1.0, radius])
+    a = w[:, None] * np.asarray(plant, np.float64)
+    return np.linalg.solve(a.T @ a + damping * np.diag(w * w), a.T @ (w * wanted))
+
+
+def test_invert_plant_against_float64_least_squares(rng):
+    wanted = jnp.asarray(rng.normal(0, 0.01, 3), jnp.float32)
+    # the rigid garment gives the wanted move back exactly
+    assert bool(jnp.all(invert_plant(wanted, jnp.eye(3)) == wanted))
+    plants = rng.normal(0, 0.5, (6, 3, 3)) + np.eye(3)
+    dampings, radii = [0, 0, 0.1, 0.5, 1e-3, 2.0], [0.1, 0.2, 0.1, 0.05, 0.1, 0.3]
+    for plant, damping, radius in zip(plants, dampings, radii, strict=True):
+        got = invert_plant(wanted, jnp.asarray(plant, jnp.float32), damping, radius)
+        want = _plant_fit_reference(np.asarray(wanted, np.float64), plant, damping, radius)
+        np.testing.assert_allclose(got, want, rtol=2e-3, atol=1e-6)
+        if damping == 0:  # an exact fit: the plant's answer is the wanted move
+            np.testing.assert_allclose(plant @ np.asarray(got), wanted, atol=2e-6)
+    # jit and vmap equal the plain call; a singular plant without damping: no move
+    pj = jnp.asarray(plants, jnp.float32)
+    batched = jax.jit(jax.vmap(invert_plant, (None, 0, None, None)))(wanted, pj, 0.1, 0.1)
+    for b, pl in zip(batched, pj, strict=True):
+        np.testing.assert_allclose(b, invert_plant(wanted, pl, 0.1, 0.1), rtol=1e-5, atol=1e-8)
+    singular = jnp.zeros((3, 3)).at[0, 0].set(1.0)
+    assert bool(jnp.all(invert_plant(wanted, singular) == 0.0))
+    assert bool(jnp.all(jnp.isfinite(invert_plant(wanted, singular, 0.1))))
+    with pytest.raises(ValueError, match="plant"):
+        invert_plant(wanted, jnp.eye(2))
+
+
+def test_a_servo_that_knows_the_plant_aligns_in_fewer_moves():
+    """A linear stand-in for the cloth: the print answers a pair move m (about the
+    grasps' midpoint) with plant @ m, barely turns with the pair and turns against a
+    sideways shift (as the 4-pass cloth does, `print_response.py`). The rigid servo
+    gets there by feedback alone; told the plant, the same gains need far fewer
+    moves, and the move each command makes is the fitted one."""
+    plant = jnp.array([[0.35, 0.04, 0.01], [0.15, 0.9, 0.07], [-0.2, -1.1, -0.03]])
+    arms = jnp.array([[-0.4, 0.25], [-0.4, -0.25]])
+    mid = jnp.mean(arms, 0)
+
+    def pair_move(d):  # the rigid move about the midpoint that gives displacements d
+        t = jnp.mean(d, 0)
+        a, b = arms[0] - mid, arms[0] + d[0] - t - mid
+        th = jnp.arctan2(a[0] * b[1] - a[1] * b[0], a @ b)
+        return jnp.concatenate([t, th[None]])
+
+    def loop(params):
+        def tick(carry, _):
+            s, err, moves = carry
+            e = jnp.zeros((4, 3)).at[0].set(err)
+            s, d, info = servo_update(params, s, e, jnp.ones(4, bool), True, arms)
+            m = pair_move(d)
+            return (s, err - plant @ m, moves + (info.reason == MOVING)), None
+
+        start = (init_servo(), jnp.array([0.004, -0.006, 0.03]), 0)
+        return jax.lax.scan(tick, start, None, 200)[0]
+
+    base = ServoParams(tolerance=jnp.array([0.001, 0.001, 0.005]))
+    s_rigid, e_rigid, n_rigid = jax.jit(loop)(base)
+    knows = base.replace(plant=plant, plant_damping=1e-4, plant_radius=0.11)
+    s_plant, e_plant, n_plant = jax.jit(loop)(knows)
+    for s, e in ((s_rigid, e_rigid), (s_plant, e_plant)):
+        assert int(s.stop_reason) == ALIGNED
+        assert bool(jnp.all(jnp.abs(e) <= base.tolerance + 1e-6))
+    assert 0 < int(n_plant) < int(n_rigid) / 2, (int(n_plant), int(n_rigid))
+    # one command: its pair move is `invert_plant` of the rigid servo's move
+    e = jnp.zeros((4, 3)).at[0].set(jnp.array([0.004, -0.006, 0.03]))
+    _, d0, _ = servo_update(base, init_servo(), e, jnp.ones(4, bool), True, arms)
+    _, d1, _ = servo_update(knows, init_servo(), e, jnp.ones(4, bool), True, arms)
+    np.testing.assert_allclose(
+        pair_move(d1), invert_plant(pair_move(d0), plant, 1e-4, 0.11), rtol=1e-3, atol=1e-6
+    )

@@ -1,7 +1,8 @@
 """Deformation-aware hierarchical visual servo: regional SE(2) errors of the unfolded
 skeleton (Eq. 14-16), control-point compensation (Eq. 17), adaptive gain (Eq. 18),
 bimanual mapping (Eq. 20) and Algorithm 1's outer/inner loops as a state machine;
-and (beyond the paper) a linear model of where the print sits, given the skeleton."""
+and (beyond the paper) a linear model of where the print sits, given the skeleton,
+and a measured plant (how the print answers a grasp move) that commands are fitted to."""
 
 from s2g_jax.servo.controller import (
     ALIGNED,
@@ -17,6 +18,7 @@ from s2g_jax.servo.controller import (
     arm_displacements,
     compensate,
     init_servo,
+    invert_plant,
     region_centroids,
     regional_errors,
     servo_update,
@@ -48,6 +50,7 @@ __all__ = [
     "compensate",
     "fit_print_model",
     "init_servo",
+    "invert_plant",
     "load_print_model",
     "predict_marks",
     "print_model_meta",

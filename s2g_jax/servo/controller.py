@@ -54,6 +54,16 @@ class ServoParams:
             push out of the full compensation (docs/paper_results.md, "How the
             print follows the grasps"). Needs the regions' centroids
             (`servo_update`'s ``centroids``); without them it has no effect.
+        plant: (3, 3) how the print answers a rigid move of the grasp pair about its
+            midpoint, both as (dx, dy, dtheta) (m, m, rad): column j is the print's
+            motion per unit move along j (`sim.response.plant_jacobian` measures it).
+            The identity (the default) is the paper's rigid garment; with another
+            plant the commanded move is the one whose predicted answer best matches
+            the wanted one (`invert_plant`).
+        plant_damping: () >= 0, Tikhonov weight on the move's size in that fit (0:
+            none; needed when the plant is nearly singular).
+        plant_radius: () m, weighs turns against shifts in the fit (a turn of
+            theta counts as theta x radius of motion, the print's RMS radius).
     """
 
     k_min: jax.Array | float = 0.4
@@ -64,6 +74,9 @@ class ServoParams:
     max_inner_ticks: jax.Array | int = 25
     stall_ratio: jax.Array | float = float("inf")
     swing_compensation: jax.Array | float = 1.0
+    plant: jax.Array = struct.field(default_factory=lambda: jnp.eye(3))
+    plant_damping: jax.Array | float = 0.0
+    plant_radius: jax.Array | float = 0.1
 
 
 def regional_errors(
@@ -165,6 +178,34 @@ def arm_displacements(delta: jax.Array, p_arms: jax.Array, p_ctrl: jax.Array) ->
     delta (3,) = (Delta t_x, Delta t_y, Delta theta) about p_ctrl (2,); p_arms (2, 2)."""
     R = rot2(delta[2])
     return delta[:2] + (p_arms - p_ctrl) @ (R - jnp.eye(2, dtype=delta.dtype)).T
+
+
+def invert_plant(
+    wanted: jax.Array,
+    plant: jax.Array,
+    damping: jax.Array | float = 0.0,
+    radius: jax.Array | float = 0.1,
+) -> jax.Array:
+    """The pair move m (3,) whose predicted answer ``plant @ m`` best matches
+    ``wanted`` (3,) (both (dx, dy, dtheta) about the grasps' midpoint, m, m, rad):
+    argmin |W (plant m - wanted)|^2 + damping |W m|^2 with W = diag(1, 1, radius).
+    The identity plant with no damping gives ``wanted`` back. A fit that is not
+    finite (a singular plant with no damping) gives a zero move.
+
+    Example:
+        >>> m = invert_plant(jnp.array([0.01, 0.0, 0.0]), 0.5 * jnp.eye(3))  # 0.02 m
+    """
+    check_shape("wanted", wanted, (3,))
+    check_shape("plant", plant, (3, 3))
+    dt = wanted.dtype
+    w = jnp.stack([jnp.ones((), dt), jnp.ones((), dt), jnp.asarray(radius, dt)])
+    a = w[:, None] * plant.astype(dt)
+    lhs = a.T @ a + jnp.asarray(damping, dt) * jnp.diag(w * w)
+    m = jnp.linalg.solve(lhs, a.T @ (w * wanted))
+    m = jnp.where(jnp.all(jnp.isfinite(m)), m, jnp.zeros_like(m))
+    # the rigid garment exactly (no rounding of the solve): the paper's servo
+    rigid = jnp.all(plant == jnp.eye(3, dtype=plant.dtype)) & (jnp.asarray(damping) == 0)
+    return jnp.where(rigid, wanted, m)
 
 
 def within_tolerance(errors: jax.Array, tolerance: jax.Array) -> jax.Array:
@@ -308,6 +349,7 @@ def servo_update(
         pivot = jnp.where(finite, centroids[region], p_ctrl)
         e_comp = compensate(err[region], p_ctrl, pivot, params.swing_compensation)
     delta = adaptive_gain(e_comp, params.k_min, params.k_max, params.epsilon)
+    delta = invert_plant(delta, params.plant, params.plant_damping, params.plant_radius)
     disp = jnp.where(move, arm_displacements(delta, p_arms, p_ctrl), 0.0)
 
     done = state.done | stop_aligned | stop_loops

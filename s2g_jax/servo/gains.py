@@ -3,7 +3,8 @@ the experiments and the demo read.
 
 Format: ``{"version": 1, "servo": {"k_min": .., "k_max": .., "epsilon": [3],
 "tolerance": [3], "max_regional_loops": .., "max_inner_ticks": .., "stall_ratio": ..,
-"swing_compensation": ..}, ...}``; other
+"swing_compensation": .., "plant": [[3] x 3], "plant_damping": .., "plant_radius": ..},
+...}`` (later keys optional: files without them get the defaults); other
 top-level keys (how the gains were chosen) are kept but not interpreted.
 """
 
@@ -20,8 +21,9 @@ from s2g_jax._io import write_atomic
 from s2g_jax.servo.controller import ServoParams
 
 GAINS_VERSION = 1
-_SCALARS = ("k_min", "k_max", "stall_ratio", "swing_compensation")
+_SCALARS = ("k_min", "k_max", "stall_ratio", "swing_compensation", "plant_damping", "plant_radius")
 _VECTORS = ("epsilon", "tolerance")
+_MATRICES = ("plant",)
 _COUNTS = ("max_regional_loops", "max_inner_ticks")
 
 
@@ -34,6 +36,7 @@ def servo_params_to_dict(params: ServoParams) -> dict:
     out = {k: float(np.asarray(getattr(params, k))) for k in _SCALARS}
     out.update({k: np.asarray(getattr(params, k), float).tolist() for k in _VECTORS})
     out.update({k: int(np.asarray(getattr(params, k))) for k in _COUNTS})
+    out.update({k: np.asarray(getattr(params, k), float).tolist() for k in _MATRICES})
     return out
 
 
@@ -42,7 +45,7 @@ def servo_params_from_dict(d: dict) -> ServoParams:
     defaults. Raises GainsFileError for wrong types, shapes or values."""
     if not isinstance(d, dict):
         raise GainsFileError("servo gains must be a JSON object")
-    unknown = set(d) - set(_SCALARS + _VECTORS + _COUNTS)
+    unknown = set(d) - set(_SCALARS + _VECTORS + _COUNTS + _MATRICES)
     if unknown:
         raise GainsFileError(f"unknown servo gain keys {sorted(unknown)}")
     kw = {}
@@ -56,6 +59,12 @@ def servo_params_from_dict(d: dict) -> ServoParams:
                 if v.shape != (3,):
                     raise GainsFileError(f"{k} must have 3 values, got shape {v.shape}")
                 kw[k] = v
+        for k in _MATRICES:
+            if k in d:
+                v = np.asarray(d[k], np.float64)
+                if v.shape != (3, 3):
+                    raise GainsFileError(f"{k} must be 3 x 3, got shape {v.shape}")
+                kw[k] = v
         for k in _COUNTS:
             if k in d:
                 if isinstance(d[k], bool) or int(d[k]) != d[k]:
@@ -65,14 +74,21 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         if isinstance(e, GainsFileError):
             raise
         raise GainsFileError(f"bad servo gain value: {e}") from e
-    finite = [kw[k] for k in ("k_min", "k_max", "swing_compensation") if k in kw]
+    finite = [kw[k] for k in _SCALARS if k in kw and k != "stall_ratio"]
     finite += [x for k in _VECTORS if k in kw for x in kw[k]]
+    finite += [x for k in _MATRICES if k in kw for x in kw[k].ravel()]
     if not all(math.isfinite(v) for v in finite):
         raise GainsFileError("servo gains must be finite")
     if "stall_ratio" in kw and not kw["stall_ratio"] > 0:  # inf (never stall) is allowed
         raise GainsFileError("stall_ratio must be positive")
     if not 0.0 <= kw.get("swing_compensation", 1.0) <= 1.0:
         raise GainsFileError("swing_compensation must be in [0, 1]")
+    if not kw.get("plant_damping", 0.0) >= 0:
+        raise GainsFileError("plant_damping must be >= 0")
+    if not kw.get("plant_radius", 0.1) > 0:
+        raise GainsFileError("plant_radius must be positive")
+    if "plant" in kw and kw.get("plant_damping", 0.0) == 0 and np.linalg.cond(kw["plant"]) > 1e6:
+        raise GainsFileError("plant is singular: give it plant_damping > 0")
     p = ServoParams()
     k_min, k_max = kw.get("k_min", p.k_min), kw.get("k_max", p.k_max)
     if not 0.0 < k_min <= k_max:
@@ -92,6 +108,9 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         max_inner_ticks=kw.get("max_inner_ticks", p.max_inner_ticks),
         stall_ratio=kw.get("stall_ratio", p.stall_ratio),
         swing_compensation=kw.get("swing_compensation", p.swing_compensation),
+        plant=jnp.asarray(kw.get("plant", p.plant), jnp.float32),
+        plant_damping=kw.get("plant_damping", p.plant_damping),
+        plant_radius=kw.get("plant_radius", p.plant_radius),
     )
 
 

@@ -67,6 +67,7 @@ _LAZY = {
     "rigid_offset_xy": "s2g_jax.sim.print_metrics",
     "skeleton_bound_xy": "s2g_jax.sim.print_metrics",
     "pair_move": "s2g_jax.sim.response",
+    "plant_jacobian": "s2g_jax.sim.response",
     "print_response": "s2g_jax.sim.response",
     "Workspace": "s2g_jax.sim.scene",
     "command_move": "s2g_jax.sim.scene",

@@ -9,7 +9,9 @@ command and the ratio of the two is the transmission of each axis.
 
 One world: ``print_response(scene, params, state, move, ...) -> ((3,), ())``; vmap over
 moves. `after_moves` runs a sequence of such moves (a drag in several pulls, a pull
-and a step back), whose end state says how the print's shape changed on the way.
+and a step back), whose end state says how the print's shape changed on the way;
+`plant_jacobian` differences the answers into the (3, 3) plant that a plant-aware
+servo (`ServoParams.plant`) fits its commands to.
 """
 
 from __future__ import annotations
@@ -93,3 +95,36 @@ def print_response(
     t_mid = fit.R @ mid + fit.t - mid
     out = jnp.concatenate([t_mid, e[2:]])
     return jnp.where(fit.valid, out, 0.0), fit.valid
+
+
+def plant_jacobian(
+    scene: Scene,
+    params: ClothParams,
+    state: SceneState,
+    step: jax.Array | tuple[float, float, float] = (0.01, 0.01, 0.04),
+    num_steps: int = 360,
+    num_substeps: int = 8,
+    duration: jax.Array | float = 0.5,
+    workspace: Workspace = Workspace(),
+) -> tuple[jax.Array, jax.Array]:
+    """The plant (3, 3) that `ServoParams.plant` takes, by central differences of
+    `print_response` at ``state``: column j is (answer(+step_j) - answer(-step_j)) /
+    (2 step_j) along axis j of (dx, dy, dtheta) (m, m, rad); and whether all six
+    answers were valid (). A rigid garment that follows its grasps gives the identity.
+    The cloth answers a pull and a push differently, so this is a local, averaged
+    description, not a model of the cloth.
+
+    Example:
+        >>> plant, ok = plant_jacobian(scene, ClothParams(), taught)
+    """
+    h = jnp.asarray(step, jnp.float32)
+    check_shape("step", h, (3,))
+    moves = jnp.concatenate([jnp.diag(h), -jnp.diag(h)])  # (6, 3): +e_j, then -e_j
+    run = jax.vmap(
+        lambda m: print_response(
+            scene, params, state, m, num_steps, num_substeps, duration, workspace
+        )
+    )
+    answers, valid = run(moves)
+    plant = (answers[:3] - answers[3:]).T / (2.0 * h)[None, :]
+    return plant, jnp.all(valid)

@@ -131,6 +131,9 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
         max_inner_ticks=jnp.full((n,), cfg.max_inner_ticks, jnp.int32),
         stall_ratio=stall,
         swing_compensation=swing,
+        plant=jnp.broadcast_to(jnp.eye(3), (n, 3, 3)),
+        plant_damping=jnp.zeros((n,), jnp.float32),
+        plant_radius=jnp.full((n,), 0.1, jnp.float32),
     )
 
 
