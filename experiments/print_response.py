@@ -21,6 +21,7 @@ Last, the plant (`sim.response.plant_jacobian`): central differences of the answ
 
     python experiments/print_response.py --spacing 0.02
     python experiments/print_response.py --spacing 0.02 --move-side-friction 0
+    python experiments/print_response.py --spacing 0.02 --distance-passes 4  # stiffer cloth
     python experiments/print_response.py --quick      # a small CPU run of the whole path
 """
 
