@@ -37,7 +37,7 @@ from _timing import parse_config, write_json  # experiments/_timing.py
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state
 from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy
-from s2g_jax.sim.response import after_moves, plant_jacobian, print_response
+from s2g_jax.sim.response import after_moves, plant_from_answers, plant_moves, print_response
 from s2g_jax.sim.scene import observe
 
 
@@ -143,8 +143,13 @@ def main(cfg: Config) -> dict:
     run = jax.jit(
         jax.vmap(lambda m: print_response(scene, params, taught, m, cfg.steps, setup.num_substeps))
     )
-    # the first row is a zero move: how the resting state drifts in the same steps
-    answers, valid = (np.asarray(a) for a in run(jnp.asarray(np.r_[np.zeros((1, 3)), moves])))
+    # one batch: a zero move first (how the resting state drifts in the same steps),
+    # the table's moves, and the six moves of the plant's central differences
+    step = (0.01, 0.01, 0.04)
+    batch = np.r_[np.zeros((1, 3)), moves, np.asarray(plant_moves(step))]
+    answers, valid = (np.asarray(a) for a in run(jnp.asarray(batch, jnp.float32)))
+    plant = np.asarray(plant_from_answers(jnp.asarray(answers[-6:]), step), np.float64)
+    plant_ok, valid, answers = bool(valid[-6:].all()), valid[:-6], answers[:-6]
     answers = np.where(valid[:, None], answers.astype(np.float64), np.nan)
     drift, answers = answers[0], answers[1:]
     if not valid.all():
@@ -169,12 +174,8 @@ def main(cfg: Config) -> dict:
               f" {r['stretch'][0]:.4f} {r['stretch'][1]:.4f} |"
               f" {r['rigid_floor_mm']:5.2f} {r['affine_floor_mm']:5.2f} |"
               f" {ends[0]:7.2f} {ends[1]:7.2f}")  # fmt: skip
-    plant, plant_ok = jax.jit(
-        lambda: plant_jacobian(scene, params, taught, (0.01, 0.01, 0.04), cfg.steps, cfg.substeps)
-    )()
-    plant = np.asarray(plant, np.float64)
     print(f"\n{head}: the plant (print motion per unit pair move; m/m, m/rad, rad/m, rad/rad)"
-          f"{'' if bool(plant_ok) else ' (some answers degenerate)'}")  # fmt: skip
+          f"{'' if plant_ok else ' (some answers degenerate)'}")  # fmt: skip
     print("        per dx    per dy  per dtheta")
     for name, row in zip(("dx", "dy", "dtheta"), plant, strict=True):
         print(f"{name:>6} " + " ".join(f"{v:9.4f}" for v in row))

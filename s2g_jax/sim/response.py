@@ -117,14 +117,25 @@ def plant_jacobian(
     Example:
         >>> plant, ok = plant_jacobian(scene, ClothParams(), taught)
     """
-    h = jnp.asarray(step, jnp.float32)
-    check_shape("step", h, (3,))
-    moves = jnp.concatenate([jnp.diag(h), -jnp.diag(h)])  # (6, 3): +e_j, then -e_j
     run = jax.vmap(
         lambda m: print_response(
             scene, params, state, m, num_steps, num_substeps, duration, workspace
         )
     )
-    answers, valid = run(moves)
-    plant = (answers[:3] - answers[3:]).T / (2.0 * h)[None, :]
-    return plant, jnp.all(valid)
+    answers, valid = run(plant_moves(step))
+    return plant_from_answers(answers, step), jnp.all(valid)
+
+
+def plant_moves(step: jax.Array | tuple[float, float, float]) -> jax.Array:
+    """(6, 3) the pair moves `plant_jacobian` answers: +step_j along each axis j,
+    then -step_j (a caller that runs other moves too can batch these with them)."""
+    h = jnp.asarray(step, jnp.float32)
+    check_shape("step", h, (3,))
+    return jnp.concatenate([jnp.diag(h), -jnp.diag(h)])
+
+
+def plant_from_answers(answers: jax.Array, step: jax.Array | tuple[float, float, float]):
+    """(3, 3) plant from the print's answers (6, 3) to `plant_moves(step)`."""
+    check_shape("answers", answers, (6, 3))
+    h = jnp.asarray(step, answers.dtype)
+    return (answers[:3] - answers[3:]).T / (2.0 * h)[None, :]
