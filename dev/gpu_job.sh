@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes teach4 p4rows tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb teach4 p4rows tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -83,6 +83,12 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         for p in ${PASSES:-2 4}; do for g in ${TOL_GAINS:-swing0 tol07_long}; do
           run fp${p}_$g bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes $p --gains ../dev/gains/$g.json --out $R/fp${p}_$g/print_floor.json" &
         done; done
+        wait ;;
+  turnb) N=${ALIGN_TRIALS:-100}  # the grasp pair's turn bound (Workspace.max_pair_turn), 2 cm, tol07_long
+        export XLA_PYTHON_CLIENT_PREALLOCATE=false
+        for pb in ${PASS_BOUNDS:-4/5 4/10 4/20 8/10}; do p=${pb%/*}; b=${pb#*/}
+          run tb${p}_$b bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes $p --max-pair-turn-deg $b --gains ../dev/gains/${TB_GAINS:-tol07_long}.json --out $R/tb${p}_$b/print_floor.json" &
+        done
         wait ;;
   teach4) mkdir -p $R/taught  # taught states of the 4-pass cloth at 2 cm (into the checkout and $R/taught)
         for g in ${TEACH_GARMENTS:-M-short S-short L-short M-long}; do

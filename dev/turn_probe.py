@@ -1,6 +1,6 @@
 """Probe: how the worst print-region trials turn, tick by tick (CPU, a few trials).
 
-TRIALS="17,23,28" PASSES=4 GAINS=dev/gains/tol07_long.json python dev/turn_probe.py
+TRIALS="17,23,28" PASSES=4 GAINS=dev/gains/tol07_long.json BOUND_DEG=inf python dev/turn_probe.py
 Prints per tick the print's rigid offset from its goal (shift mm, turn deg), the grasp
 pair's heading change from the start (deg) and the servo's reason code.
 """
@@ -24,7 +24,7 @@ from s2g_jax.sim.closed_loop import (
 from s2g_jax.sim.control_regions import servo_skeleton
 from s2g_jax.sim.dress import grasp_vertices
 from s2g_jax.sim.print_metrics import rigid_offset_xy
-from s2g_jax.sim.scene import observe
+from s2g_jax.sim.scene import Workspace, observe
 
 ids = [int(v) for v in os.environ.get("TRIALS", "17,23,28").split(",")]
 setup = AlignmentSetup(
@@ -37,7 +37,8 @@ skeleton = servo_skeleton(setup)
 grasp = grasp_vertices(mesh, setup.grasp_offset)
 taught = taught_state(setup)
 seen = jax.jit(observe)(scene, taught)
-config = TrialConfig()
+bound = np.radians(float(os.environ.get("BOUND_DEG", "inf")))  # Workspace.max_pair_turn
+config = TrialConfig(workspace=Workspace(max_pair_turn=bound))
 goal = servo_goal(seen["skeleton"], seen["features"], config.estimate_noise, True)
 desired = seen["features"]
 offsets, keys = trial_starts(0, max(ids) + 1)

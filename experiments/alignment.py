@@ -42,6 +42,7 @@ from s2g_jax.sim.closed_loop import (
     run_alignment,
 )
 from s2g_jax.sim.control_regions import servo_skeleton
+from s2g_jax.sim.scene import Workspace
 from s2g_jax.stats import paired_t_test, spearman_rho, welch_t_test
 
 
@@ -70,6 +71,8 @@ class Config:
     # Gauss-Seidel passes over the cloth's distance constraints per substep
     # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
     distance_passes: int = 1
+    # largest turn of the grasp pair from +y (Workspace.max_pair_turn), degrees; inf: none
+    max_pair_turn_deg: float = float("inf")
     gains: str = ""
     # ServoParams.swing_compensation for every row, in [0, 1]; negative: the gains
     # file's (1, Eq. 17 in full, without one)
@@ -251,7 +254,11 @@ def main(cfg: Config) -> dict:
                 cfg.batch_size,
                 cfg.seed,
                 params,
-                TrialConfig(estimate_noise=cfg.estimate_noise, print_model=print_model),
+                TrialConfig(
+                    estimate_noise=cfg.estimate_noise,
+                    print_model=print_model,
+                    workspace=Workspace(max_pair_turn=np.radians(cfg.max_pair_turn_deg)),
+                ),
                 estimator=est,
             )
             key = f"{g}/{m}" if label == "truth" else f"{g}/{m}/{label}"

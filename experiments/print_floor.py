@@ -55,7 +55,7 @@ from s2g_jax.sim.print_metrics import (
     rigid_floor_xy,
     rigid_offset_xy,
 )
-from s2g_jax.sim.scene import observe, scene_step
+from s2g_jax.sim.scene import Workspace, observe, scene_step
 from s2g_jax.stats import spearman_rho
 
 
@@ -70,6 +70,8 @@ class Config:
     # Gauss-Seidel passes over the cloth's distance constraints per substep
     # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
     distance_passes: int = 1
+    # largest turn of the grasp pair from +y (Workspace.max_pair_turn), degrees; inf: none
+    max_pair_turn_deg: float = float("inf")
     ticks: int = 40
     steps_per_tick: int = 180
     gains: str = ""
@@ -153,7 +155,7 @@ def main(cfg: Config) -> dict:
     grasp_ids = grasp_vertices(mesh, setup.grasp_offset)
     taught = taught_state(setup)
     seen = jax.jit(observe)(scene, taught)
-    config = TrialConfig()
+    config = TrialConfig(workspace=Workspace(max_pair_turn=np.radians(cfg.max_pair_turn_deg)))
     goal = servo_goal(seen["skeleton"], seen["features"], config.estimate_noise, True)
     desired = seen["features"]
     radius = float(jnp.sqrt(jnp.mean(jnp.sum((desired[:, :2] - desired[:, :2].mean(0)) ** 2, -1))))
@@ -216,7 +218,7 @@ def main(cfg: Config) -> dict:
     print(
         f"\n{setup.garment}, {setup.spacing * 100:g} cm mesh, {setup.num_substeps} substeps, "
         f"side friction {setup.side_friction:g}, {setup.distance_passes} distance pass(es);"
-        f" global servo on the true marks + noise"
+        f" global servo on the true marks + noise; pair turn bound {cfg.max_pair_turn_deg:g} deg"
     )
     print("state      RMSE  floor affine  stretch x/y   print edges p95/max  mesh max"
           "  >20%  on side   shift mm  turn deg (mm)")  # fmt: skip

@@ -103,6 +103,22 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world, move_once):
     assert not bool(rep.per_step_clipped[1])
     ws = sc.Workspace()
     assert np.all(np.asarray(s3.move_to) >= np.asarray(ws.lower) - 1e-6)
+    assert not bool(rep.turn_clipped)
+    # Turning the pair by 0.2 rad about its midpoint against a 0.05 rad bound: the goals
+    # are turned back to the bound, the midpoint kept, and it is reported.
+    here = np.asarray(state.move_to)
+    mid, h0 = here[:, :2].mean(0), float(sc.pair_turn(state.move_to))
+    c, s = np.cos(0.2), np.sin(0.2)
+    turned = (here[:, :2] - mid) @ np.array([[c, -s], [s, c]]).T + mid
+    disp = jnp.asarray(np.c_[turned - here[:, :2], np.zeros(2)])
+    s4, rep = sc.command_move(state, scene, disp, 0.5, sc.Workspace(max_pair_turn=0.05))
+    assert bool(rep.turn_clipped) and bool(jnp.all(rep.clipped))
+    assert not bool(jnp.any(rep.per_step_clipped))
+    np.testing.assert_allclose(float(sc.pair_turn(s4.move_to)), 0.05, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(s4.move_to[:, :2]).mean(0), mid, atol=1e-6)
+    s5, rep = sc.command_move(state, scene, disp, 0.5)  # no bound by default
+    np.testing.assert_allclose(float(sc.pair_turn(s5.move_to)), h0 + 0.2, atol=1e-4)
+    assert not bool(rep.turn_clipped)
 
 
 def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world, move_once):

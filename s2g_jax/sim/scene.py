@@ -33,12 +33,53 @@ with contextlib.redirect_stdout(io.StringIO()):
 
 @struct.dataclass
 class Workspace:
-    """Axis-aligned box the tool points must stay in (m), and the largest
-    displacement one command may ask for (m). Traced."""
+    """Where the tools may go. Traced.
+
+    Attributes:
+        lower, upper: (3,) axis-aligned box the tool points must stay in (m).
+        max_step: () largest displacement one command may ask of a tool (m).
+        max_pair_turn: () largest turn of the grasp pair away from its taught heading
+            (rad): the line from the right grasp to the left one may point at most
+            this far from +y, the hem's direction on the aligned board. A goal
+            beyond it is turned back about the pair's midpoint (its midpoint kept).
+            inf (the default): no bound. The grippers keep their orientation while
+            servoing, so a pair turned far round folds the hem between them.
+    """
 
     lower: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.60, -0.42, -0.25]))
     upper: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.22, 0.42, 0.08]))
     max_step: jax.Array | float = 0.05
+    max_pair_turn: jax.Array | float = float("inf")
+
+
+def pair_turn(tools: jax.Array) -> jax.Array:
+    """() heading of the grasp pair (2, >=2) (left first, m) from +y (rad, positive
+    counter-clockwise seen from above): the angle of left - right in the plane.
+
+    Example:
+        >>> pair_turn(jnp.array([[-0.4, 0.1], [-0.4, -0.1]]))  # 0.0
+    """
+    u = tools[0, :2] - tools[1, :2]
+    return jnp.arctan2(-u[0], u[1])
+
+
+def bound_pair_turn(goal: jax.Array, max_turn: jax.Array | float) -> tuple[jax.Array, jax.Array]:
+    """Turn the pair of goals (2, 3) (left first, m) about their midpoint in the plane
+    so that `pair_turn` is within [-max_turn, max_turn] (rad); returns (goals (2, 3),
+    () bool, whether they were turned). Goals within the bound come back unchanged.
+
+    Example:
+        >>> g, turned = bound_pair_turn(goals, jnp.radians(10.0))
+    """
+    phi = pair_turn(goal)
+    lim = jnp.asarray(max_turn, goal.dtype)
+    back = jnp.clip(phi, -lim, lim) - phi
+    c, s = jnp.cos(back), jnp.sin(back)
+    rot = jnp.array([[c, -s], [s, c]])
+    mid = jnp.mean(goal[:, :2], axis=0)
+    xy = mid + (goal[:, :2] - mid) @ rot.T
+    turned = jnp.abs(phi) > lim
+    return jnp.where(turned, goal.at[:, :2].set(xy), goal), turned
 
 
 @struct.dataclass
@@ -172,10 +213,13 @@ def state_shapes(scene: Scene, grasp_ids: np.ndarray) -> SceneState:
 
 @struct.dataclass
 class MoveReport:
-    """What `command_move` did: clipped (2,) bool per arm, per_step_clipped (2,) bool."""
+    """What `command_move` did: clipped (2,) bool per arm (goal moved by the box or the
+    pair-turn bound, or no motion for a bad command), per_step_clipped (2,) bool,
+    turn_clipped () bool (the pair-turn bound turned the goals back)."""
 
     clipped: jax.Array
     per_step_clipped: jax.Array
+    turn_clipped: jax.Array
 
 
 def command_move(
@@ -188,8 +232,9 @@ def command_move(
 ) -> tuple[SceneState, MoveReport]:
     """Start a smooth Cartesian move of both tools by displacement (2, 3) (m).
 
-    The displacement is clipped to ``workspace.max_step`` per arm and the goal to the
-    workspace box; a non-finite displacement, or ``valid=False``, starts no motion.
+    The displacement is clipped to ``workspace.max_step`` per arm, the goals turned back
+    within ``workspace.max_pair_turn`` (`bound_pair_turn`) and clipped to the workspace
+    box; a non-finite displacement, or ``valid=False``, starts no motion.
     The move begins from where the current one is now (its interpolated waypoint).
     """
     disp = jnp.asarray(displacement, jnp.float32)
@@ -200,7 +245,10 @@ def command_move(
     per_step = scale[:, 0] < 1.0
     here = _waypoint(state)
     goal_raw = here + disp * scale
-    goal = jnp.clip(goal_raw, workspace.lower, workspace.upper)
+    goal, turned = bound_pair_turn(goal_raw, workspace.max_pair_turn)
+    turned = turned & ok
+    goal = jnp.where(ok, goal, goal_raw)  # no motion is no motion, wherever the pair is
+    goal = jnp.clip(goal, workspace.lower, workspace.upper)
     clipped = jnp.any(goal != goal_raw, axis=-1)
     state = state.replace(
         move_from=here,
@@ -208,7 +256,7 @@ def command_move(
         move_time=jnp.zeros((), jnp.float32),
         move_duration=jnp.asarray(duration, jnp.float32),
     )
-    return state, MoveReport(clipped=clipped | ~ok, per_step_clipped=per_step)
+    return state, MoveReport(clipped=clipped | ~ok, per_step_clipped=per_step, turn_clipped=turned)
 
 
 def _waypoint(state: SceneState) -> jax.Array:
