@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb teach4 p4rows tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -102,6 +102,16 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run p4_sizes bash -c "cd experiments && python3 alignment.py --garments S-short,L-short,M-long $A --out $R/p4_sizes" &
         run p4_fl bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes 4 --gains ../dev/gains/tol07_long.json --out $R/p4_fl/print_floor.json" &
         run p8_fl bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes 8 --gains ../dev/gains/tol07_long.json --out $R/p8_fl/print_floor.json" &
+        wait ;;
+  p4split) G=../s2g_jax/assets/servo_gains.json; N=${ALIGN_TRIALS:-100}  # p4rows' sizes, one garment a job, + more passes on the print
+        export XLA_PYTHON_CLIENT_PREALLOCATE=false
+        A="--methods global --regions board --spacing 0.02 --distance-passes 4 --trials $N --batch-size $N --gains $G"
+        for g in ${P4_GARMENTS:-S-short L-short M-long}; do
+          run p4_$g bash -c "cd experiments && python3 alignment.py --garments $g $A --out $R/p4_$g" &
+        done
+        for p in ${MORE_PASSES:-16}; do
+          run p${p}_fl bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes $p --gains ../dev/gains/tol07_long.json --out $R/p${p}_fl/print_floor.json" &
+        done
         wait ;;
   tune2) run tune2 timeout ${TUNE_LIMIT:-900} python3 -m s2g_jax.cli tune --out $R/tune2 --method global --regions board \
           --spacing 0.02 --candidates ${CANDS:-64} --trials-per-candidate 4 --batch-size 256 --finalists ${FINAL:-6} --validation-trials ${VALN:-32} ;;
