@@ -462,6 +462,25 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features, tiny
     assert one["final_skeleton"].shape == (3, 46, 3)
     assert one["errors_per_tick"].shape == (3, 2, 1, 3)
     np.testing.assert_array_equal(one["errors_per_tick"][:, 0], one["first_errors"])
+    # The pair-turn bound reaches the cell (traced: the same program). With moves short
+    # enough to end within a tick and no turn allowed, the grasps are taken most of the
+    # way back to y in these two ticks (the arms lag the goal), further than without it.
+    from s2g_jax.sim.scene import Workspace, pair_turn
+
+    assert one["final_tools"].shape == (3, 2, 3)
+    run = alignment_trials(setup)
+    fast = TrialConfig(move_duration=0.02)
+    flat = run(
+        offsets[order],
+        keys[order],
+        ServoParams(),
+        fast.replace(workspace=Workspace(max_pair_turn=0.0)),
+    )
+    free = run(offsets[order], keys[order], ServoParams(), fast)
+    turns = np.abs([float(pair_turn(t)) for t in flat["final_tools"]])
+    free_turns = np.abs([float(pair_turn(t)) for t in free["final_tools"]])
+    starts = np.abs(np.asarray(offsets[order])[:, 2])  # the dressing's turn
+    assert np.all(turns < 0.3 * starts) and np.all(turns < free_turns - 0.004), (turns, free_turns)
     assert set(np.unique(one["region_per_tick"])) <= {-1, 0}
     assert len(one["seconds"]) == 2
     # The goal is `dress_taught`'s taught state.

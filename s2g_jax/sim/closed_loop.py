@@ -424,8 +424,9 @@ def alignment_trials(setup: AlignmentSetup):
     (`rigid_floor_xy`), ``first_errors`` (N, R, 3) the regional errors the servo
     saw at its first tick, ``errors_per_tick`` (N, T, R, 3) those errors at every tick,
     ``region_per_tick`` (N, T) the region each tick corrected (-1: none),
-    ``rmse_per_tick`` (N, T), ``final_features`` (N, 4, 3) and ``final_skeleton`` (N, Vs, 3)
-    the true feature points and skeleton at the end (m), ``skeleton_bound`` (N,) the
+    ``rmse_per_tick`` (N, T), ``final_features`` (N, 4, 3), ``final_skeleton`` (N, Vs, 3)
+    and ``final_tools`` (N, 2, 3) the true feature points, skeleton and tool points at
+    the end (m), ``skeleton_bound`` (N,) the
     final feature RMSE that exact alignment of the true skeleton would leave
     (`skeleton_bound_xy`, over every region's vertices), ``loops`` (N,) regional loops,
     ``ticks`` (N,) ticks that commanded a move, ``aligned`` (N,) whether the servo
@@ -475,6 +476,7 @@ def alignment_trials(setup: AlignmentSetup):
             "rmse_per_tick": per_tick,
             "final_features": recs["features"][-1],
             "final_skeleton": final_skeleton,
+            "final_tools": recs["tools"][-1],
             "skeleton_bound": bound,
             "loops": servo.regional_loops,
             "ticks": jnp.sum(recs["reason"] == MOVING),
