@@ -81,3 +81,10 @@ def test_pair_turn_sign_and_coincident_grasps_are_finite():
     assert float(pair_turn(jnp.array([[0.01, 0.1], [0.0, -0.1]]))) < 0
     out, _ = bound_pair_turn(jnp.zeros((2, 3)), 0.1)
     assert np.all(np.isfinite(np.asarray(out)))
+    # a negative bound is no turn at all; a NaN bound turns nothing (never NaN goals)
+    g = jnp.asarray(pair(np.array([-0.4, 0.0]), 0.2, 0.3, (0.0, 0.0)))
+    out, turned = bound_pair_turn(g, -0.2)
+    assert bool(turned) and abs(float(pair_turn(out))) < 1e-6
+    out, turned = bound_pair_turn(g, float("nan"))
+    assert not bool(turned)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(g))

@@ -38,9 +38,9 @@ class Workspace:
     Attributes:
         lower, upper: (3,) axis-aligned box the tool points must stay in (m).
         max_step: () largest displacement one command may ask of a tool (m).
-        max_pair_turn: () largest turn of the grasp pair away from its taught heading
-            (rad): the line from the right grasp to the left one may point at most
-            this far from +y, the hem's direction on the aligned board. A goal
+        max_pair_turn: () largest turn of the grasp pair (rad, `pair_turn`): the line
+            from the right grasp to the left one may point at most this far from +y,
+            the hem's direction on the aligned board (a negative bound counts as 0). A goal
             beyond it is turned back about the pair's midpoint (its midpoint kept).
             inf (the default): no bound. The grippers keep their orientation while
             servoing, so a pair turned far round folds the hem between them.
@@ -53,8 +53,8 @@ class Workspace:
 
 
 def pair_turn(tools: jax.Array) -> jax.Array:
-    """() heading of the grasp pair (2, >=2) (left first, m) from +y (rad, positive
-    counter-clockwise seen from above): the angle of left - right in the plane.
+    """() heading from +y (rad, counter-clockwise seen from above) of the grasp pair
+    ``tools`` (2, 2) or (2, 3) (left first, m): the angle of left - right in the plane.
 
     Example:
         >>> pair_turn(jnp.array([[-0.4, 0.1], [-0.4, -0.1]]))  # 0.0
@@ -72,7 +72,7 @@ def bound_pair_turn(goal: jax.Array, max_turn: jax.Array | float) -> tuple[jax.A
         >>> g, turned = bound_pair_turn(goals, jnp.radians(10.0))
     """
     phi = pair_turn(goal)
-    lim = jnp.asarray(max_turn, goal.dtype)
+    lim = jnp.maximum(jnp.asarray(max_turn, goal.dtype), 0.0)
     back = jnp.clip(phi, -lim, lim) - phi
     c, s = jnp.cos(back), jnp.sin(back)
     rot = jnp.array([[c, -s], [s, c]])
