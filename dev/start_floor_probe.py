@@ -1,0 +1,50 @@
+"""Probe: the print's shape at the dressed starts, before any servoing (CPU).
+
+PASSES=4 N=30 python dev/start_floor_probe.py [record.json "run name"]
+Prints per start the rigid floor (mm) and the stretch along x / y of the print against
+the taught state's (`print_metrics`), and with a print_floor record of the same starts
+(its per-trial final floors) Spearman's rho between start and final floors: is a
+squeezed print at the end already squeezed at the start?
+"""
+
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+
+from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state, trial_starts
+from s2g_jax.sim.dress import grasp_vertices
+from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy
+from s2g_jax.sim.scene import observe
+from s2g_jax.stats import spearman_rho
+
+n = int(os.environ.get("N", "30"))
+setup = AlignmentSetup(
+    garment="M-short", method="global", regions="print", spacing=0.02,
+    distance_passes=int(os.environ.get("PASSES", "4")),
+)  # fmt: skip
+mesh, scene, params, start = setup_cell(setup)
+grasp = grasp_vertices(mesh, setup.grasp_offset)
+desired = jax.jit(observe)(scene, taught_state(setup))["features"]
+offsets, _ = trial_starts(0, n)
+
+
+@jax.jit
+def shape(offset):
+    f = observe(scene, start(offset, grasp))["features"]
+    return rigid_floor_xy(f, desired), print_strain_xy(f, desired)[1]
+
+
+rows = [tuple(np.asarray(a) for a in shape(o)) for o in offsets]
+floors = np.array([1e3 * float(r[0]) for r in rows])
+for i, (fl, st) in enumerate(rows):
+    print(f"start {i:2d}: rigid floor {1e3 * float(fl):5.2f} mm, stretch x/y {st[0]:.4f} / {st[1]:.4f}")
+print(f"median start floor {np.median(floors):.2f} mm")
+if len(sys.argv) > 2:
+    final = np.array(json.load(open(sys.argv[1]))["runs"][sys.argv[2]]["per_trial"]["rigid_floor_mm"])
+    final = final[:n].astype(float)
+    rho, p = spearman_rho(floors, final)
+    print(f"final floors ({sys.argv[2]}): median {np.median(final):.2f} mm; "
+          f"Spearman rho(start, final) = {rho:.2f} (p = {p:.2g})")  # fmt: skip
