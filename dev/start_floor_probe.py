@@ -40,11 +40,12 @@ def shape(offset):
 rows = [tuple(np.asarray(a) for a in shape(o)) for o in offsets]
 floors = np.array([1e3 * float(r[0]) for r in rows])
 for i, (fl, st) in enumerate(rows):
-    print(f"start {i:2d}: rigid floor {1e3 * float(fl):5.2f} mm, stretch x/y {st[0]:.4f} / {st[1]:.4f}")
+    print(f"start {i:2d}: rigid floor {1e3 * float(fl):5.2f} mm, "
+          f"stretch x/y {st[0]:.4f} / {st[1]:.4f}")  # fmt: skip
 print(f"median start floor {np.median(floors):.2f} mm")
 if len(sys.argv) > 2:
-    final = np.array(json.load(open(sys.argv[1]))["runs"][sys.argv[2]]["per_trial"]["rigid_floor_mm"])
-    final = final[:n].astype(float)
+    run = json.load(open(sys.argv[1]))["runs"][sys.argv[2]]
+    final = np.asarray(run["per_trial"]["rigid_floor_mm"][:n], float)
     rho, p = spearman_rho(floors, final)
     print(f"final floors ({sys.argv[2]}): median {np.median(final):.2f} mm; "
           f"Spearman rho(start, final) = {rho:.2f} (p = {p:.2g})")  # fmt: skip
