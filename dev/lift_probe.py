@@ -12,20 +12,15 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _probe_cell import print_cell
 
-from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state
 from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy, rigid_offset_xy
 from s2g_jax.sim.response import after_moves
 from s2g_jax.sim.scene import command_move, observe, scene_step
 
-setup = AlignmentSetup(
-    garment="M-short", method="global", regions="print", spacing=0.02,
-    distance_passes=int(os.environ.get("PASSES", "4")),
-)  # fmt: skip
 lifts = [float(v) for v in os.environ.get("LIFTS", "0,0.02,0.04").split(",")]
-mesh, scene, params, _ = setup_cell(setup)
-taught = taught_state(setup)
-desired = jax.jit(observe)(scene, taught)["features"]
+cell = print_cell(int(os.environ.get("PASSES", "4")))
+scene, params, taught, desired = cell.scene, cell.params, cell.taught, cell.desired
 pulls = jnp.array([[-0.01, 0.0, 0.0]] * 6)
 
 

@@ -13,28 +13,22 @@ import sys
 
 import jax
 import numpy as np
+from _probe_cell import print_cell
 
-from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state, trial_starts
-from s2g_jax.sim.dress import grasp_vertices
+from s2g_jax.sim.closed_loop import trial_starts
 from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy
 from s2g_jax.sim.scene import observe
 from s2g_jax.stats import spearman_rho
 
 n = int(os.environ.get("N", "30"))
-setup = AlignmentSetup(
-    garment="M-short", method="global", regions="print", spacing=0.02,
-    distance_passes=int(os.environ.get("PASSES", "4")),
-)  # fmt: skip
-mesh, scene, params, start = setup_cell(setup)
-grasp = grasp_vertices(mesh, setup.grasp_offset)
-desired = jax.jit(observe)(scene, taught_state(setup))["features"]
+cell = print_cell(int(os.environ.get("PASSES", "4")))
 offsets, _ = trial_starts(0, n)
 
 
 @jax.jit
 def shape(offset):
-    f = observe(scene, start(offset, grasp))["features"]
-    return rigid_floor_xy(f, desired), print_strain_xy(f, desired)[1]
+    f = observe(cell.scene, cell.start(offset, cell.grasp))["features"]
+    return rigid_floor_xy(f, cell.desired), print_strain_xy(f, cell.desired)[1]
 
 
 rows = [tuple(np.asarray(a) for a in shape(o)) for o in offsets]

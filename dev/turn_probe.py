@@ -8,55 +8,34 @@ pair's heading change from the start (deg) and the servo's reason code.
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
+from _probe_cell import print_cell
 
 from s2g_jax.servo.gains import load_gains
-from s2g_jax.sim.closed_loop import (
-    AlignmentSetup,
-    TrialConfig,
-    servo_goal,
-    servo_trial,
-    setup_cell,
-    taught_state,
-    trial_starts,
-)
-from s2g_jax.sim.control_regions import servo_skeleton
-from s2g_jax.sim.dress import grasp_vertices
+from s2g_jax.sim.closed_loop import TrialConfig, servo_trial, trial_starts
 from s2g_jax.sim.print_metrics import rigid_offset_xy
-from s2g_jax.sim.scene import Workspace, observe
+from s2g_jax.sim.scene import Workspace, observe, pair_turn
 
 ids = [int(v) for v in os.environ.get("TRIALS", "17,23,28").split(",")]
-setup = AlignmentSetup(
-    garment="M-short", method="global", regions="print", spacing=0.02,
-    distance_passes=int(os.environ.get("PASSES", "4")),
-)  # fmt: skip
+cell = print_cell(int(os.environ.get("PASSES", "4")))
 sp = load_gains(os.environ.get("GAINS", "dev/gains/tol07_long.json"))
-mesh, scene, params, start = setup_cell(setup)
-skeleton = servo_skeleton(setup)
-grasp = grasp_vertices(mesh, setup.grasp_offset)
-taught = taught_state(setup)
-seen = jax.jit(observe)(scene, taught)
 bound = np.radians(float(os.environ.get("BOUND_DEG", "inf")))  # Workspace.max_pair_turn
 config = TrialConfig(workspace=Workspace(max_pair_turn=bound))
-goal = servo_goal(seen["skeleton"], seen["features"], config.estimate_noise, True)
-desired = seen["features"]
 offsets, keys = trial_starts(0, max(ids) + 1)
 
 
 @jax.jit
 def run(offset, key):
-    first = start(offset, grasp)
+    c = cell
+    first = c.start(offset, c.grasp)
     _, _, recs = servo_trial(
-        scene, skeleton, params, sp, config, first, goal, key,
-        setup.num_ticks, setup.steps_per_tick, setup.num_substeps, print_marks=True,
+        c.scene, c.skeleton, c.params, sp, config, first, c.goal, key,
+        c.setup.num_ticks, c.setup.steps_per_tick, c.setup.num_substeps, print_marks=True,
     )  # fmt: skip
-    off = jax.vmap(lambda f: rigid_offset_xy(f, desired))(recs["features"])
-    t0 = observe(scene, first)["tools"]
-    d0 = t0[1, :2] - t0[0, :2]
-    d = recs["tools"][:, 1, :2] - recs["tools"][:, 0, :2]
-    heading = jnp.arctan2(d[:, 1], d[:, 0]) - jnp.arctan2(d0[1], d0[0])
-    return off, heading, recs["reason"], rigid_offset_xy(observe(scene, first)["features"], desired)
+    off = jax.vmap(lambda f: rigid_offset_xy(f, c.desired))(recs["features"])
+    seen0 = observe(c.scene, first)
+    heading = jax.vmap(pair_turn)(recs["tools"]) - pair_turn(seen0["tools"])
+    return off, heading, recs["reason"], rigid_offset_xy(seen0["features"], c.desired)
 
 
 for i in ids:

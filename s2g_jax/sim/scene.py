@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 
 from s2g_jax import _struct as struct
+from s2g_jax.geometry.kabsch import rot2
 from s2g_jax.sim.arms import TOOL_ROTATION, CellLayout, cell_mjcf, min_jerk, solve_ik
 from s2g_jax.sim.cloth import ClothModel, ClothParams, ClothState, build_cloth, cloth_step
 from s2g_jax.sim.dress import Grasp
@@ -40,10 +41,10 @@ class Workspace:
         max_step: () largest displacement one command may ask of a tool (m).
         max_pair_turn: () largest turn of the grasp pair (rad, `pair_turn`): the line
             from the right grasp to the left one may point at most this far from +y,
-            the hem's direction on the aligned board (a negative bound counts as 0). A goal
-            beyond it is turned back about the pair's midpoint (its midpoint kept).
-            inf (the default): no bound. The grippers keep their orientation while
-            servoing, so a pair turned far round folds the hem between them.
+            the hem's direction on the aligned board (a negative bound counts as 0).
+            A goal beyond it is turned back about the pair's midpoint (its midpoint
+            kept). inf (the default): no bound. The grippers keep their orientation
+            while servoing, so a pair turned far round folds the hem between them.
     """
 
     lower: jax.Array = struct.field(default_factory=lambda: jnp.array([-0.60, -0.42, -0.25]))
@@ -74,10 +75,8 @@ def bound_pair_turn(goal: jax.Array, max_turn: jax.Array | float) -> tuple[jax.A
     phi = pair_turn(goal)
     lim = jnp.maximum(jnp.asarray(max_turn, goal.dtype), 0.0)
     back = jnp.clip(phi, -lim, lim) - phi
-    c, s = jnp.cos(back), jnp.sin(back)
-    rot = jnp.array([[c, -s], [s, c]])
     mid = jnp.mean(goal[:, :2], axis=0)
-    xy = mid + (goal[:, :2] - mid) @ rot.T
+    xy = mid + (goal[:, :2] - mid) @ rot2(back).T
     turned = jnp.abs(phi) > lim
     return jnp.where(turned, goal.at[:, :2].set(xy), goal), turned
 
