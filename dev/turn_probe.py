@@ -48,5 +48,6 @@ for i in ids:
             np.degrees(off[t, 2]),
             np.degrees(heading[t]),
         )
-        print(f"  tick {t:2d} shift {shift:6.2f} mm turn {turn:6.2f} deg"
+        print(f"  tick {t:2d} dx {1e3 * off[t, 0]:6.2f} dy {1e3 * off[t, 1]:6.2f} "
+              f"shift {shift:6.2f} mm turn {turn:6.2f} deg"
               f"  pair heading {pair:6.2f} deg  reason {int(reason[t])}", flush=True)  # fmt: skip

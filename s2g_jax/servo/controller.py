@@ -21,6 +21,7 @@ from s2g_jax._checks import check_shape
 from s2g_jax.geometry.distance import masked_mean
 from s2g_jax.geometry.kabsch import kabsch_2d, rot2, se2_error
 from s2g_jax.geometry.platen import Platen, unfold_to_platen
+from s2g_jax.servo.plant_update import broyden_update, pair_move, wrap_angle
 
 #: Reason codes of `ServoInfo.reason`.
 MOVING, ALIGNED, MAX_LOOPS, INVALID_ESTIMATE, DEGENERATE_REGION = 0, 1, 2, 3, 4
@@ -64,6 +65,13 @@ class ServoParams:
             none; needed when the plant is nearly singular).
         plant_radius: () m, weighs turns against shifts in the fit (a turn of
             theta counts as theta x radius of motion, the print's RMS radius).
+        plant_rate: () in [0, 1], how much of each measured answer the servo learns
+            (`plant_update.broyden_update`): after every command it compares the move
+            the grasp pair made with how far the commanded region went, and corrects
+            its own copy of the plant (`ServoState.plant_change`), starting each trial
+            from ``plant``. 0 (the default) learns nothing: the fixed plant.
+        plant_min_move: () m, moves shorter than this (turns counted at
+            ``plant_radius``) teach nothing: their answer is mostly estimate noise.
     """
 
     k_min: jax.Array | float = 0.4
@@ -77,6 +85,8 @@ class ServoParams:
     plant: jax.Array = struct.field(default_factory=lambda: jnp.eye(3))
     plant_damping: jax.Array | float = 0.0
     plant_radius: jax.Array | float = 0.1
+    plant_rate: jax.Array | float = 0.0
+    plant_min_move: jax.Array | float = 0.002
 
 
 def regional_errors(
@@ -227,6 +237,13 @@ class ServoState:
         ticks: () int32, servo iterations so far.
         last_norm: () float32, the commanded region's error at the previous command,
             in units of its tolerance (inf before the first command of a loop).
+        plant_change: (3, 3) float32, what this trial has learned: the plant in use
+            is ``ServoParams.plant + plant_change`` (zero unless ``plant_rate`` > 0).
+        last_region: () int32, the region the previous tick commanded (-1: none).
+        last_wanted: (3,) float32, that region's compensated error then (its wanted
+            motion, as `compensate` gives it).
+        last_ctrl: (2,) float32, the grasps' midpoint then (m).
+        last_arms: (2, 2) float32, the grasps then (m).
     """
 
     region: jax.Array
@@ -236,10 +253,15 @@ class ServoState:
     stop_reason: jax.Array
     ticks: jax.Array
     last_norm: jax.Array
+    plant_change: jax.Array
+    last_region: jax.Array
+    last_wanted: jax.Array
+    last_ctrl: jax.Array
+    last_arms: jax.Array
 
 
 def init_servo() -> ServoState:
-    """A servo that has not started: scanning, no loops, not done."""
+    """A servo that has not started: scanning, no loops, not done, nothing learned."""
     i = jnp.zeros((), jnp.int32)
     return ServoState(
         region=i - 1,
@@ -249,6 +271,11 @@ def init_servo() -> ServoState:
         stop_reason=i,
         ticks=i,
         last_norm=jnp.full((), jnp.inf, jnp.float32),
+        plant_change=jnp.zeros((3, 3), jnp.float32),
+        last_region=i - 1,
+        last_wanted=jnp.zeros((3,), jnp.float32),
+        last_ctrl=jnp.zeros((2,), jnp.float32),
+        last_arms=jnp.zeros((2, 2), jnp.float32),
     )
 
 
@@ -285,7 +312,10 @@ def servo_update(
     ``max_regional_loops`` (MAX_LOOPS). A degenerate region counts as not aligned;
     when it is the one to correct, the tick commands nothing (DEGENERATE_REGION) and
     the next tick, with a fresh estimate, tries again. A flagged or non-finite
-    estimate commands nothing and changes no state (INVALID_ESTIMATE).
+    estimate commands nothing and changes no state (INVALID_ESTIMATE). With
+    ``params.plant_rate`` > 0 each tick first learns from the previous command
+    (`plant_update.broyden_update`, on the pair's move as measured from ``p_arms``
+    and the commanded region's answer) and fits its command to the learned plant.
 
     Args:
         params: gains and tolerances.
@@ -343,13 +373,30 @@ def servo_update(
     ).astype(jnp.int32)
 
     p_ctrl = jnp.mean(p_arms, axis=0)
-    if centroids is None:
-        e_comp = compensate(err[region], p_ctrl)
-    else:
-        pivot = jnp.where(finite, centroids[region], p_ctrl)
-        e_comp = compensate(err[region], p_ctrl, pivot, params.swing_compensation)
+
+    def wanted(r, ctrl):  # region r's compensated error about ``ctrl``
+        if centroids is None:
+            return compensate(err[r], ctrl)
+        pivot = jnp.where(finite, centroids[r], ctrl)
+        return compensate(err[r], ctrl, pivot, params.swing_compensation)
+
+    # What the previous command did: the pair's move and the answer of its region.
+    # The plant in use learns from them (Broyden) before this tick's command.
+    plant = params.plant + state.plant_change
+    before = jnp.maximum(state.last_region, 0)
+    answer = state.last_wanted - wanted(before, state.last_ctrl)
+    answer = answer.at[2].set(wrap_angle(answer[2]))
+    learned_plant, learned = broyden_update(
+        plant, pair_move(state.last_arms, p_arms), answer, params.plant_rate,
+        params.plant_radius, params.plant_min_move,
+    )  # fmt: skip
+    learns = (state.last_region >= 0) & ~state.done & est_ok & errors_valid[before] & learned
+    learns = learns & (jnp.asarray(params.plant_rate) > 0)
+    plant = jnp.where(learns, learned_plant, plant)
+
+    e_comp = wanted(region, p_ctrl)
     delta = adaptive_gain(e_comp, params.k_min, params.k_max, params.epsilon)
-    delta = invert_plant(delta, params.plant, params.plant_damping, params.plant_radius)
+    delta = invert_plant(delta, plant, params.plant_damping, params.plant_radius)
     disp = jnp.where(move, arm_displacements(delta, p_arms, p_ctrl), 0.0)
 
     done = state.done | stop_aligned | stop_loops
@@ -363,6 +410,15 @@ def servo_update(
         stop_reason=jnp.where(state.done, state.stop_reason, jnp.where(done, reason, MOVING)),
         ticks=state.ticks + 1,
         last_norm=jnp.where(move, norms[region], state.last_norm).astype(jnp.float32),
+        plant_change=jnp.where(learns, plant - params.plant, state.plant_change).astype(
+            jnp.float32
+        ),
+        last_region=jnp.where(move, region, jnp.where(live, -1, state.last_region)).astype(
+            jnp.int32
+        ),
+        last_wanted=jnp.where(move, e_comp, state.last_wanted).astype(jnp.float32),
+        last_ctrl=jnp.where(move, p_ctrl, state.last_ctrl).astype(jnp.float32),
+        last_arms=jnp.where(move, p_arms, state.last_arms).astype(jnp.float32),
     )
     info = ServoInfo(reason=reason, region=jnp.where(move, region, -1), errors=err, e_comp=e_comp)
     return new, disp, info

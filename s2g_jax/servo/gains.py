@@ -3,7 +3,8 @@ the experiments and the demo read.
 
 Format: ``{"version": 1, "servo": {"k_min": .., "k_max": .., "epsilon": [3],
 "tolerance": [3], "max_regional_loops": .., "max_inner_ticks": .., "stall_ratio": ..,
-"swing_compensation": .., "plant": [[3] x 3], "plant_damping": .., "plant_radius": ..},
+"swing_compensation": .., "plant": [[3] x 3], "plant_damping": .., "plant_radius": ..,
+"plant_rate": .., "plant_min_move": ..},
 ...}`` (later keys optional: files without them get the defaults); other
 top-level keys (how the gains were chosen) are kept but not interpreted.
 """
@@ -21,7 +22,10 @@ from s2g_jax._io import write_atomic
 from s2g_jax.servo.controller import ServoParams
 
 GAINS_VERSION = 1
-_SCALARS = ("k_min", "k_max", "stall_ratio", "swing_compensation", "plant_damping", "plant_radius")
+_SCALARS = (
+    "k_min", "k_max", "stall_ratio", "swing_compensation", "plant_damping", "plant_radius",
+    "plant_rate", "plant_min_move",
+)  # fmt: skip
 _VECTORS = ("epsilon", "tolerance")
 _MATRICES = ("plant",)
 _COUNTS = ("max_regional_loops", "max_inner_ticks")
@@ -87,6 +91,12 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         raise GainsFileError("plant_damping must be >= 0")
     if not kw.get("plant_radius", 0.1) > 0:
         raise GainsFileError("plant_radius must be positive")
+    if not 0.0 <= kw.get("plant_rate", 0.0) <= 1.0:
+        raise GainsFileError("plant_rate must be in [0, 1]")
+    if kw.get("plant_rate", 0.0) > 0 and kw.get("plant_damping", 0.0) == 0:
+        raise GainsFileError("a learned plant (plant_rate > 0) needs plant_damping > 0")
+    if not kw.get("plant_min_move", 0.0) >= 0:
+        raise GainsFileError("plant_min_move must be >= 0")
     if "plant" in kw and kw.get("plant_damping", 0.0) == 0 and np.linalg.cond(kw["plant"]) > 1e6:
         raise GainsFileError("plant is singular: give it plant_damping > 0")
     p = ServoParams()
@@ -111,6 +121,8 @@ def servo_params_from_dict(d: dict) -> ServoParams:
         plant=jnp.asarray(kw.get("plant", p.plant), jnp.float32),
         plant_damping=kw.get("plant_damping", p.plant_damping),
         plant_radius=kw.get("plant_radius", p.plant_radius),
+        plant_rate=kw.get("plant_rate", p.plant_rate),
+        plant_min_move=kw.get("plant_min_move", p.plant_min_move),
     )
 
 

@@ -134,6 +134,8 @@ def sample_candidates(key: jax.Array, cfg: TuneConfig) -> ServoParams:
         plant=jnp.broadcast_to(jnp.eye(3), (n, 3, 3)),
         plant_damping=jnp.zeros((n,), jnp.float32),
         plant_radius=jnp.full((n,), 0.1, jnp.float32),
+        plant_rate=jnp.zeros((n,), jnp.float32),
+        plant_min_move=jnp.full((n,), 0.002, jnp.float32),
     )
 
 
