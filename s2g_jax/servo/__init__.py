@@ -2,7 +2,8 @@
 skeleton (Eq. 14-16), control-point compensation (Eq. 17), adaptive gain (Eq. 18),
 bimanual mapping (Eq. 20) and Algorithm 1's outer/inner loops as a state machine;
 and (beyond the paper) a linear model of where the print sits, given the skeleton,
-and a measured plant (how the print answers a grasp move) that commands are fitted to."""
+and a plant (how the print answers a grasp move), measured or learned online from the
+servo's own moves, that commands are fitted to."""
 
 from s2g_jax.servo.controller import (
     ALIGNED,
@@ -24,6 +25,7 @@ from s2g_jax.servo.controller import (
     servo_update,
     within_tolerance,
 )
+from s2g_jax.servo.plant_update import broyden_update, pair_move
 from s2g_jax.servo.print_model import (
     PrintModel,
     fit_print_model,
@@ -47,11 +49,13 @@ __all__ = [
     "ServoState",
     "adaptive_gain",
     "arm_displacements",
+    "broyden_update",
     "compensate",
     "fit_print_model",
     "init_servo",
     "invert_plant",
     "load_print_model",
+    "pair_move",
     "predict_marks",
     "print_model_meta",
     "print_model_mismatch",
