@@ -1,9 +1,10 @@
 """Small statistics for experiment reports: Welch's two-sample t-test, the paired
-t-test, Spearman's rank correlation and the temporal drift of a sequence of skeleton
-estimates.
+t-test, Spearman's rank correlation, the Mann-Whitney U test and the temporal drift
+of a sequence of skeleton estimates.
 
 NumPy float64 only (no SciPy at run time); the tests check them against
-``scipy.stats.ttest_ind(equal_var=False)``, ``ttest_rel`` and ``spearmanr``.
+``scipy.stats.ttest_ind(equal_var=False)``, ``ttest_rel``, ``spearmanr`` and
+``mannwhitneyu(method="asymptotic")``.
 """
 
 from __future__ import annotations
@@ -157,6 +158,31 @@ def spearman_rho(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     if abs(rho) == 1.0:
         return rho, 0.0
     return rho, _two_sided_t(rho * math.sqrt(df / (1.0 - rho * rho)), df)
+
+
+def mann_whitney_u(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Mann-Whitney U of sample a (n,) against b (m,) (U counts the pairs where a's
+    value is the larger, ties a half) and its two-sided p-value by the normal
+    approximation, with the tie and continuity corrections: do the two samples come
+    from one distribution? Raises ValueError on an empty or non-finite sample. Samples
+    whose values are all equal: U, NaN.
+
+    Example:
+        >>> u, p = mann_whitney_u(np.arange(10.0), np.arange(10.0) + 5)
+        >>> u, round(p, 3)
+        (12.5, 0.005)
+    """
+    x, y = _samples(a, b, 1, paired=False)
+    n, m = x.size, y.size
+    ranks = _ranks(np.concatenate([x, y]))
+    u = float(np.sum(ranks[:n]) - n * (n + 1) / 2)
+    _, counts = np.unique(np.concatenate([x, y]), return_counts=True)
+    total = n + m
+    var = n * m / 12.0 * ((total + 1) - np.sum(counts**3 - counts) / (total * (total - 1)))
+    if var <= 0:
+        return u, math.nan
+    z = (abs(u - n * m / 2.0) - 0.5) / math.sqrt(var)
+    return u, min(1.0, math.erfc(max(z, 0.0) / math.sqrt(2.0)))
 
 
 def _rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -258,3 +258,37 @@ def test_print_response_reads_moves_and_picks_each_moves_axis(monkeypatch):
     for bad in ("", ";", "1,2|3,4,5"):
         with pytest.raises((SystemExit, ValueError)):
             print_response.parse_sequences(bad)
+
+
+def test_start_classes_splits_trials_by_the_starts_sign_and_reads_every_record(
+    monkeypatch, tmp_path
+):
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import json
+
+    import numpy as np
+    import start_classes
+
+    from s2g_jax.sim.closed_loop import trial_starts
+
+    o = np.asarray(trial_starts(0, 40)[0])
+    same = np.sign(o[:, 1]) == np.sign(o[:, 2])
+    rmse = np.where(same, 9.0, 1.0) + 0.01 * np.arange(40)  # the one-sign starts end worse
+    record = tmp_path / "record.json"
+    record.write_text(json.dumps({"runs": {"a": {"per_trial": {"rmse_mm": rmse.tolist()}}}}))
+    floor = tmp_path / "print_floor.json"
+    report = {f"trial {i}": {"rmse_mm": float(x)} for i, x in enumerate(rmse[::-1])}
+    floor.write_text(json.dumps({"report": report}))
+    table = start_classes.main(start_classes.Config(records=(f"{record}:a", str(floor))))
+    row = table["a"]
+    assert row["same sign"]["trials"] == int(same.sum()) and 0 < same.sum() < 40
+    assert row["same sign"]["median_mm"] > 9.0 and row["opposite signs"]["median_mm"] < 1.5
+    assert row["opposite signs"]["under_2mm"] == 1.0 and row["same sign"]["under_4mm"] == 0.0
+    assert row["mann_whitney_p"] < 1e-4 and row["spearman_rho"] > 0
+    assert str(floor) in table  # the reversed run is read as its own
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"runs": {"a": {"per_trial": {}}}}))
+    with pytest.raises(SystemExit, match="no per-trial RMSE"):
+        start_classes.final_rmse(str(bad))
+    with pytest.raises(SystemExit, match="no run"):
+        start_classes.final_rmse(f"{record}:b")

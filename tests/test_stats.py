@@ -9,7 +9,13 @@ import scipy.stats
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from s2g_jax.stats import paired_t_test, regularized_beta, spearman_rho, welch_t_test
+from s2g_jax.stats import (
+    mann_whitney_u,
+    paired_t_test,
+    regularized_beta,
+    spearman_rho,
+    welch_t_test,
+)
 
 
 @settings(max_examples=60, deadline=None)
@@ -75,6 +81,22 @@ def test_spearman_matches_scipy_with_and_without_ties(n, coupling, levels, seed)
     assert math.isclose(p, ref.pvalue, rel_tol=1e-6, abs_tol=1e-9)
 
 
+@settings(max_examples=80, deadline=None)
+@given(n=st.integers(1, 40), m=st.integers(1, 40), shift=st.floats(-2, 2),
+       levels=st.integers(2, 50), seed=st.integers(0, 2**31 - 1))  # fmt: skip
+def test_mann_whitney_matches_scipy_with_and_without_ties(n, m, shift, levels, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, levels, n).astype(float)  # few levels: many ties
+    b = rng.integers(0, levels, m).astype(float) + np.round(shift * levels / 4)
+    u, p = mann_whitney_u(a, b)
+    ref = scipy.stats.mannwhitneyu(a, b, alternative="two-sided", method="asymptotic")
+    assert math.isclose(u, ref.statistic, rel_tol=1e-12, abs_tol=1e-12)
+    if np.all(np.concatenate([a, b]) == a[0]):
+        assert math.isnan(p)
+    else:
+        assert math.isclose(p, ref.pvalue, rel_tol=1e-9, abs_tol=1e-12)
+
+
 def test_paired_and_rank_tests_refuse_bad_samples():
     with pytest.raises(ValueError, match="same size"):
         paired_t_test(np.ones(3), np.ones(4))
@@ -82,6 +104,10 @@ def test_paired_and_rank_tests_refuse_bad_samples():
         spearman_rho(np.array([1.0, 2.0]), np.array([2.0, 1.0]))
     with pytest.raises(ValueError, match="non-finite"):
         spearman_rho(np.array([1.0, 2.0, np.inf]), np.array([2.0, 1.0, 0.0]))
+    with pytest.raises(ValueError, match="at least 1"):
+        mann_whitney_u(np.array([]), np.array([2.0, 1.0]))
+    with pytest.raises(ValueError, match="non-finite"):
+        mann_whitney_u(np.array([1.0, np.nan]), np.array([2.0, 1.0]))
     r = paired_t_test(np.arange(4.0), np.arange(4.0) + 1)  # every difference the same
     assert math.isnan(r.t) and math.isnan(r.p)
     assert spearman_rho(np.arange(5.0), 2 * np.arange(5.0)) == (1.0, 0.0)

@@ -1,0 +1,117 @@
+"""Which starts end in the tail: final RMSE by the sign of the start's sideways offset
+and turn (docs/paper_results.md, "Which starts end in the tail").
+
+A sideways move of the hem turns the print as well (it swings about a point far
+toward the collar). When a start is shifted and turned the same way (y and angle of
+one sign), taking out the shift turns the print further; with opposite signs it takes
+part of the turn out too. This script splits the trials of finished runs by that sign
+(the starts come from ``--seed``, as every runner draws them, `trial_starts`) and
+prints, per run and class, the median / p95 of the final feature RMSE, the share under
+2 and 4 mm, the Mann-Whitney p between the classes and Spearman's rho between the
+start's y x angle and the final RMSE.
+
+Runs are ``FILE[:RUN]``: a record of ``experiments/models/`` with ``runs`` (every run
+without ``:RUN``), a ``print_floor.py`` result, or an ``alignment.py`` result (its rows).
+
+    python experiments/start_classes.py --records models/print_floor_2cm_100_passes_h200.json
+    python experiments/start_classes.py --records /tmp/pf/print_floor.json --seed 0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+from _timing import parse_config, write_json  # experiments/_timing.py
+
+from s2g_jax.sim.closed_loop import trial_starts
+from s2g_jax.stats import mann_whitney_u, spearman_rho
+
+
+@dataclasses.dataclass
+class Config:
+    records: tuple[str, ...] = ("models/print_floor_2cm_100_passes_h200.json",)
+    seed: int = 0
+    out: str = ""  # JSON of the table; empty: print only
+
+
+def final_rmse(spec: str) -> dict[str, np.ndarray]:
+    """{run name: final RMSE per trial (mm)} of one ``FILE[:RUN]``."""
+    path, _, only = spec.partition(":")
+
+    def rows(name, v):  # one run's entry -> {name: per-trial list}
+        if "per_trial" in v:  # print_floor records
+            return {name: v["per_trial"]["rmse_mm"]}
+        if isinstance(v["rmse_mm"], dict):  # alignment.py: its rows
+            return {f"{name}/{r}" if name else r: x for r, x in v["rmse_mm"].items()}
+        return {name: v["rmse_mm"]}  # compare_runs.py rows
+
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+        if "runs" in doc:  # a record: named runs, or compare_runs.py's list of rows
+            runs = doc["runs"]
+            runs = {r["row"]: r for r in runs} if isinstance(runs, list) else runs
+            got = {k: x for name, v in runs.items() for k, x in rows(name, v).items()}
+        elif "report" in doc:  # print_floor.py: one run, trial i -> rmse_mm
+            n = sum(k.startswith("trial ") for k in doc["report"])
+            got = {path: [doc["report"][f"trial {i}"]["rmse_mm"] for i in range(n)]}
+        else:  # alignment.py
+            got = rows("", doc)
+        got = {k: np.asarray(v, np.float64).reshape(-1) for k, v in got.items()}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"{spec}: no per-trial RMSE in it ({type(e).__name__}: {e})") from None
+    if only:
+        if only not in got:
+            raise SystemExit(f"{spec}: no run {only!r}; it has {sorted(got)}")
+        got = {only: got[only]}
+    return got
+
+
+def class_table(rmse: np.ndarray, offsets: np.ndarray) -> dict:
+    """The classes of one run: ``rmse`` (N,) mm against the starts' ``offsets`` (N, 3)."""
+    y, angle = offsets[:, 1], offsets[:, 2]
+    same = np.sign(y) == np.sign(angle)
+    row = {}
+    for name, m in (("same sign", same), ("opposite signs", ~same)):
+        x = rmse[m]
+        row[name] = {
+            "trials": int(m.sum()),
+            "median_mm": float(np.median(x)) if x.size else float("nan"),
+            "p95_mm": float(np.percentile(x, 95)) if x.size else float("nan"),
+            "under_2mm": float(np.mean(x < 2.0)) if x.size else float("nan"),
+            "under_4mm": float(np.mean(x < 4.0)) if x.size else float("nan"),
+        }
+    both = same.any() and (~same).any()
+    row["mann_whitney_p"] = mann_whitney_u(rmse[same], rmse[~same])[1] if both else float("nan")
+    row["spearman_rho"], row["spearman_p"] = spearman_rho(y * angle, rmse)
+    return row
+
+
+def main(cfg: Config) -> dict:
+    runs = {}
+    for spec in cfg.records:
+        runs.update(final_rmse(spec))
+    largest = max(len(v) for v in runs.values())
+    offsets = np.asarray(trial_starts(cfg.seed, largest)[0], np.float64)
+    table = {name: class_table(x, offsets[: len(x)]) for name, x in runs.items()}
+    print(f"final RMSE by the start's y and turn (seed {cfg.seed}): median / p95 mm, "
+          "share < 2 / < 4 mm")  # fmt: skip
+    head = "| run | one sign (n) | opposite signs (n) | Mann-Whitney p | rho(y x angle, RMSE) |"
+    print(head + "\n|---|---|---|---|---|")
+    for name, row in table.items():
+        cells = [
+            f"{c['median_mm']:.2f} / {c['p95_mm']:.2f}, {c['under_2mm']:.2f} / "
+            f"{c['under_4mm']:.2f} ({c['trials']})"
+            for c in (row["same sign"], row["opposite signs"])
+        ]
+        print(f"| {name} | {cells[0]} | {cells[1]} | {row['mann_whitney_p']:.2g} | "
+              f"{row['spearman_rho']:.2f} (p {row['spearman_p']:.1g}) |")  # fmt: skip
+    if cfg.out:
+        write_json(cfg.out, {"config": dataclasses.asdict(cfg), "table": table})
+    return table
+
+
+if __name__ == "__main__":
+    main(parse_config(Config, __doc__))
