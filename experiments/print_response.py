@@ -36,7 +36,7 @@ from _timing import parse_config, write_json  # experiments/_timing.py
 
 from s2g_jax.compile_cache import enable_compilation_cache
 from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state
-from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy
+from s2g_jax.sim.print_metrics import print_strain_xy, rigid_floor_xy, rigid_offset_xy
 from s2g_jax.sim.response import after_moves, plant_from_answers, plant_moves, print_response
 from s2g_jax.sim.scene import observe
 
@@ -101,13 +101,15 @@ def sequence_table(scene, params, start, seqs: np.ndarray, cfg) -> list[dict]:
         ends = jnp.stack(  # 0 where a coarse mesh has no vertex there
             [jnp.sum(jnp.where(m, dx, 0)) / jnp.maximum(jnp.sum(m), 1) for m in ends_masks]
         )
-        return jnp.mean(f1 - f0, 0)[:2], stretch, rigid_floor_xy(f1, f0), affine, ends
+        turn = -rigid_offset_xy(f1, f0)[2]  # the print's own turn from its start
+        return jnp.mean(f1 - f0, 0)[:2], stretch, rigid_floor_xy(f1, f0), affine, ends, turn
 
     out = [np.asarray(a, np.float64) for a in jax.jit(jax.vmap(one))(jnp.asarray(seqs))]
     return [
         {"travel_mm": (1e3 * out[0][i]).tolist(), "stretch": out[1][i].tolist(),
          "rigid_floor_mm": 1e3 * out[2][i], "affine_floor_mm": 1e3 * out[3][i],
-         "top_dx_hem_collar_mm": (1e3 * out[4][i]).tolist()}
+         "top_dx_hem_collar_mm": (1e3 * out[4][i]).tolist(),
+         "turn_deg": float(np.degrees(out[5][i]))}
         for i in range(len(seqs))
     ]  # fmt: skip
 
@@ -166,12 +168,12 @@ def main(cfg: Config) -> dict:
               f" {'-' if r is None else f'{r:.2f}'}")  # fmt: skip
     rows = sequence_table(scene, params, taught, seqs, cfg)
     print(f"\n{head}: the print after each sequence of moves (dx mm, dy mm, dth deg)")
-    print(f"{'sequence':<44} travel x / y mm | stretch x / y | floor rigid / affine mm |"
-          " top dx hem / collar end mm")  # fmt: skip
+    print(f"{'sequence':<44} travel x / y mm | turn deg | stretch x / y |"
+          " floor rigid / affine mm | top dx hem / collar end mm")  # fmt: skip
     for s, r in zip(cfg.sequences.split(";"), rows, strict=True):
         ends = r["top_dx_hem_collar_mm"]
         print(f"{s:<44} {r['travel_mm'][0]:6.2f} {r['travel_mm'][1]:6.2f} |"
-              f" {r['stretch'][0]:.4f} {r['stretch'][1]:.4f} |"
+              f" {r['turn_deg']:7.3f} | {r['stretch'][0]:.4f} {r['stretch'][1]:.4f} |"
               f" {r['rigid_floor_mm']:5.2f} {r['affine_floor_mm']:5.2f} |"
               f" {ends[0]:7.2f} {ends[1]:7.2f}")  # fmt: skip
     print(f"\n{head}: the plant (print motion per unit pair move; m/m, m/rad, rad/m, rad/rad)"

@@ -20,7 +20,7 @@ from s2g_jax.servo import (
     servo_update,
 )
 from s2g_jax.servo.gains import GainsFileError, servo_params_from_dict
-from s2g_jax.servo.plant_update import broyden_update, pair_move, wrap_angle
+from s2g_jax.servo.plant_update import broyden_update, measured_pair_move, wrap_angle
 
 
 def rot(a):
@@ -33,18 +33,34 @@ def rot(a):
     st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(0.05, 0.4), st.floats(-3.1, 3.1),
     st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-1.5, 1.5),
 )  # fmt: skip
-def test_pair_move_recovers_a_rigid_move(mx, my, half, phi, dx, dy, turn):
+def test_measured_pair_move_recovers_a_rigid_move(mx, my, half, phi, dx, dy, turn):
     mid = np.array([mx, my])
     d = half * np.array([np.cos(phi), np.sin(phi)])
     before = np.stack([mid + d, mid - d])
     after = (before - mid) @ rot(turn).T + mid + [dx, dy]
-    got = np.asarray(pair_move(jnp.asarray(before, jnp.float32), jnp.asarray(after, jnp.float32)))
+    got = np.asarray(
+        measured_pair_move(jnp.asarray(before, jnp.float32), jnp.asarray(after, jnp.float32))
+    )
     np.testing.assert_allclose(got, [dx, dy, turn], atol=2e-5)
 
 
-def test_pair_move_of_coincident_grasps_has_no_turn():
+def test_measured_pair_move_undoes_the_cells_pair_move():
+    from s2g_jax.sim.response import pair_move
+
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        tools = jnp.asarray(rng.normal(size=(2, 3)) * 0.2, jnp.float32)
+        move = jnp.asarray(rng.normal(size=3) * [0.01, 0.01, 0.1], jnp.float32)
+        after = tools + pair_move(tools, move)
+        got = measured_pair_move(tools[:, :2], after[:, :2])
+        np.testing.assert_allclose(np.asarray(got), np.asarray(move), atol=2e-6)
+
+
+def test_measured_pair_move_of_coincident_grasps_has_no_turn():
     p = jnp.zeros((2, 2))
-    np.testing.assert_allclose(np.asarray(pair_move(p, p + 0.01)), [0.01, 0.01, 0.0], atol=1e-7)
+    np.testing.assert_allclose(
+        np.asarray(measured_pair_move(p, p + 0.01)), [0.01, 0.01, 0.0], atol=1e-7
+    )
     assert np.isclose(float(wrap_angle(jnp.float32(3 * np.pi / 2))), -np.pi / 2, atol=1e-6)
 
 
@@ -112,7 +128,7 @@ def run_linear_world(params, true_plant, start, ticks=40):
         c = jnp.mean(arms, axis=0)
         wanted = compensate(err, c)
         new_arms = arms + disp
-        left = wanted - a @ pair_move(arms, new_arms)  # still wanted, about c
+        left = wanted - a @ measured_pair_move(arms, new_arms)  # still wanted, about c
         err = jnp.concatenate([left[:2] + (jnp.eye(2) - rot2(left[2])) @ c, left[2:]])  # about 0
         return state, err, new_arms, info.reason
 

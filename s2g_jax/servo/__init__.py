@@ -25,7 +25,7 @@ from s2g_jax.servo.controller import (
     servo_update,
     within_tolerance,
 )
-from s2g_jax.servo.plant_update import broyden_update, pair_move
+from s2g_jax.servo.plant_update import broyden_update, measured_pair_move
 from s2g_jax.servo.print_model import (
     PrintModel,
     fit_print_model,
@@ -55,7 +55,7 @@ __all__ = [
     "init_servo",
     "invert_plant",
     "load_print_model",
-    "pair_move",
+    "measured_pair_move",
     "predict_marks",
     "print_model_meta",
     "print_model_mismatch",

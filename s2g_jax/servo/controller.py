@@ -21,7 +21,7 @@ from s2g_jax._checks import check_shape
 from s2g_jax.geometry.distance import masked_mean
 from s2g_jax.geometry.kabsch import kabsch_2d, rot2, se2_error
 from s2g_jax.geometry.platen import Platen, unfold_to_platen
-from s2g_jax.servo.plant_update import broyden_update, pair_move, wrap_angle
+from s2g_jax.servo.plant_update import broyden_update, measured_pair_move, wrap_angle
 
 #: Reason codes of `ServoInfo.reason`.
 MOVING, ALIGNED, MAX_LOOPS, INVALID_ESTIMATE, DEGENERATE_REGION = 0, 1, 2, 3, 4
@@ -387,7 +387,7 @@ def servo_update(
     answer = state.last_wanted - wanted(before, state.last_ctrl)
     answer = answer.at[2].set(wrap_angle(answer[2]))
     learned_plant, learned = broyden_update(
-        plant, pair_move(state.last_arms, p_arms), answer, params.plant_rate,
+        plant, measured_pair_move(state.last_arms, p_arms), answer, params.plant_rate,
         params.plant_radius, params.plant_min_move,
     )  # fmt: skip
     learns = (state.last_region >= 0) & ~state.done & est_ok & errors_valid[before] & learned

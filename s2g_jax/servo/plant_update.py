@@ -6,7 +6,7 @@ the print against the pair), so a servo may instead refine its plant after every
 command from what the move did, as uncalibrated visual servoing does. Two pieces,
 each for one world:
 
-- `pair_move`: the rigid move (dx, dy, dtheta) that took the grasp pair from one
+- `measured_pair_move`: the rigid move (dx, dy, dtheta) that took the grasp pair from one
   position to the next (midpoint shift, turn of the line between the grasps).
 - `broyden_update`: the rank-one change of the plant that makes it predict the last
   answer (the secant condition), scaled by a learning rate, in the same turn-weighted
@@ -26,15 +26,16 @@ def wrap_angle(a: jax.Array) -> jax.Array:
     return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
 
 
-def pair_move(before: jax.Array, after: jax.Array) -> jax.Array:
+def measured_pair_move(before: jax.Array, after: jax.Array) -> jax.Array:
     """(3,) = (dx, dy, dtheta) (m, m, rad): the rigid move about the grasps' midpoint
     that takes the pair ``before`` (2, 2) to ``after`` (2, 2) (rows: left, right grasp
-    in the plane). dx, dy shift the midpoint; dtheta turns the line between the grasps
-    (CCW positive, wrapped to [-pi, pi)). A pair whose grasps coincide has no line:
-    its turn is 0.
+    in the plane); the inverse of `sim.response.pair_move`. dx, dy shift the midpoint;
+    dtheta turns the line between the grasps (CCW positive, in [-pi, pi]). A pair whose
+    grasps coincide has no line: its turn is 0.
 
     Example:
-        >>> pair_move(jnp.array([[0.0, 0.1], [0.0, -0.1]]), jnp.array([[0.01, 0.1], [0.01, -0.1]]))
+        >>> before = jnp.array([[0.0, 0.1], [0.0, -0.1]])
+        >>> measured_pair_move(before, before + jnp.array([0.01, 0.0]))
         Array([0.01, 0.  , 0.  ], dtype=float32)
     """
     check_shape("before", before, (2, 2))
