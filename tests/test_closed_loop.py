@@ -481,6 +481,15 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features, tiny
     free_turns = np.abs([float(pair_turn(t)) for t in free["final_tools"]])
     starts = np.abs(np.asarray(offsets[order])[:, 2])  # the dressing's turn
     assert np.all(turns < 0.3 * starts) and np.all(turns < free_turns - 0.004), (turns, free_turns)
+    # The learned plant reaches the cell (traced as well): the first command is the
+    # fixed plant's, so both runs see the same errors at both ticks; the second is
+    # fitted to what the first did, so the trials end elsewhere.
+    damped = ServoParams(plant_damping=0.01, plant_min_move=0.0)
+    fixed = run(offsets[order], keys[order], damped, fast)
+    learned = run(offsets[order], keys[order], damped.replace(plant_rate=1.0), fast)
+    np.testing.assert_array_equal(learned["errors_per_tick"], fixed["errors_per_tick"])
+    assert np.all(np.isfinite(learned["rmse"]))
+    assert np.all(np.abs(learned["rmse"] - fixed["rmse"]) > 1e-6), (learned["rmse"], fixed["rmse"])
     assert set(np.unique(one["region_per_tick"])) <= {-1, 0}
     assert len(one["seconds"]) == 2
     # The goal is `dress_taught`'s taught state.
