@@ -22,13 +22,16 @@ from s2g_jax.sim.dress import grasp_vertices
 from s2g_jax.sim.scene import observe
 
 
-def print_cell(passes: int, garment: str = "M-short") -> types.SimpleNamespace:
-    """The global print-region servo's cell at 2 cm with ``passes`` distance passes:
+def print_cell(
+    passes: int, garment: str = "M-short", shear: float | None = None
+) -> types.SimpleNamespace:
+    """The global print-region servo's cell at 2 cm with ``passes`` distance passes
+    (and ``shear``, `AlignmentSetup.shear_compliance`; None: the default mesh):
     setup, mesh, scene, params, start, skeleton, grasp (ids), taught (state), desired
     (the taught marks (4, 3)) and goal (`servo_goal` with the default estimate noise)."""
     setup = AlignmentSetup(
         garment=garment, method="global", regions="print", spacing=0.02,
-        distance_passes=passes,
+        distance_passes=passes, shear_compliance=shear,
     )  # fmt: skip
     mesh, scene, params, start = setup_cell(setup)
     taught = taught_state(setup)

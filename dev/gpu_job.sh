@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -100,6 +100,12 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         export XLA_PYTHON_CLIENT_PREALLOCATE=false
         for g in ${PF_GARMENTS:-S-short L-short M-long}; do
           run pf${P}_$g bash -c "cd experiments && python3 print_floor.py --garment $g --trials $N --spacing 0.02 --distance-passes $P --gains ../dev/gains/${PF_GAINS:-tol07_long}.json --out $R/pf${P}_$g/print_floor.json" &
+        done
+        wait ;;
+  shear) N=${ALIGN_TRIALS:-100}; P=${PF_PASSES:-4}  # the print-region servo with softer shear edges, 2 cm
+        export XLA_PYTHON_CLIENT_PREALLOCATE=false
+        for c in ${SHEARS:-0.003 0.01 0.03}; do
+          run sh${P}_$c bash -c "cd experiments && python3 print_floor.py --trials $N --spacing 0.02 --distance-passes $P --shear-compliance $c --gains ../dev/gains/${PF_GAINS:-tol07_long}.json --out $R/sh${P}_$c/print_floor.json" &
         done
         wait ;;
   teach4) mkdir -p $R/taught  # taught states of the 4-pass cloth at 2 cm (into the checkout and $R/taught)

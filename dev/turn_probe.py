@@ -1,8 +1,10 @@
 """Probe: how the worst print-region trials turn, tick by tick (CPU, a few trials).
 
-TRIALS="17,23,28" PASSES=4 GAINS=dev/gains/tol07_long.json BOUND_DEG=inf python dev/turn_probe.py
+TRIALS="17,23,28" PASSES=4 GAINS=dev/gains/tol07_long.json BOUND_DEG=inf SHEAR=none \
+    python dev/turn_probe.py
 Prints per tick the print's rigid offset from its goal (shift mm, turn deg), the grasp
-pair's heading change from the start (deg) and the servo's reason code.
+pair's heading change from the start (deg) and the servo's reason code. SHEAR: the
+cloth's `AlignmentSetup.shear_compliance` (m/N; none: the default mesh).
 """
 
 import os
@@ -17,7 +19,10 @@ from s2g_jax.sim.print_metrics import rigid_offset_xy
 from s2g_jax.sim.scene import Workspace, observe, pair_turn
 
 ids = [int(v) for v in os.environ.get("TRIALS", "17,23,28").split(",")]
-cell = print_cell(int(os.environ.get("PASSES", "4")))
+shear = os.environ.get("SHEAR", "none")
+cell = print_cell(
+    int(os.environ.get("PASSES", "4")), shear=None if shear == "none" else float(shear)
+)
 sp = load_gains(os.environ.get("GAINS", "dev/gains/tol07_long.json"))
 bound = np.radians(float(os.environ.get("BOUND_DEG", "inf")))  # Workspace.max_pair_turn
 config = TrialConfig(workspace=Workspace(max_pair_turn=bound))

@@ -71,6 +71,9 @@ class Config:
     # Gauss-Seidel passes over the cloth's distance constraints per substep
     # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
     distance_passes: int = 1
+    # compliance of the mesh's cell diagonals alone (ClothParams.shear_compliance,
+    # m/N; larger: cloth that shears more easily); negative: as every other edge
+    shear_compliance: float = -1.0
     # largest turn of the grasp pair from +y (Workspace.max_pair_turn), degrees; inf: none
     max_pair_turn_deg: float = float("inf")
     gains: str = ""
@@ -227,6 +230,7 @@ def main(cfg: Config) -> dict:
                 side_friction=cfg.side_friction,
                 distance_pass=cfg.distance_pass,
                 distance_passes=cfg.distance_passes,
+                shear_compliance=None if cfg.shear_compliance < 0 else cfg.shear_compliance,
             )
             setups[g, m] = setup.quick() if cfg.quick else setup
     # per garment, the print model checked against its setups before anything runs

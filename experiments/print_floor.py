@@ -70,6 +70,9 @@ class Config:
     # Gauss-Seidel passes over the cloth's distance constraints per substep
     # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
     distance_passes: int = 1
+    # compliance of the mesh's cell diagonals alone (ClothParams.shear_compliance,
+    # m/N; larger: cloth that shears more easily); negative: as every other edge
+    shear_compliance: float = -1.0
     # largest turn of the grasp pair from +y (Workspace.max_pair_turn), degrees; inf: none
     max_pair_turn_deg: float = float("inf")
     ticks: int = 40
@@ -147,6 +150,7 @@ def main(cfg: Config) -> dict:
         num_ticks=cfg.ticks, steps_per_tick=cfg.steps_per_tick,
         num_substeps=cfg.substeps, side_friction=cfg.side_friction,
         distance_passes=cfg.distance_passes,
+        shear_compliance=None if cfg.shear_compliance < 0 else cfg.shear_compliance,
     )  # fmt: skip
     setup = setup.quick() if cfg.quick else setup
     servo_params = load_gains(cfg.gains) if cfg.gains else ServoParams()

@@ -60,6 +60,9 @@ class Config:
     # Gauss-Seidel passes over the cloth's distance constraints per substep
     # (ClothModel.distance_passes; more: stiffer cloth, closer to MuJoCo flex)
     distance_passes: int = 1
+    # compliance of the mesh's cell diagonals alone (ClothParams.shear_compliance,
+    # m/N; larger: cloth that shears more easily); negative: as every other edge
+    shear_compliance: float = -1.0
     out: str = "outputs/print_response/print_response.json"
     quick: bool = False
 
@@ -136,6 +139,7 @@ def main(cfg: Config) -> dict:
     setup = AlignmentSetup(
         garment=cfg.garment, spacing=cfg.spacing, num_substeps=cfg.substeps,
         distance_passes=cfg.distance_passes,
+        shear_compliance=None if cfg.shear_compliance < 0 else cfg.shear_compliance,
     )  # fmt: skip
     setup = setup.quick() if cfg.quick else setup
     _, scene, params, _ = setup_cell(setup)

@@ -240,6 +240,9 @@ class AlignmentSetup:
         distance_passes: `ClothModel.distance_passes`, Gauss-Seidel passes over the
             cloth's distance constraints per substep (more: stiffer, closer to
             MuJoCo C flex, slower).
+        shear_compliance: `ClothParams.shear_compliance`: None (the shear edges as
+            every other edge) or the compliance of the mesh's cell diagonals alone
+            (m/N; larger shears more easily). Needs ``distance_pass="xla"``.
     """
 
     garment: str = "M-short"
@@ -257,6 +260,7 @@ class AlignmentSetup:
     side_friction: float = 1.0
     distance_pass: str = "xla"
     distance_passes: int = 1
+    shear_compliance: float | None = None
 
     def __post_init__(self) -> None:
         check_distance_pass(self.distance_pass)
@@ -274,6 +278,11 @@ class AlignmentSetup:
             raise ValueError(f"friction must be >= 0, got {self.friction}")
         if not 0 <= self.side_friction <= 1:
             raise ValueError(f"side_friction must be in [0, 1], got {self.side_friction}")
+        if self.shear_compliance is not None:
+            if not self.shear_compliance >= 0:
+                raise ValueError(f"shear_compliance must be >= 0, got {self.shear_compliance}")
+            if self.distance_pass != "xla":
+                raise ValueError("shear_compliance needs distance_pass='xla'")
 
     def quick(self) -> AlignmentSetup:
         """A coarse, short version of this setup for a minute-sized CPU check."""
@@ -309,7 +318,11 @@ def setup_cell(setup: AlignmentSetup):
         distance_pass=setup.distance_pass, distance_passes=setup.distance_passes
     )
     scene = scene.replace(cloth=cloth)
-    params = ClothParams(friction=setup.friction, side_friction_scale=setup.side_friction)
+    params = ClothParams(
+        friction=setup.friction,
+        side_friction_scale=setup.side_friction,
+        shear_compliance=setup.shear_compliance,
+    )
     return mesh, scene, params, dressed_start(setup, mesh, scene, params)
 
 

@@ -40,6 +40,10 @@ class ClothModel:
             (M where none does): updates are gathers, not scatters.
         con_sign: (C, V) float32, +1 if the vertex is that constraint's first end,
             -1 if its second, 0 if none.
+        con_shear: (C, M) bool, True for the stretch edges that are the long
+            diagonal of every triangle they border (the cell diagonals of a grid
+            mesh): in-plane shear loads these, and `ClothParams.shear_compliance`
+            can soften them alone.
         layer_pairs: (P, 2) int32, (outer, inner) vertex pairs of the two layers;
             outside the board the outer one is kept ``layer_gap`` farther from it.
         faces: (F, 3) int32, triangles (for rendering and area).
@@ -62,6 +66,7 @@ class ClothModel:
     con_valid: jax.Array
     con_slot: jax.Array
     con_sign: jax.Array
+    con_shear: jax.Array
     layer_pairs: jax.Array
     faces: jax.Array
     distance_pass: str = struct.field(pytree_node=False, default="xla")
@@ -78,6 +83,13 @@ class ClothParams:
 
     Attributes:
         stretch_compliance: () XPBD compliance of edges (m/N); 0 is inextensible.
+        shear_compliance: None, or () compliance of the shear edges alone
+            (`ClothModel.con_shear`, m/N). None (the default) treats them as every
+            other edge. A triangle mesh whose edges all have one compliance resists
+            in-plane shear about as much as stretch; woven and knitted cloth shears far
+            more easily than it stretches, so a larger value here is the softer shear
+            of real cloth. Not supported by the fused step (``distance_pass="xla"``
+            only).
         bend_compliance: () compliance of bending pairs (m/N); large is limp.
         damping: () linear velocity damping rate (1/s).
         gravity: (3,) m/s^2.
@@ -100,6 +112,7 @@ class ClothParams:
     """
 
     stretch_compliance: jax.Array | float = 1e-7
+    shear_compliance: jax.Array | float | None = None
     bend_compliance: jax.Array | float = 1.0
     damping: jax.Array | float = 1.0
     gravity: jax.Array = struct.field(default_factory=lambda: jnp.array([0.0, 0.0, -9.81]))
@@ -191,15 +204,19 @@ def build_cloth(
     bend_rest = _unfolded_distance(rest, bend_edge, c, d)
     stretch_rest = np.linalg.norm(rest[stretch[:, 0]] - rest[stretch[:, 1]], axis=1)
 
+    shear = _shear_edges(rest, key, opp, stretch)
+
     pairs = np.concatenate([stretch, bend])
     rest_len = np.concatenate([stretch_rest, bend_rest])
     is_bend = np.concatenate([np.zeros(len(stretch), bool), np.ones(len(bend), bool)])
+    is_shear = np.concatenate([shear, np.zeros(len(bend), bool)])
     colour = _greedy_colouring(pairs, nv)
     n_col = int(colour.max()) + 1
     m = int(np.bincount(colour).max())
     idx = np.zeros((n_col, m, 2), np.int32)
     rl = np.zeros((n_col, m), np.float32)
     bd = np.zeros((n_col, m), bool)
+    sh = np.zeros((n_col, m), bool)
     valid = np.zeros((n_col, m), bool)
     slot = np.full((n_col, nv), m, np.int32)
     sign = np.zeros((n_col, nv), np.float32)
@@ -208,6 +225,7 @@ def build_cloth(
         idx[k, : len(sel)] = pairs[sel]
         rl[k, : len(sel)] = rest_len[sel]
         bd[k, : len(sel)] = is_bend[sel]
+        sh[k, : len(sel)] = is_shear[sel]
         valid[k, : len(sel)] = True
         slot[k, pairs[sel, 0]] = np.arange(len(sel))
         slot[k, pairs[sel, 1]] = np.arange(len(sel))
@@ -226,9 +244,28 @@ def build_cloth(
         con_valid=jax.device_put(valid),
         con_slot=jax.device_put(slot),
         con_sign=jax.device_put(sign),
+        con_shear=jax.device_put(sh),
         layer_pairs=jax.device_put(lp.reshape(-1, 2)),
         faces=jax.device_put(np.asarray(faces, np.int32)),
     )
+
+
+def _shear_edges(rest, half_key, half_opp, stretch, ratio: float = 1.2) -> np.ndarray:
+    """(E,) bool for the unique edges ``stretch`` (E, 2): True where the edge is, in
+    every triangle it borders, longer than ``ratio`` x each of the triangle's other two
+    edges (a grid cell's diagonal: sqrt(2) x its sides). ``half_key`` (H, 2) sorted
+    edge ends and ``half_opp`` (H,) the opposite vertex of each half-edge."""
+
+    def length(a, b):
+        return np.linalg.norm(rest[a] - rest[b], axis=1)
+
+    own = length(half_key[:, 0], half_key[:, 1])
+    others = np.maximum(length(half_key[:, 0], half_opp), length(half_key[:, 1], half_opp))
+    long = own > ratio * others
+    _, which = np.unique(half_key, axis=0, return_inverse=True)
+    every = np.ones(len(stretch), bool)
+    np.logical_and.at(every, which.reshape(-1), long)
+    return every
 
 
 def _unfolded_distance(rest: np.ndarray, edge: np.ndarray, c: np.ndarray, d: np.ndarray):
@@ -286,7 +323,8 @@ def _distance_pass(topo, x, w, alpha, alpha_b):
     """One Gauss-Seidel pass over the colours for ``x`` (V, *B, 3), ``w`` (V, *B) and
     compliances ``alpha``, ``alpha_b`` (*B) over h^2; ``B`` is empty for one world and
     the world axis for many (vertex-major: each gathered vertex is one contiguous row
-    of all worlds). ``topo``: the `_TOPOLOGY` arrays of a `ClothModel`.
+    of all worlds). ``topo``: the `_TOPOLOGY` arrays of a `ClothModel`, and
+    optionally a seventh, (C, M) compliance over h^2 added to each constraint's.
 
     For one world the colours are a Python loop, unrolled into the compiled program:
     on 2 CPU cores one world of the 5 cm shirt stepped 1.7x faster than with a
@@ -297,12 +335,14 @@ def _distance_pass(topo, x, w, alpha, alpha_b):
     tail = (slice(None),) + (None,) * (x.ndim - 2)  # (M,) -> (M, *1) against (M, *B)
 
     def colour(x, c):
-        idx, rest, bend, valid, slot, sign = c
+        idx, rest, bend, valid, slot, sign, *extra = c
         i, j = idx[:, 0], idx[:, 1]
         d = x[i] - x[j]
         dist = jnp.sqrt(dot3(d, d) + 1e-18)
         n = d / dist[..., None]
         a = jnp.where(bend[tail], alpha_b, alpha)
+        if extra:  # per-constraint compliance added to the class's (the shear edges')
+            a = a + extra[0][tail]
         dl = -(dist - rest[tail]) / (w[i] + w[j] + a + 1e-12)
         dl = jnp.where(valid[tail], dl, 0.0)
         corr = jnp.concatenate([dl[..., None] * n, jnp.zeros((1, *x.shape[1:]), x.dtype)])
@@ -408,6 +448,9 @@ def _solve_distances(model: ClothModel, params: ClothParams, x, w, h):
     alpha = jnp.asarray(params.stretch_compliance, x.dtype) / h**2
     alpha_b = jnp.asarray(params.bend_compliance, x.dtype) / h**2
     topo = tuple(getattr(model, name) for name in _TOPOLOGY)
+    if params.shear_compliance is not None:  # the shear edges' own compliance
+        alpha_s = jnp.asarray(params.shear_compliance, x.dtype) / h**2
+        topo = (*topo, jnp.where(model.con_shear, alpha_s - alpha, 0.0).astype(x.dtype))
     if model.distance_passes == 1:
         return _distance_pass_one(topo, x, w, alpha, alpha_b)
     one = lambda _, y: _distance_pass_one(topo, y, w, alpha, alpha_b)  # noqa: E731
@@ -547,6 +590,11 @@ def cloth_step(
     check_distance_pass(model.distance_pass)
     check_distance_passes(model.distance_passes)
     if model.distance_pass != "xla":  # the whole step as one kernel (`cloth_fused`)
+        if params.shear_compliance is not None:
+            raise ValueError(
+                "ClothParams.shear_compliance needs ClothModel.distance_pass='xla'; "
+                f"the {model.distance_pass!r} step has one compliance for all edges"
+            )
         run = _fused_step_one(model.distance_pass == "fused-interpret", num_substeps)
         x, v = run(model, params, state.x, state.v, pins, dt)
         return ClothState(x=x, v=v)

@@ -36,7 +36,7 @@ FORMAT = 1
 #: `AlignmentSetup` fields that decide how the taught shirt is dressed.
 KEY_FIELDS = ("garment", "spacing", "num_substeps", "free_steps", "held_steps", "pull", "friction")
 #: later dressing fields and their defaults (part of the key only when not the default)
-OPTIONAL_KEY_FIELDS = {"side_friction": 1.0, "distance_passes": 1}
+OPTIONAL_KEY_FIELDS = {"side_friction": 1.0, "distance_passes": 1, "shear_compliance": None}
 DEFAULT_DIR = Path(__file__).resolve().parent.parent / "assets" / "taught"
 
 

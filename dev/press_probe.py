@@ -1,0 +1,70 @@
+"""Probe: does a pad pressed on the shirt near the collar turn the print? (CPU)
+
+PASSES=4 PAD_X=0.20 PAD_R=0.03 DRAGS="0,0.02;0,-0.02;0.01,0" RELEASE=none python dev/press_probe.py
+From the taught state, with the hem grasps held where they are (RELEASE=right lets the
+right gripper go first, as when that arm is the one that presses), a pad pins the
+front layer's vertices within PAD_R (m) of (PAD_X, 0) on the board's top and drags
+them in-plane by each (dx, dy) (m) over 0.5 s, holds 0.5 s, lifts, and the cloth
+settles 1.5 s. Prints the print's rigid offset from the taught print (shift mm, turn
+deg) with the pad down and after it lifts, and the turn per mm of drag.
+"""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from _probe_cell import print_cell
+
+from s2g_jax.sim.arms import min_jerk
+from s2g_jax.sim.cloth import Pins, cloth_step
+from s2g_jax.sim.print_metrics import rigid_floor_xy, rigid_offset_xy
+from s2g_jax.sim.scene import observe
+
+cell = print_cell(int(os.environ.get("PASSES", "4")))
+scene, params, taught, desired = cell.scene, cell.params, cell.taught, cell.desired
+pad_x, pad_r = float(os.environ.get("PAD_X", "0.20")), float(os.environ.get("PAD_R", "0.03"))
+drags = [[float(v) for v in d.split(",")] for d in os.environ.get("DRAGS", "0,0.02").split(";")]
+release = os.environ.get("RELEASE", "none")
+x0 = np.asarray(taught.cloth.x)
+top = np.asarray(cell.mesh.layer) != 1
+near = np.hypot(x0[:, 0] - pad_x, x0[:, 1]) < pad_r
+pad = np.flatnonzero(top & near & (x0[:, 2] > x0[top, 2].max() - 0.01))
+print(f"pad: {len(pad)} vertices at x {pad_x} m, radius {pad_r} m; release {release}")
+dt = scene.layout.timestep * scene.arm_substeps
+held = taught.grasp.pins(observe(scene, taught)["tools"])
+if release == "right":
+    k = held.index.shape[0] // 2
+    held = held.replace(active=held.active.at[k:].set(False))
+steps = lambda t: round(t / dt)  # noqa: E731
+
+
+@jax.jit
+def run(drag):
+    drag3 = jnp.concatenate([drag, jnp.zeros(1)])
+
+    def step(cl, k, pressed):
+        s = min_jerk(k * dt, 0.5)
+        target = jnp.asarray(x0[pad]) + s * drag3
+        pins = Pins(
+            jnp.concatenate([held.index, jnp.asarray(pad, jnp.int32)]),
+            jnp.concatenate([held.target, target]),
+            jnp.concatenate([held.active, jnp.full(len(pad), pressed)]),
+        )
+        return cloth_step(scene.cloth, params, cl, pins, dt, cell.setup.num_substeps)
+
+    cl = jax.lax.fori_loop(0, steps(1.0), lambda k, c: step(c, k + 1, True), taught.cloth)
+    down = observe(scene, taught.replace(cloth=cl))["features"]
+    cl = jax.lax.fori_loop(0, steps(1.5), lambda k, c: step(c, 0, False), cl)
+    up = observe(scene, taught.replace(cloth=cl))["features"]
+    return [(rigid_offset_xy(f, desired), rigid_floor_xy(f, desired)) for f in (down, up)]
+
+
+for d in drags:
+    (od, fd), (ou, fu) = jax.tree.map(np.asarray, run(jnp.asarray(d, jnp.float32)))
+    mm = 1e3 * np.hypot(*d)
+    print(f"drag ({1e3 * d[0]:.0f}, {1e3 * d[1]:.0f}) mm: pad down: print dx {1e3 * od[0]:.2f} "
+          f"dy {1e3 * od[1]:.2f} mm turn {np.degrees(od[2]):.3f} deg floor {1e3 * fd:.2f} mm; "
+          f"lifted: dx {1e3 * ou[0]:.2f} dy {1e3 * ou[1]:.2f} mm turn {np.degrees(ou[2]):.3f} "
+          f"deg ({np.degrees(ou[2]) / max(mm, 1e-9):.3f} deg/mm) floor {1e3 * fu:.2f} mm",
+          flush=True)  # fmt: skip
