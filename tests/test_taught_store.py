@@ -61,6 +61,11 @@ def test_round_trip_and_refusals(tmp_path):
     assert "side_friction" not in key
     low = taught_key(dataclasses.replace(SETUP, side_friction=0.5), TAUGHT_DRESSINGS, TAUGHT_RADIUS)
     assert low == key | {"side_friction": 0.5} and taught_path(tmp_path, low) != path
+    assert "shear_compliance" not in key
+    soft = taught_key(
+        dataclasses.replace(SETUP, shear_compliance=0.01), TAUGHT_DRESSINGS, TAUGHT_RADIUS
+    )
+    assert soft == key | {"shear_compliance": 0.01} and taught_path(tmp_path, soft) != path
     # a cell state of another shape (another mesh)
     with pytest.raises(TaughtFileError, match="do not fit"):
         load_taught(path, key, _like(dataclasses.replace(SETUP, spacing=0.09)))
