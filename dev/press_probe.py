@@ -1,12 +1,15 @@
 """Probe: does a pad pressed on the shirt near the collar turn the print? (CPU)
 
-PASSES=4 PAD_X=0.20 PAD_R=0.03 DRAGS="0,0.02;0,-0.02;0.01,0" RELEASE=none python dev/press_probe.py
+PASSES=4 PAD_X=0.20 PAD_R=0.03 DRAGS="0,0.02;0,-0.02;0.02,0;0,0" RELEASE=none \
+    python dev/press_probe.py
 From the taught state, with the hem grasps held where they are (RELEASE=right lets the
 right gripper go first, as when that arm is the one that presses), a pad pins the
 front layer's vertices within PAD_R (m) of (PAD_X, 0) on the board's top and drags
 them in-plane by each (dx, dy) (m) over 0.5 s, holds 0.5 s, lifts, and the cloth
 settles 1.5 s. Prints the print's rigid offset from the taught print (shift mm, turn
-deg) with the pad down and after it lifts, and the turn per mm of drag.
+deg) with the pad down and after it lifts, and the turn per mm of drag. The offsets
+are `rigid_offset_xy(print, taught print)`, the move that would take the print back,
+so a drag toward +y reads as a negative dy; a zero drag measures the release alone.
 """
 
 import os
@@ -63,8 +66,9 @@ def run(drag):
 for d in drags:
     (od, fd), (ou, fu) = jax.tree.map(np.asarray, run(jnp.asarray(d, jnp.float32)))
     mm = 1e3 * np.hypot(*d)
+    per_mm = f"{np.degrees(ou[2]) / mm:.3f} deg/mm" if mm > 0 else "no drag"
     print(f"drag ({1e3 * d[0]:.0f}, {1e3 * d[1]:.0f}) mm: pad down: print dx {1e3 * od[0]:.2f} "
           f"dy {1e3 * od[1]:.2f} mm turn {np.degrees(od[2]):.3f} deg floor {1e3 * fd:.2f} mm; "
           f"lifted: dx {1e3 * ou[0]:.2f} dy {1e3 * ou[1]:.2f} mm turn {np.degrees(ou[2]):.3f} "
-          f"deg ({np.degrees(ou[2]) / max(mm, 1e-9):.3f} deg/mm) floor {1e3 * fu:.2f} mm",
+          f"deg ({per_mm}) floor {1e3 * fu:.2f} mm",
           flush=True)  # fmt: skip
