@@ -89,10 +89,22 @@ def class_table(rmse: np.ndarray, offsets: np.ndarray) -> dict:
     return row
 
 
+def run_seed(spec: str) -> int | None:
+    """The seed a ``FILE[:RUN]`` says its trials were drawn with (its ``config``), or
+    None where it does not say (the older records name theirs in ``what``)."""
+    with open(spec.partition(":")[0]) as f:
+        doc = json.load(f)
+    seed = doc.get("config", {}).get("seed") if isinstance(doc.get("config"), dict) else None
+    return None if seed is None else int(seed)
+
+
 def main(cfg: Config) -> dict:
     runs = {}
     for spec in cfg.records:
         runs.update(final_rmse(spec))
+        seed = run_seed(spec)
+        if seed is not None and seed != cfg.seed:
+            raise SystemExit(f"{spec}: its trials are of seed {seed}; pass --seed {seed}")
     largest = max(len(v) for v in runs.values())
     offsets = np.asarray(trial_starts(cfg.seed, largest)[0], np.float64)
     table = {name: class_table(x, offsets[: len(x)]) for name, x in runs.items()}

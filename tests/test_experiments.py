@@ -292,3 +292,9 @@ def test_start_classes_splits_trials_by_the_starts_sign_and_reads_every_record(
         start_classes.final_rmse(str(bad))
     with pytest.raises(SystemExit, match="no run"):
         start_classes.final_rmse(f"{record}:b")
+    # a run of another seed started elsewhere: refused, with the flag to pass
+    other = tmp_path / "seed3.json"
+    other.write_text(json.dumps({"config": {"seed": 3}, "report": report}))
+    with pytest.raises(SystemExit, match="pass --seed 3"):
+        start_classes.main(start_classes.Config(records=(str(other),)))
+    assert start_classes.main(start_classes.Config(records=(str(other),), seed=3))
