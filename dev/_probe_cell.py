@@ -1,5 +1,6 @@
 """What the dev/ probes share: the M short cell at 2 cm with the print regions, its
-taught state and servo goal, and the long-range tethers of the tether probes.
+taught state and servo goal, the patch a pad or clamp holds, and the long-range
+tethers of the tether probes.
 (Scripts in dev/ run as ``python dev/NAME.py``, so this imports as ``_probe_cell``.)"""
 
 from __future__ import annotations
@@ -42,6 +43,15 @@ def print_cell(
         skeleton=servo_skeleton(setup), grasp=grasp_vertices(mesh, setup.grasp_offset),
         taught=taught, desired=seen["features"], goal=goal,
     )  # fmt: skip
+
+
+def top_patch(mesh, x: np.ndarray, centre, radius: float) -> np.ndarray:
+    """Ids of the vertices off the back layer that lie on the board's top (within 1 cm
+    of the highest of them) within ``radius`` (m) of ``centre`` (x, y) in the plane, for
+    cloth positions x (V, 3): what a pad or clamp pressed there holds."""
+    top = np.asarray(mesh.layer) != 1
+    near = np.hypot(x[:, 0] - centre[0], x[:, 1] - centre[1]) < radius
+    return np.flatnonzero(top & near & (x[:, 2] > x[top, 2].max() - 0.01))
 
 
 def tether_limits(scene, mesh, held: np.ndarray, front_only: bool) -> tuple[jax.Array, jax.Array]:

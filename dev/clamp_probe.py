@@ -19,7 +19,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _probe_cell import print_cell
+from _probe_cell import print_cell, top_patch
 
 from s2g_jax import _struct as struct
 from s2g_jax.servo.gains import load_gains
@@ -106,8 +106,7 @@ for i in ids:
     print(f"trial {i}:")
     report("servo end", st)
     x = np.asarray(st.cloth.x)
-    near = np.hypot(x[:, 0] - cx, x[:, 1] - np.mean(x[top, 1])) < cr
-    clamp = np.flatnonzero(top & near & (x[:, 2] > x[top, 2].max() - 0.01))
+    clamp = top_patch(cell.mesh, x, (cx, np.mean(x[top, 1])), cr)
     g = st.grasp
     clamped = ClampedGrasp(
         index=g.index, offset=g.offset, clamp_index=jnp.asarray(clamp, jnp.int32),

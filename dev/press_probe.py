@@ -22,7 +22,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _probe_cell import print_cell
+from _probe_cell import print_cell, top_patch
 
 from s2g_jax.sim.arms import min_jerk
 from s2g_jax.sim.cloth import Pins, cloth_step
@@ -41,9 +41,7 @@ drags = [[float(v) for v in d.split(",")] for d in os.environ.get("DRAGS", "0,0.
 drags = [d + [0.0] * (3 - len(d)) for d in drags]  # (dx, dy, twist deg)
 release = os.environ.get("RELEASE", "none")
 x0 = np.asarray(taught.cloth.x)
-top = np.asarray(cell.mesh.layer) != 1
-near = np.hypot(x0[:, 0] - pad_x, x0[:, 1]) < pad_r
-pad = np.flatnonzero(top & near & (x0[:, 2] > x0[top, 2].max() - 0.01))
+pad = top_patch(cell.mesh, x0, (pad_x, 0.0), pad_r)
 print(f"pad: {len(pad)} vertices at x {pad_x} m, radius {pad_r} m; release {release}")
 dt = scene.layout.timestep * scene.arm_substeps
 held = taught.grasp.pins(observe(scene, taught)["tools"])

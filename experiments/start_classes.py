@@ -36,8 +36,10 @@ class Config:
     out: str = ""  # JSON of the table; empty: print only
 
 
-def final_rmse(spec: str) -> dict[str, np.ndarray]:
-    """{run name: final RMSE per trial (mm)} of one ``FILE[:RUN]``."""
+def final_rmse(spec: str) -> tuple[dict[str, np.ndarray], int | None]:
+    """{run name: final RMSE per trial (mm)} of one ``FILE[:RUN]``, and the seed its
+    ``config`` says the trials were drawn with (None where it does not say: the older
+    records name theirs in ``what``)."""
     path, _, only = spec.partition(":")
 
     def rows(name, v):  # one run's entry -> {name: per-trial list}
@@ -60,13 +62,16 @@ def final_rmse(spec: str) -> dict[str, np.ndarray]:
         else:  # alignment.py
             got = rows("", doc)
         got = {k: np.asarray(v, np.float64).reshape(-1) for k, v in got.items()}
+        config = doc.get("config")
+        seed = config.get("seed") if isinstance(config, dict) else None
+        seed = None if seed is None else int(seed)
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise SystemExit(f"{spec}: no per-trial RMSE in it ({type(e).__name__}: {e})") from None
     if only:
         if only not in got:
             raise SystemExit(f"{spec}: no run {only!r}; it has {sorted(got)}")
         got = {only: got[only]}
-    return got
+    return got, seed
 
 
 def class_table(rmse: np.ndarray, offsets: np.ndarray) -> dict:
@@ -89,20 +94,11 @@ def class_table(rmse: np.ndarray, offsets: np.ndarray) -> dict:
     return row
 
 
-def run_seed(spec: str) -> int | None:
-    """The seed a ``FILE[:RUN]`` says its trials were drawn with (its ``config``), or
-    None where it does not say (the older records name theirs in ``what``)."""
-    with open(spec.partition(":")[0]) as f:
-        doc = json.load(f)
-    seed = doc.get("config", {}).get("seed") if isinstance(doc.get("config"), dict) else None
-    return None if seed is None else int(seed)
-
-
 def main(cfg: Config) -> dict:
     runs = {}
     for spec in cfg.records:
-        runs.update(final_rmse(spec))
-        seed = run_seed(spec)
+        got, seed = final_rmse(spec)
+        runs.update(got)
         if seed is not None and seed != cfg.seed:
             raise SystemExit(f"{spec}: its trials are of seed {seed}; pass --seed {seed}")
     largest = max(len(v) for v in runs.values())

@@ -158,7 +158,7 @@ def test_learned_plant_aligns_where_the_fixed_one_cannot():
     assert learned[2, 2] < 0  # it found that the print turns against the pair
 
 
-def test_zero_rate_keeps_the_fixed_plant_bit_for_bit():
+def test_zero_rate_gives_the_fixed_plants_commands():
     # every command with rate 0 is the fixed plant's, computed by hand from the pieces
     p = ServoParams(plant=jnp.diag(jnp.array([2.0, 0.5, 1.0])), plant_damping=0.01)
     rng = np.random.default_rng(3)

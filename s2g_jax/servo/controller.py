@@ -242,8 +242,8 @@ class ServoState:
         last_region: () int32, the region the previous tick commanded (-1: none).
         last_wanted: (3,) float32, that region's compensated error then (its wanted
             motion, as `compensate` gives it).
-        last_ctrl: (2,) float32, the grasps' midpoint then (m).
-        last_arms: (2, 2) float32, the grasps then (m).
+        last_arms: (2, 2) float32, the grasps then (m); their mean was the
+            control point.
     """
 
     region: jax.Array
@@ -256,7 +256,6 @@ class ServoState:
     plant_change: jax.Array
     last_region: jax.Array
     last_wanted: jax.Array
-    last_ctrl: jax.Array
     last_arms: jax.Array
 
 
@@ -274,7 +273,6 @@ def init_servo() -> ServoState:
         plant_change=jnp.zeros((3, 3), jnp.float32),
         last_region=i - 1,
         last_wanted=jnp.zeros((3,), jnp.float32),
-        last_ctrl=jnp.zeros((2,), jnp.float32),
         last_arms=jnp.zeros((2, 2), jnp.float32),
     )
 
@@ -384,7 +382,7 @@ def servo_update(
     # The plant in use learns from them (Broyden) before this tick's command.
     plant = params.plant + state.plant_change
     before = jnp.maximum(state.last_region, 0)
-    answer = state.last_wanted - wanted(before, state.last_ctrl)
+    answer = state.last_wanted - wanted(before, jnp.mean(state.last_arms, axis=0))
     answer = answer.at[2].set(wrap_angle(answer[2]))
     learned_plant, learned = broyden_update(
         plant, measured_pair_move(state.last_arms, p_arms), answer, params.plant_rate,
@@ -417,7 +415,6 @@ def servo_update(
             jnp.int32
         ),
         last_wanted=jnp.where(move, e_comp, state.last_wanted).astype(jnp.float32),
-        last_ctrl=jnp.where(move, p_ctrl, state.last_ctrl).astype(jnp.float32),
         last_arms=jnp.where(move, p_arms, state.last_arms).astype(jnp.float32),
     )
     info = ServoInfo(reason=reason, region=jnp.where(move, region, -1), errors=err, e_comp=e_comp)
