@@ -8,6 +8,13 @@ elasticity, discrete integrator, ``connect`` equalities to mocap bodies) and in
 the drag, plus stretch and board penetration for both.
 
     python experiments/cloth_vs_flex.py --n 21 --settle 1.5 --drag 1.0
+    python experiments/cloth_vs_flex.py --distance 0 --distance-y 0.04  # a sideways drag
+
+Both runs also report the rigid in-plane motion (shift and turn, 2D Kabsch) of two
+patches from the settled state to the dragged one: the middle of the square and its
+far end (the edge opposite the held corners). A sideways drag of the held edge that
+leaves the far end stuck by friction turns the middle about it; this checks the
+shirt's swing on the board (docs/paper_results.md) against MuJoCo's contact model.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from _timing import write_json  # experiments/_timing.py
 
 from s2g_jax.sim import ClothParams, ClothState, Pins, board_distance, build_cloth, cloth_step
 from s2g_jax.sim.arms import min_jerk
+from s2g_jax.sim.print_metrics import rigid_offset_xy
 
 
 @dataclasses.dataclass
@@ -34,6 +42,7 @@ class Config:
     hold: float = 0.5  # s
     long_run: float = 60.0  # s, XPBD only: held still this long after the drag
     distance: float = 0.10  # m, drag along -x
+    distance_y: float = 0.0  # m, drag along +y (sideways) at the same time
     friction: float = 0.4
     young: float = 3e6  # Pa (MuJoCo elasticity)
     thickness: float = 0.0007  # m (MuJoCo elasticity)
@@ -79,7 +88,7 @@ def grid_faces(n: int) -> np.ndarray:
 
 def held_targets(cfg: Config, t: float, start: np.ndarray) -> np.ndarray:
     s = float(min_jerk(jnp.asarray(t - cfg.settle), cfg.drag)) if t > cfg.settle else 0.0
-    return start + s * np.array([-cfg.distance, 0.0, 0.0])
+    return start + s * np.array([-cfg.distance, cfg.distance_y, 0.0])
 
 
 def run_mujoco(cfg: Config, snapshots: list[float]):
@@ -139,6 +148,20 @@ def stretch(x: np.ndarray, faces: np.ndarray, rest: np.ndarray) -> float:
     return float(np.max(d / r - 1))
 
 
+def patch_masks(x0: np.ndarray, side: float) -> dict[str, np.ndarray]:
+    """Vertex masks of the square's middle and of its far end (x near +side / 2, the
+    edge opposite the held corners), each a sixth of the side from its centre line."""
+    r = side / 6
+    mid_y = np.abs(x0[:, 1]) < r
+    return {"middle": mid_y & (np.abs(x0[:, 0]) < r), "far end": mid_y & (x0[:, 0] > side / 2 - r)}
+
+
+def patch_motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float, float]:
+    """(dx mm, dy mm, turn deg): the rigid in-plane motion of a patch (N, 3)."""
+    dx, dy, th = np.asarray(rigid_offset_xy(jnp.asarray(before), jnp.asarray(after)))
+    return 1e3 * float(dx), 1e3 * float(dy), float(np.degrees(th))
+
+
 def main(cfg: Config) -> list[dict]:
     t_settle, t_end = cfg.settle, cfg.settle + cfg.drag + cfg.hold
     m = mujoco.MjModel.from_xml_string(flex_xml(cfg))
@@ -172,6 +195,15 @@ def main(cfg: Config) -> list[dict]:
         vals = (r["time_s"], r["mean_mm"], r["max_mm"], 100 * r["stretch_xpbd"])
         vals += (100 * r["stretch_flex"], r["xpbd_min_board_distance_mm"])
         print(f"{r['phase']:8s} " + " ".join(f"{v:12.2f}" for v in vals))
+    masks = patch_masks(x0, cfg.side)
+    print("rigid in-plane motion, settled -> dragged: dx mm, dy mm, turn deg")
+    motion = {}
+    for sim, runs in (("xpbd", ours), ("flex", ref)):
+        for name, m_ in masks.items():
+            mv = patch_motion(runs[t_settle][m_], runs[t_end][m_])
+            motion[f"{sim} {name}"] = mv
+            print(f"  {sim:5s} {name:8s} {mv[0]:8.2f} {mv[1]:8.2f} {mv[2]:8.3f}")
+    rows.append({"phase": "patch_motion", **{k: list(v) for k, v in motion.items()}})
     # Long run (XPBD only): hold the final pose for long_run seconds; energy must settle.
     tail = np.repeat(held_traj[-1:], round(cfg.long_run * 240), axis=0)
     t_long = t_end + cfg.long_run
