@@ -1,6 +1,6 @@
 """Shared pieces of the experiment scripts: median wall time of a jitted call after
-warm-up (and device time from a trace), the command line from a config dataclass, and
-writing a JSON result."""
+warm-up, device time from a trace, the time per frame of a stream of calls, the
+command line from a config dataclass, and writing a JSON result."""
 
 from __future__ import annotations
 
@@ -20,6 +20,37 @@ def median_time(fn, *args, repeats: int) -> float:
         jax.block_until_ready(fn(*args))
         ts.append(time.perf_counter() - t)
     return float(np.median(ts))
+
+
+def stream_time(submit, finish, frames: list, depth: int, rounds: int = 3) -> float:
+    """Seconds per frame of a stream: ``submit(*frame)`` for each of ``frames`` back to
+    back, with at most ``depth`` submitted and not yet finished (``finish(handle)``
+    waits for the oldest one when the queue is full, and for the rest at the end).
+    Median over ``rounds`` after a warm-up round. ``depth`` 1 waits for each frame
+    before sending the next: `median_time` per frame. A deeper queue lets the host's
+    side of the next call overlap the device's work on the last.
+
+    Example:
+        >>> stream_time(jax.jit(f), jax.block_until_ready, [(x,) for x in xs], depth=4)
+    """
+    import collections
+
+    if depth < 1 or not frames:
+        raise ValueError(f"need depth >= 1 and at least one frame, got {depth}, {len(frames)}")
+
+    def one_round() -> float:
+        queue = collections.deque()
+        t = time.perf_counter()
+        for frame in frames:
+            if len(queue) == depth:
+                finish(queue.popleft())
+            queue.append(submit(*frame))
+        while queue:
+            finish(queue.popleft())
+        return (time.perf_counter() - t) / len(frames)
+
+    one_round()
+    return float(np.median([one_round() for _ in range(rounds)]))
 
 
 def write_json(path: str, doc) -> None:

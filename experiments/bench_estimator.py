@@ -6,7 +6,10 @@ The network row uses untrained weights of the design's sizes (width 128, 4 heads
 2 Transformer and 3 GAT layers; speed does not depend on the weights) on synthetic
 inputs. The deployed row runs the shipped artifact on rendered observations of
 simulated states (2048 points, 64 segments), because the refinement's cost depends
-on how many points lie near the predicted skeleton. One table from one run.
+on how many points lie near the predicted skeleton. The stream rows feed the
+default-loaded artifact one frame per call, with one, two or four calls in flight
+(`LoadedEstimator.submit`): the rate of a camera stream at batch 1, where the host's
+side of a call overlaps the device's work on the one before. One table from one run.
 
     python experiments/bench_estimator.py --batch 256 --repeats 5
     python experiments/bench_estimator.py --batch 8 \
@@ -21,7 +24,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import device_time, median_time  # experiments/_timing.py
+from _timing import device_time, median_time, stream_time  # experiments/_timing.py
 
 from s2g_jax.assets import ESTIMATOR, asset_path
 from s2g_jax.estimator import load_estimator
@@ -59,6 +62,11 @@ class Config:
     # the shipped artifact re-exported with a bfloat16 network (`s2g export
     # --network-dtype bfloat16`), timed as a deployed row: on, off
     bf16_export: str = "on"
+    # the artifact as the default loads it, fed a stream of batch-1 frames (distinct
+    # observations) with up to this many in flight (`LoadedEstimator.submit`); one
+    # row per depth, comma-separated ("" skips them; 1 waits for each frame)
+    stream: str = "1,2,4"
+    stream_frames: int = 64
 
 
 def main(cfg: Config) -> list[dict]:
@@ -86,6 +94,8 @@ def main(cfg: Config) -> list[dict]:
         obs = obs_by_budget[budget]
         what = "deployed estimator" if j == 0 else f"deployed #{j} ({budget} seg)"
         rows += _timed_rows(what, est, obs, cfg)
+    if cfg.stream:
+        rows += stream_rows(cfg, paths[0], obs_by_budget)
     if cfg.bf16_export == "on":
         rows += bf16_export_rows(cfg, paths[0], obs_by_budget)
     dev = jax.devices()[0]
@@ -186,6 +196,21 @@ def _timed_rows(what: str, est, obs: dict, cfg: Config) -> list[dict]:
         args = [np.asarray(obs[k][:n]) for k in INPUTS]
         t = median_time(est, *args, repeats=cfg.repeats)
         rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
+    return rows
+
+
+def stream_rows(cfg: Config, path: str, obs_by_budget: dict) -> list[dict]:
+    """The artifact as ``load_estimator(path)`` gives it, on a stream of batch-1 frames
+    with up to each of ``cfg.stream``'s depths in flight (`_timing.stream_time`)."""
+    est = load_estimator(path)
+    obs = obs_by_budget[int(est.header["num_segments"])]
+    n = min(cfg.stream_frames, cfg.batch)
+    frames = [[np.asarray(obs[k][i : i + 1]) for k in INPUTS] for i in range(n)]
+    rows = []
+    for depth in (int(d) for d in cfg.stream.split(",")):
+        t = stream_time(est.submit, lambda p: p.result(), frames, depth, rounds=cfg.repeats)
+        what = f"deployed ({est.program}), stream {depth}"
+        rows.append({"what": what, "batch": 1, "ms": 1e3 * t, "frames_s": 1 / t})
     return rows
 
 

@@ -22,7 +22,10 @@ per ``--fused-settings`` item: ``default`` (the library's choice per batch size)
 ``warps/chunk[/held_chunks]``; ``--fused on`` runs it in Pallas's interpreter
 elsewhere (a check, not a timing). On a GPU the "on device" column is batch 1 on the
 device alone (the busy time of a call's kernels in a `jax.profiler` trace); "batch 1
-ms" is the wall time of a call, which adds the host's dispatch and wait.
+ms" is the wall time of a call, which adds the host's dispatch and wait. "stream" is
+the wall time per skeleton of a stream of batch-1 calls on distinct skeletons with
+``--stream-depth`` of them in flight (`_timing.stream_time`): the host's side of each
+call overlaps the device's work on the one before, as in a camera stream.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import device_time, median_time, parse_config  # experiments/_timing.py
+from _timing import device_time, median_time, parse_config, stream_time
 
 from s2g_jax import tshirt_skeleton
 from s2g_jax.geometry import refine_skeleton
@@ -56,6 +59,9 @@ class Config:
     seed: int = 0
     # batch 1 on the device alone, from a jax.profiler trace (a GPU; "-" elsewhere)
     device_time: bool = True
+    # batch-1 calls in flight in the stream column (0: no stream column)
+    stream_depth: int = 4
+    stream_frames: int = 16  # distinct skeletons in the stream (at most --batch)
 
 
 def synthetic_inputs(n: int, seed: int = 0):
@@ -123,6 +129,7 @@ def main(cfg: Config) -> list[dict]:
     xr, obs = make(cfg.batch, cfg.seed)
     argsb = (xr, *[obs[k] for k in KEYS])
     args1 = tuple(a[0] for a in argsb)
+    frames = [tuple(a[i] for a in argsb) for i in range(min(cfg.stream_frames, cfg.batch))]
     dev = jax.devices()[0]
     print(
         f"device: {dev.platform} {getattr(dev, 'device_kind', '')}, jax {jax.__version__}, "
@@ -175,6 +182,11 @@ def main(cfg: Config) -> list[dict]:
         if cfg.device_time and dev.platform == "gpu":
             d1, _ = device_time(f1, *args1, repeats=max(cfg.repeats, 20))
         row["batch1_device_ms"] = None if d1 is None else d1 * 1e3
+        ts = None
+        if cfg.stream_depth > 0:
+            rounds = max(1, cfg.repeats // 2)
+            ts = stream_time(f1, jax.block_until_ready, frames, cfg.stream_depth, rounds)
+        row["stream_ms"] = None if ts is None else ts * 1e3
         row["omega"] = float(np.mean(np.asarray(res.num_omega)))
         row["omega_used"] = float(np.mean(np.asarray(res.num_omega_used)))
         if exact is None:
@@ -190,19 +202,23 @@ def main(cfg: Config) -> list[dict]:
         rows.append(row)
     w = 40
     print(
-        f"{'variant':<{w}}{'batch 1 ms':>11}{'on device':>10}{f'b{cfg.batch} ms/skel':>14}"
+        f"{'variant':<{w}}{'batch 1 ms':>11}{'on device':>10}{'stream':>8}"
+        f"{f'b{cfg.batch} ms/skel':>14}"
         f"{'Omega':>7}{'used':>6}"
         f"{'dev max mm':>11}{'p99':>8}{'median':>9}{'dE/E med':>10}"
     )
     for r in rows:
         print(
             f"{r['variant']:<{w}}{r['batch1_ms']:>11.3f}{_ms(r['batch1_device_ms']):>10}"
+            f"{_ms(r['stream_ms']):>8}"
             f"{r['batch_ms']:>14.4f}{r['omega']:>7.0f}"
             f"{r['omega_used']:>6.0f}{r['dev_mm'][0]:>11.4f}{r['dev_mm'][1]:>8.4f}"
             f"{r['dev_mm'][2]:>9.5f}{r['energy_rel']:>10.1e}"
         )
     print("exact row's deviation: the floor (exact vs exact with the input moved 0.1 um)")
     print("on device: batch 1, the device's busy time per call in a profiler trace (GPU)")
+    if cfg.stream_depth > 0:
+        print(f"stream: ms per skeleton, {len(frames)} batch-1 calls, {cfg.stream_depth} in flight")
     base = rows[0]
     for r in rows[1:]:
         one, many = base["batch1_ms"] / r["batch1_ms"], base["batch_ms"] / r["batch_ms"]

@@ -23,6 +23,7 @@ segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -353,6 +354,28 @@ def _fused_program(header: dict, network, interpret: bool) -> Callable:
     return f
 
 
+class PendingEstimate:
+    """A batch submitted to a `LoadedEstimator` (`LoadedEstimator.submit`), whose
+    outputs may still be computing on the device. ``result()`` waits for them and
+    returns the same dict of numpy outputs as calling the estimator; it can be called
+    again (the outputs are kept) and in any order across pending batches."""
+
+    def __init__(self, estimator: LoadedEstimator, batch: int, device_out) -> None:
+        self._estimator = estimator
+        #: how many observations the batch holds
+        self.batch = batch
+        self._out = device_out
+        self._result: dict | None = device_out if batch == 0 else None
+
+    def result(self) -> dict:
+        """Wait for the device and return the outputs (numpy, leading batch axis)."""
+        if self._result is None:
+            with self._estimator._runtime_errors():
+                self._result = self._estimator._outputs(self.batch, self._out)
+            self._out = None  # the device buffers are no longer needed
+        return self._result
+
+
 class LoadedEstimator:
     """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations.
 
@@ -405,7 +428,42 @@ class LoadedEstimator:
         """Inputs with a leading batch axis -> dict of outputs (numpy).
 
         Fewer points or segments than the artifact's capacity are padded with masked
-        slots (which do not change the result); more are refused."""
+        slots (which do not change the result); more are refused. The same as
+        ``submit(...).result()``."""
+        return self.submit(points, point_mask, segments, segment_category, segment_mask).result()
+
+    def submit(
+        self, points, point_mask, segments, segment_category, segment_mask
+    ) -> PendingEstimate:
+        """Start estimating a batch and return at once, without waiting for the device.
+
+        Checks, pads and sends the inputs as ``__call__`` does (bad shapes raise here)
+        and dispatches the program; the outputs stay on the device until
+        `PendingEstimate.result`. A camera stream can so submit frame i + 1 while
+        frame i is still computing: the host's side of a call and the device's work
+        overlap instead of adding up.
+
+        Example:
+            >>> pending = [est.submit(*frame) for frame in frames[:4]]
+            >>> outs = [p.result() for p in pending]
+        """
+        batch, args = self._checked_inputs(
+            points, point_mask, segments, segment_category, segment_mask
+        )
+        if batch == 0:  # nothing to estimate: empty outputs, no device call
+            empty = [np.zeros((0, *shape), dtype) for shape, dtype in self._out_specs]
+            return PendingEstimate(self, 0, dict(zip(OUTPUT_NAMES, empty, strict=True)))
+        with self._runtime_errors():
+            if batch > self.pack_max_batch:  # one transfer per array (large batches)
+                outs = self._call(self._weights, *jax.device_put(args))
+                return PendingEstimate(self, batch, tuple(outs))
+            # one transfer each way: each array's own cost ~0.04 ms on an H100
+            return PendingEstimate(
+                self, batch, self._packed_call(self._weights, jax.device_put(_pack_inputs(args)))
+            )
+
+    def _checked_inputs(self, points, point_mask, segments, segment_category, segment_mask):
+        """(batch, the five inputs as numpy of the artifact's dtypes and slot counts)."""
         h = self.header
         points, point_mask = _pad_slots((points, point_mask), h["num_points"], "points")
         segments, segment_category, segment_mask = _pad_slots(
@@ -434,15 +492,14 @@ class LoadedEstimator:
                 raise ArtifactError(f"{name}: batch {a.shape[0]} differs from {batch}")
             batch = a.shape[0]
             out_args.append(a)
-        if batch == 0:  # nothing to estimate: empty outputs, no device call
-            empty = [np.zeros((0, *shape), dtype) for shape, dtype in self._out_specs]
-            return dict(zip(OUTPUT_NAMES, empty, strict=True))
+        return batch, out_args
+
+    @contextlib.contextmanager
+    def _runtime_errors(self):
+        """Turn a failure of the compiled program (at dispatch, or when its outputs are
+        read) into an `ArtifactError` that says what to do about it."""
         try:
-            if batch > self.pack_max_batch:  # one transfer per array (large batches)
-                outs = self._call(self._weights, *jax.device_put(out_args))
-                return dict(zip(OUTPUT_NAMES, jax.device_get(tuple(outs)), strict=True))
-            # one transfer each way: each array's own cost ~0.04 ms on an H100
-            flat = self._packed_call(self._weights, jax.device_put(_pack_inputs(out_args)))
+            yield
         except jax.errors.JaxRuntimeError as e:
             if self.program == "fused":
                 raise ArtifactError(
@@ -450,13 +507,18 @@ class LoadedEstimator:
                     f"({str(e).splitlines()[0]}); load the artifact with "
                     "refinement='exported' (s2g estimate --refinement exported)"
                 ) from e
-            made = h.get("jax_version", "?")
+            made = self.header.get("jax_version", "?")
             raise ArtifactError(
                 f"this artifact's compiled function (exported with jax {made}) cannot be "
                 f"compiled by jax {jax.__version__} ({str(e).splitlines()[0]}); re-export its "
                 "weights with this jax: `s2g export --artifact OLD.s2g --out NEW.s2g`"
             ) from e
-        parts = np.split(np.asarray(jax.device_get(flat)), self._out_splits, axis=1)
+
+    def _outputs(self, batch: int, device_out) -> dict:
+        """Numpy outputs from what a submitted program returned (waits for it)."""
+        if isinstance(device_out, tuple):  # the large-batch path: one array per output
+            return dict(zip(OUTPUT_NAMES, jax.device_get(device_out), strict=True))
+        parts = np.split(np.asarray(jax.device_get(device_out)), self._out_splits, axis=1)
         outs = [
             p.reshape(batch, *shape).astype(dtype)
             for p, (shape, dtype) in zip(parts, self._out_specs, strict=True)

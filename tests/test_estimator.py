@@ -256,6 +256,48 @@ def test_a_program_that_fails_on_the_device_says_what_to_do(exported):
         auto(*args)
 
 
+def test_submitted_batches_give_the_calls_outputs_in_any_order(exported):
+    """`submit` leaves batches in flight; their results, read in reverse order and
+    twice, equal the blocking call's, on the packed and the large-batch path."""
+    _, _, batch, path = exported
+    est = load_estimator(path)
+    frames = [[np.asarray(batch[k])[i : i + 1] for k in INPUT_NAMES] for i in range(3)]
+    frames.append([np.asarray(batch[k]) for k in INPUT_NAMES])  # a batch of 3
+    want = [est(*f) for f in frames]
+    for pack in (16, 1):  # 1: batches over one observation take the per-array path
+        est.pack_max_batch = pack
+        pending = [est.submit(*f) for f in frames]
+        assert [p.batch for p in pending] == [1, 1, 1, 3]
+        for p, w in reversed(list(zip(pending, want, strict=True))):
+            for _ in range(2):
+                got = p.result()
+                assert got.keys() == w.keys()
+                for k in w:
+                    assert got[k].dtype == w[k].dtype and got[k].shape == w[k].shape
+                    np.testing.assert_array_equal(got[k], w[k])
+    empty = est.submit(*[f[:0] for f in frames[0]])
+    assert empty.batch == 0 and empty.result()["x"].shape == (0, *want[0]["x"].shape[1:])
+    with pytest.raises(ArtifactError, match="expected shape"):
+        est.submit(*[f[..., None] if i == 0 else f for i, f in enumerate(frames[0])])
+
+
+def test_a_failure_seen_when_the_result_is_read_says_what_to_do(exported):
+    """A device error that surfaces only when a submitted batch's outputs are read
+    (as asynchronous dispatch reports it) gets the same advice as one at dispatch."""
+    _, _, batch, path = exported
+    args = [np.asarray(batch[k])[:1] for k in INPUT_NAMES]
+
+    class Failing:  # stands for device outputs whose computation failed
+        def __array__(self, *_, **__):
+            raise jax.errors.JaxRuntimeError("INTERNAL: an illegal memory access")
+
+    est = load_estimator(path)
+    est._packed_call = lambda *_: Failing()
+    pending = est.submit(*args)  # dispatch itself succeeds
+    with pytest.raises(ArtifactError, match="s2g export --artifact"):
+        pending.result()
+
+
 @pytest.mark.parametrize("fused", [False, True])
 def test_batched_estimate_fn_matches_the_per_observation_one(exported, fused):
     from s2g_jax.estimator import make_batched_estimate_fn

@@ -84,6 +84,38 @@ def test_device_time_reads_device_tracks_only_and_groups_calls_by_gaps(monkeypat
     assert _timing.device_time(f, jnp.ones(3), repeats=2) == (None, 0)
 
 
+@pytest.mark.parametrize("depth", [1, 2, 4, 10])
+def test_stream_time_keeps_at_most_depth_in_flight_and_finishes_every_frame(monkeypatch, depth):
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    import _timing
+
+    log, in_flight, most = [], set(), [0]
+
+    def submit(i):
+        in_flight.add(i)
+        most[0] = max(most[0], len(in_flight))
+        log.append(("submit", i))
+        return i
+
+    def finish(i):
+        in_flight.remove(i)
+        log.append(("finish", i))
+
+    frames = [(i,) for i in range(7)]
+    t = _timing.stream_time(submit, finish, frames, depth, rounds=2)
+    assert t >= 0.0 and not in_flight
+    assert most[0] == min(depth, len(frames))
+    one_round = log[: 2 * len(frames)]
+    assert [i for k, i in one_round if k == "finish"] == list(range(7))  # oldest first
+    if depth == 1:  # each frame is waited for before the next is sent
+        assert one_round == [(k, i) for i in range(7) for k in ("submit", "finish")]
+    assert len(log) == 3 * 2 * len(frames)  # warm-up and two rounds
+    with pytest.raises(ValueError, match="depth"):
+        _timing.stream_time(submit, finish, frames, 0)
+    with pytest.raises(ValueError, match="frame"):
+        _timing.stream_time(submit, finish, [], 2)
+
+
 def test_alignment_compares_each_row_with_its_groups_reference(monkeypatch):
     import numpy as np
     import scipy.stats
