@@ -2,7 +2,7 @@
 
 import pytest
 
-from s2g_jax.cli import main
+from s2g_jax.cli import ESTIMATE_IN_FLIGHT, main
 
 
 @pytest.mark.parametrize("cmd", ["generate", "train", "eval", "export", "estimate", "tune", "demo"])
@@ -161,6 +161,14 @@ def test_train_export_estimate_round_trip(tmp_path, capsys):
     for r in out:
         assert np.asarray(r["x"]).shape == (1, 46, 3) and np.all(np.isfinite(r["x"]))
     assert out[1]["num_points"] == [64] and out[1]["num_segments"][0] > 0
+    # more files than it keeps in flight: every one, in the order given, each as alone
+    many = [obs, frames] * 3
+    assert len(many) > ESTIMATE_IN_FLIGHT
+    assert main(["estimate", "--artifact", art, *many]) == 0
+    out6 = json.loads(capsys.readouterr().out)
+    assert [r["input"] for r in out6] == many
+    for r, alone in zip(out6, out * 3, strict=True):
+        assert r == alone
     assert main(["estimate", "--artifact", str(tmp_path / "none.s2g"), obs]) == 2
     err = capsys.readouterr().err
     assert "s2g export" in err and "--artifact shipped" in err
