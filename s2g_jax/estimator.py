@@ -12,10 +12,9 @@ raw skeleton and cleaned inputs). On a GPU, ``load_estimator(path,
 refinement="fused")`` runs that program followed by the one-kernel refinement
 (`geometry.refine_fused`, traced from this package, not from the file: a Triton
 kernel has no stable serialized form), then the same diagnostics. The default,
-``refinement="auto"``, does that on a GPU and runs the exported program elsewhere.
-On an H100 (two runs, 2026-12-21) the kernel path gave 498-506 Hz at batch 1 against
-358-424 Hz for the exported program, and 24,690-26,700 against 18,870-19,320
-frames/s at batch 256.
+``refinement="auto"``, does that on a GPU and runs the exported program elsewhere
+(timings: docs/benchmarks.md, "Estimator"). `LoadedEstimator.submit` sends a batch
+without waiting for it, so that a stream of frames keeps a few in flight.
 
 Observations are padded: points (Np, 3) + point_mask (Np,), segments (Ns, 2, 3) +
 segment_category (Ns,) int32 + segment_mask (Ns,); a batch adds a leading axis.
