@@ -150,10 +150,10 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         --stream ${STREAM_DEPTHS:-1,2,4,8} --stream-frames 256
         run stream_geo python3 experiments/bench_geometry.py --batch 256 --repeats 10 \
         --stream-depth 4 --stream-frames 64 ;;
-  stream_quick) run stream_est python3 experiments/bench_estimator.py --batch 256 --repeats 5 \
-        --in-process off --train off --bf16-export off --fused on --stream 1,4,8 --stream-frames 256
-        run stream_geo python3 experiments/bench_geometry.py --batch 64 --repeats 5 \
-        --stream-depth 4 --stream-frames 64 ;;
+  stream_quick) run stream_geo python3 experiments/bench_geometry.py --batch 64 --repeats 5 \
+        --stream-depth 4 --stream-frames 64
+        run stream_est python3 experiments/bench_estimator.py --batch 256 --repeats 5 \
+        --in-process off --train off --bf16-export off --fused on --stream 1,4,8 --stream-frames 256 ;;
   est_break) run est_break python3 experiments/bench_estimator.py --batch 256 --repeats 20 \
         --in-process off --train off --bf16-export off --fused on --breakdown on ;;
   fused_quick) run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 10 \
