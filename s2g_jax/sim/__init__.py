@@ -30,7 +30,7 @@ _LAZY = {
     "ClothState": "s2g_jax.sim.cloth",
     "DISTANCE_PASSES": "s2g_jax.sim.cloth",
     "Pins": "s2g_jax.sim.cloth",
-    "board_distance": "s2g_jax.sim.cloth",
+    "board_distance": "s2g_jax.sim.cloth_contact",
     "build_cloth": "s2g_jax.sim.cloth",
     "cloth_step": "s2g_jax.sim.cloth",
     "edge_stretch": "s2g_jax.sim.cloth",

@@ -41,7 +41,8 @@ from jax.experimental import pallas as pl
 
 from s2g_jax import _pallas
 from s2g_jax._checks import check_shape
-from s2g_jax.sim.cloth import _TOPOLOGY, _box, _edge_rounding, friction_coefficient
+from s2g_jax.sim.cloth import _TOPOLOGY
+from s2g_jax.sim.cloth_contact import _box, _edge_rounding, friction_coefficient
 
 #: per-world scalars, one row of `_NS` floats per world (see `_world_scalars`)
 _NS = 32
