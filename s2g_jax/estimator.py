@@ -440,7 +440,8 @@ class LoadedEstimator:
         and dispatches the program; the outputs stay on the device until
         `PendingEstimate.result`. A camera stream can so submit frame i + 1 while
         frame i is still computing: the host's side of a call and the device's work
-        overlap instead of adding up.
+        overlap instead of adding up. Batches over ``pack_max_batch`` may be read in
+        place (no copy, on a CPU), so leave their arrays unchanged until ``result()``.
 
         Example:
             >>> pending = [est.submit(*frame) for frame in frames[:4]]
@@ -508,9 +509,9 @@ class LoadedEstimator:
                 ) from e
             made = self.header.get("jax_version", "?")
             raise ArtifactError(
-                f"this artifact's compiled function (exported with jax {made}) cannot be "
-                f"compiled by jax {jax.__version__} ({str(e).splitlines()[0]}); re-export its "
-                "weights with this jax: `s2g export --artifact OLD.s2g --out NEW.s2g`"
+                f"this artifact's compiled function (exported with jax {made}) failed to "
+                f"compile or run on jax {jax.__version__} ({str(e).splitlines()[0]}); re-export "
+                "its weights with this jax: `s2g export --artifact OLD.s2g --out NEW.s2g`"
             ) from e
 
     def _outputs(self, batch: int, device_out) -> dict:
