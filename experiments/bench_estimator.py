@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -69,6 +70,17 @@ class Config:
     stream_frames: int = 64
 
 
+def _loaded(path: str, refinement: str = "auto", interpret: bool = False):
+    """`load_estimator`, once per (path, refinement, interpret): every row that times
+    or compares the same loading reuses its compiled programs."""
+    return _load_once(path, refinement, bool(interpret))
+
+
+@functools.cache
+def _load_once(path: str, refinement: str, interpret: bool):
+    return load_estimator(path, refinement=refinement, interpret=interpret)
+
+
 def main(cfg: Config) -> list[dict]:
     sk = tshirt_skeleton("M")
     tcfg = TrainConfig(batch_size=cfg.train_batch)
@@ -87,7 +99,7 @@ def main(cfg: Config) -> list[dict]:
     paths = [asset_path(ESTIMATOR), *filter(None, cfg.artifacts.split(","))]
     obs_by_budget = {}
     for j, path in enumerate(paths):
-        est = load_estimator(path, refinement="exported")
+        est = _loaded(path, "exported")
         budget = int(est.header["num_segments"])  # each artifact at its own capacity
         if budget not in obs_by_budget:
             obs_by_budget[budget] = simulated_observations(cfg.batch, num_segments=budget)
@@ -138,10 +150,10 @@ def train_row(cfg: Config, tcfg: TrainConfig, model, state, sk) -> dict:
 def fused_rows(cfg: Config, path: str, obs_by_budget: dict, interpret: bool) -> list[dict]:
     """The artifact loaded with ``refinement="fused"``: timings at batch 1 and
     ``cfg.batch``, and its agreement with the exported program."""
-    est = load_estimator(path, refinement="fused", interpret=interpret)
+    est = _loaded(path, "fused", interpret)
     obs = obs_by_budget[int(est.header["num_segments"])]
     # the default resolves to one of the programs timed here: named, not timed again
-    auto = load_estimator(path, interpret=interpret)
+    auto = _loaded(path, "auto", interpret)
     return [
         *_timed_rows("deployed, fused", est, obs, cfg),
         _agreement(path, est, obs),
@@ -158,7 +170,7 @@ def breakdown_rows(cfg: Config, path: str, obs_by_budget: dict, gpu: bool) -> li
     trace), for each program and for the deployed call."""
     from s2g_jax.estimator import _fused_program
 
-    est = load_estimator(path, refinement="exported")
+    est = _loaded(path, "exported")
     with np.load(path) as z:
         network = jax.export.deserialize(bytearray(z["exported_network"].tobytes()))
     programs = {"on device: exported": est._exported.call, "on device: network": network.call}
@@ -177,7 +189,7 @@ def breakdown_rows(cfg: Config, path: str, obs_by_budget: dict, gpu: bool) -> li
             if gpu and n == 1:
                 rows += _device_row(f"{what}, busy", fj, w, *args, repeats=cfg.repeats)
     if gpu:  # the deployed call as the default loads it (transfers included)
-        auto = load_estimator(path)
+        auto = _loaded(path)
         args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in dtypes]
         rows += _device_row(f"deployed ({auto.program}), busy", auto, *args, repeats=cfg.repeats)
     return rows
@@ -202,7 +214,7 @@ def _timed_rows(what: str, est, obs: dict, cfg: Config) -> list[dict]:
 def stream_rows(cfg: Config, path: str, obs_by_budget: dict) -> list[dict]:
     """The artifact as ``load_estimator(path)`` gives it, on a stream of batch-1 frames
     with up to each of ``cfg.stream``'s depths in flight (`_timing.stream_time`)."""
-    est = load_estimator(path)
+    est = _loaded(path)
     obs = obs_by_budget[int(est.header["num_segments"])]
     n = min(cfg.stream_frames, cfg.batch)
     frames = [[np.asarray(obs[k][i : i + 1]) for k in INPUTS] for i in range(n)]
@@ -238,7 +250,7 @@ def _agreement(path: str, other, obs: dict, label="fused vs exported", what="dep
     program on the benchmark's observations: refined and raw skeletons, mm (median
     and max over vertices) and the share of vertices more than 0.01 mm apart."""
     args = [np.asarray(obs[k]) for k in INPUTS]
-    a, b = other(*args), load_estimator(path, refinement="exported")(*args)
+    a, b = other(*args), _loaded(path, "exported")(*args)
     parts = []
     for key in ("x", "x_raw"):
         d = 1e3 * np.linalg.norm(np.asarray(a[key], float) - np.asarray(b[key], float), axis=-1)
@@ -260,7 +272,7 @@ def in_process_rows(cfg: Config, path: str, obs_by_budget: dict, fused: bool) ->
     from s2g_jax.geometry import RefineParams
 
     _, model, params, _, _ = _run_from_artifact(path)
-    header = load_estimator(path).header
+    header = _loaded(path).header
     rp = RefineParams(**header["refine"])
     obs = obs_by_budget[int(header["num_segments"])]
     rows = []

@@ -359,12 +359,14 @@ class PendingEstimate:
     returns the same dict of numpy outputs as calling the estimator; it can be called
     again (the outputs are kept) and in any order across pending batches."""
 
-    def __init__(self, estimator: LoadedEstimator, batch: int, device_out) -> None:
+    def __init__(
+        self, estimator: LoadedEstimator, batch: int, device_out, result: dict | None = None
+    ) -> None:
         self._estimator = estimator
         #: how many observations the batch holds
         self.batch = batch
         self._out = device_out
-        self._result: dict | None = device_out if batch == 0 else None
+        self._result = result  # known at once for an empty batch
 
     def result(self) -> dict:
         """Wait for the device and return the outputs (numpy, leading batch axis)."""
@@ -452,7 +454,7 @@ class LoadedEstimator:
         )
         if batch == 0:  # nothing to estimate: empty outputs, no device call
             empty = [np.zeros((0, *shape), dtype) for shape, dtype in self._out_specs]
-            return PendingEstimate(self, 0, dict(zip(OUTPUT_NAMES, empty, strict=True)))
+            return PendingEstimate(self, 0, None, dict(zip(OUTPUT_NAMES, empty, strict=True)))
         with self._runtime_errors():
             if batch > self.pack_max_batch:  # one transfer per array (large batches)
                 outs = self._call(self._weights, *jax.device_put(args))

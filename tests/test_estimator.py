@@ -258,12 +258,17 @@ def test_a_program_that_fails_on_the_device_says_what_to_do(exported):
 
 def test_submitted_batches_give_the_calls_outputs_in_any_order(exported):
     """`submit` leaves batches in flight; their results, read in reverse order and
-    twice, equal the blocking call's, on the packed and the large-batch path."""
-    _, _, batch, path = exported
+    twice, equal the blocking call's, on the packed and the large-batch path, and
+    each frame's agrees with the in-process estimate of that observation alone."""
+    model, params, batch, path = exported
     est = load_estimator(path)
     frames = [[np.asarray(batch[k])[i : i + 1] for k in INPUT_NAMES] for i in range(3)]
     frames.append([np.asarray(batch[k]) for k in INPUT_NAMES])  # a batch of 3
     want = [est(*f) for f in frames]
+    for i in range(3):  # an independent reference: the Flax model in process
+        alone = estimate(model, params, {k: batch[k][i] for k in INPUT_NAMES}, num_iters=5)
+        np.testing.assert_allclose(want[i]["x_raw"][0], alone["x_raw"], atol=1e-5)
+        _close_refined(want[i]["x"], alone["x"][None])
     for pack in (16, 1):  # 1: batches over one observation take the per-array path
         est.pack_max_batch = pack
         pending = [est.submit(*f) for f in frames]
