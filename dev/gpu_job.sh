@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -23,6 +23,7 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
   probe_held) run probe_held env PROBE_PARTS=held python3 dev/probe_refine.py ;;
   probe_call) run probe_call python3 dev/probe_call.py ;;
   probe_pinned) run probe_pinned env PROBE_PARTS=pinned python3 dev/probe_call.py ;;
+  probe_paths) run probe_paths env PROBE_PARTS=paths python3 dev/probe_call.py ;;
   probe_devtime) run probe_devtime python3 dev/probe_devtime.py ;;
   probe_rest) run probe_rest env PROBE_PARTS=dot,settings,ablate python3 dev/probe_refine.py ;;
   ncu) NCU=$(command -v ncu || ls /usr/local/cuda*/bin/ncu 2>/dev/null | head -1)

@@ -16,8 +16,13 @@ beside it).
   and against numpy passed to the jitted program (which copies it itself); then the
   output left in pinned host memory by the program, against `jax.device_get`; each
   alone and end to end (numpy in, numpy out).
+- ``paths``: the whole numpy-in, numpy-out call by four host paths around the same
+  packed program: ``jax.device_put`` first or numpy straight into the call, and
+  ``jax.device_get`` or a download queued at dispatch (``copy_to_host_async``) read
+  by ``np.asarray``; blocked calls alternated, then a stream of frames per path
+  (4 in flight), paths alternated over rounds.
 
-    PROBE_PARTS=rows,store,steps,pinned REPS=300 python dev/probe_call.py
+    PROBE_PARTS=rows,store,steps,pinned,paths REPS=300 python dev/probe_call.py
 """
 
 import cProfile
@@ -208,6 +213,52 @@ def pinned_part(est, args, host, buf) -> None:
     alternate(rows, "pinned: output side")
 
 
+def paths_part(est, args, host, buf) -> None:
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    from _timing import stream_time
+
+    w, call = est._weights, est._packed_call
+
+    def submit(put: bool, queued: bool):
+        def f(*a):
+            _, checked = est._checked_inputs(*a)
+            b = _pack_inputs(checked)
+            out = call(w, jax.device_put(b) if put else b)
+            if queued:
+                out.copy_to_host_async()
+            return out
+
+        return f
+
+    def finish(queued: bool):
+        return (lambda o: np.asarray(o)) if queued else (lambda o: np.asarray(jax.device_get(o)))
+
+    paths = {
+        "device_put in, device_get out (before)": (True, False),
+        "numpy in, device_get out": (False, False),
+        "device_put in, queued download": (True, True),
+        "numpy in, queued download": (False, True),
+    }
+    rows = {k: (lambda s=submit(*v), f=finish(v[1]): f(s(*args))) for k, v in paths.items()}
+    rows["est(*numpy) (the deployed call)"] = lambda: est(*args)
+    ref = est(*args)["x"]
+    for k, f in rows.items():
+        x = f()
+        x = x["x"] if isinstance(x, dict) else x
+        print(f"{k}: first output matches: {np.array_equal(np.ravel(x)[:5], np.ravel(ref)[:5])}")
+    alternate(rows, "paths: blocked batch-1 calls")
+    frames = [tuple(a + 0 for a in args) for _ in range(64)]
+    per = {k: [] for k in paths}
+    for _ in range(max(1, REPS // 30)):
+        for k, v in paths.items():
+            per[k].append(stream_time(submit(*v), finish(v[1]), frames, depth=4, rounds=1))
+    print("-- paths: stream of 64 frames, 4 in flight (ms per frame)")
+    for k, v in per.items():
+        print(f"{k:42s} {np.median(v) * 1e3:8.3f} ms   p10 {np.percentile(v, 10) * 1e3:8.3f}")
+
+
 def main() -> None:
     ps.enable_program_store(tempfile.mkdtemp())  # as `s2g estimate` and the demo run
     est = load_estimator(asset_path(ESTIMATOR))
@@ -222,6 +273,7 @@ def main() -> None:
         ("store", store_part),
         ("steps", steps_part),
         ("pinned", pinned_part),
+        ("paths", paths_part),
     )
     for name, part in parts:
         if name in PARTS:

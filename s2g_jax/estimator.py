@@ -455,14 +455,18 @@ class LoadedEstimator:
         if batch == 0:  # nothing to estimate: empty outputs, no device call
             empty = [np.zeros((0, *shape), dtype) for shape, dtype in self._out_specs]
             return PendingEstimate(self, 0, None, dict(zip(OUTPUT_NAMES, empty, strict=True)))
+        # numpy goes straight into the compiled call, which copies it to the device
+        # itself (a `jax.device_put` first cost 0.09 ms more a call on 2 CPU cores), and
+        # the copy back is queued behind the program at once, so `result()` waits for
+        # the device once instead of for the program and then for a copy
         with self._runtime_errors():
             if batch > self.pack_max_batch:  # one transfer per array (large batches)
-                outs = self._call(self._weights, *jax.device_put(args))
-                return PendingEstimate(self, batch, tuple(outs))
-            # one transfer each way: each array's own cost ~0.04 ms on an H100
-            return PendingEstimate(
-                self, batch, self._packed_call(self._weights, jax.device_put(_pack_inputs(args)))
-            )
+                out = tuple(self._call(self._weights, *args))
+            else:  # one transfer each way: each array's own cost ~0.04 ms on an H100
+                out = self._packed_call(self._weights, _pack_inputs(args))
+            for o in out if isinstance(out, tuple) else (out,):
+                o.copy_to_host_async()
+        return PendingEstimate(self, batch, out)
 
     def _checked_inputs(self, points, point_mask, segments, segment_category, segment_mask):
         """(batch, the five inputs as numpy of the artifact's dtypes and slot counts)."""
@@ -518,9 +522,11 @@ class LoadedEstimator:
 
     def _outputs(self, batch: int, device_out) -> dict:
         """Numpy outputs from what a submitted program returned (waits for it)."""
+        # np.asarray reads the copy `submit` queued (`jax.device_get` would walk the
+        # outputs as a pytree: 0.08 ms more a call on 2 CPU cores)
         if isinstance(device_out, tuple):  # the large-batch path: one array per output
-            return dict(zip(OUTPUT_NAMES, jax.device_get(device_out), strict=True))
-        parts = np.split(np.asarray(jax.device_get(device_out)), self._out_splits, axis=1)
+            return dict(zip(OUTPUT_NAMES, (np.asarray(o) for o in device_out), strict=True))
+        parts = np.split(np.asarray(device_out), self._out_splits, axis=1)
         outs = [
             p.reshape(batch, *shape).astype(dtype)
             for p, (shape, dtype) in zip(parts, self._out_specs, strict=True)

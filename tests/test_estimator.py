@@ -293,6 +293,9 @@ def test_a_failure_seen_when_the_result_is_read_says_what_to_do(exported):
     args = [np.asarray(batch[k])[:1] for k in INPUT_NAMES]
 
     class Failing:  # stands for device outputs whose computation failed
+        def copy_to_host_async(self):  # queued at dispatch, as a jax.Array's is
+            pass
+
         def __array__(self, *_, **__):
             raise jax.errors.JaxRuntimeError("INTERNAL: an illegal memory access")
 
