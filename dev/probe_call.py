@@ -243,8 +243,10 @@ def paths_part(est, args, host, buf) -> None:
     }
     rows = {k: (lambda s=submit(*v), f=finish(v[1]): f(s(*args))) for k, v in paths.items()}
     rows["est(*numpy) (the deployed call)"] = lambda: est(*args)
+    one, inc = jax.device_put(np.float32(1)), jax.jit(lambda x: x + 1)
+    rows["floor: jit(x + 1) on the device"] = lambda: inc(one)
     ref = est(*args)["x"]
-    for k, f in rows.items():
+    for k, f in list(rows.items())[:-1]:
         x = f()
         x = x["x"] if isinstance(x, dict) else x
         print(f"{k}: first output matches: {np.array_equal(np.ravel(x)[:5], np.ravel(ref)[:5])}")
