@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -151,6 +151,9 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run stream_est python3 experiments/bench_estimator.py --batch 256 --repeats ${STREAM_EST_REPEATS:-20} \
         --in-process off --train off --bf16-export off --fused on --breakdown ${STREAM_BREAKDOWN:-on} \
         --stream ${STREAM_DEPTHS:-1,2,4,8} --stream-frames 256 ;;
+  stream_e) run stream_est python3 experiments/bench_estimator.py --batch 256 --repeats ${STREAM_EST_REPEATS:-20} \
+        --in-process off --train off --bf16-export off --fused on --breakdown ${STREAM_BREAKDOWN:-on} \
+        --stream ${STREAM_DEPTHS:-1,2,4,8} --stream-frames 256 ;;  # the estimator half of 'stream'
   est_break) run est_break python3 experiments/bench_estimator.py --batch 256 --repeats 20 \
         --in-process off --train off --bf16-export off --fused on --breakdown on ;;
   fused_quick) run fused_est python3 experiments/bench_estimator.py --batch 256 --repeats 10 \
