@@ -37,7 +37,8 @@ import numpy as np
 
 from s2g_jax import program_store as ps
 from s2g_jax.assets import ESTIMATOR, asset_path
-from s2g_jax.estimator import INPUT_NAMES, _pack_inputs, _unpack_inputs, load_estimator
+from s2g_jax.estimator import INPUT_NAMES
+from s2g_jax.loaded_estimator import _pack_inputs, _unpack_inputs, load_estimator
 from s2g_jax.sim.batches import simulated_observations
 
 REPS = int(os.environ.get("REPS", "300"))

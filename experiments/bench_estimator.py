@@ -168,7 +168,7 @@ def breakdown_rows(cfg: Config, path: str, obs_by_budget: dict, gpu: bool) -> li
     the call's host work and transfers cost. On a GPU, the ", busy" rows are batch 1 on
     the device alone (the busy time of a call's kernels and copies in a profiler
     trace), for each program and for the deployed call."""
-    from s2g_jax.estimator import _fused_program
+    from s2g_jax.loaded_estimator import _fused_program
 
     est = _loaded(path, "exported")
     with np.load(path) as z:
