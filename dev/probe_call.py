@@ -19,8 +19,9 @@ beside it).
 - ``paths``: the whole numpy-in, numpy-out call by four host paths around the same
   packed program: ``jax.device_put`` first or numpy straight into the call, and
   ``jax.device_get`` or a download queued at dispatch (``copy_to_host_async``) read
-  by ``np.asarray``; blocked calls alternated, then a stream of frames per path
-  (4 in flight), paths alternated over rounds.
+  by ``np.asarray``; and the last with the weights closed over (constants of a
+  one-argument program instead of 98 arguments); blocked calls alternated, then a
+  stream of frames per path (4 in flight), paths alternated over rounds.
 
     PROBE_PARTS=rows,store,steps,pinned,paths REPS=300 python dev/probe_call.py
 """
@@ -222,11 +223,15 @@ def paths_part(est, args, host, buf) -> None:
 
     w, call = est._weights, est._packed_call
 
-    def submit(put: bool, queued: bool):
+    # the weights closed over: constants of a one-argument program, not 98 arguments
+    const = jax.jit(lambda b: call._fn(w, b))
+
+    def submit(put: bool, queued: bool, baked: bool = False):
         def f(*a):
             _, checked = est._checked_inputs(*a)
             b = _pack_inputs(checked)
-            out = call(w, jax.device_put(b) if put else b)
+            b = jax.device_put(b) if put else b
+            out = const(b) if baked else call(w, b)
             if queued:
                 out.copy_to_host_async()
             return out
@@ -241,16 +246,15 @@ def paths_part(est, args, host, buf) -> None:
         "numpy in, device_get out": (False, False),
         "device_put in, queued download": (True, True),
         "numpy in, queued download": (False, True),
+        "numpy in, queued download, weights baked in": (False, True, True),
     }
     rows = {k: (lambda s=submit(*v), f=finish(v[1]): f(s(*args))) for k, v in paths.items()}
     rows["est(*numpy) (the deployed call)"] = lambda: est(*args)
     one, inc = jax.device_put(np.float32(1)), jax.jit(lambda x: x + 1)
     rows["floor: jit(x + 1) on the device"] = lambda: inc(one)
-    ref = est(*args)["x"]
-    for k, f in list(rows.items())[:-1]:
-        x = f()
-        x = x["x"] if isinstance(x, dict) else x
-        print(f"{k}: first output matches: {np.array_equal(np.ravel(x)[:5], np.ravel(ref)[:5])}")
+    ref = np.asarray(rows["device_put in, device_get out (before)"]())
+    for k, f in list(rows.items())[:-2]:
+        print(f"{k}: max |output - before's| {np.abs(np.asarray(f()) - ref).max():.2e}")
     alternate(rows, "paths: blocked batch-1 calls")
     frames = [tuple(a + 0 for a in args) for _ in range(64)]
     per = {k: [] for k in paths}
