@@ -352,7 +352,8 @@ def plot_closed_loop(rec, out: pathlib.Path, servoed: str = "board regions") -> 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from s2g_jax.plots import write_alignment_gif
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.plot(rec.rmse * 1000, "o-", label="print points")
@@ -384,23 +385,8 @@ def plot_closed_loop(rec, out: pathlib.Path, servoed: str = "board regions") -> 
     fig.savefig(out / "regions_before_after.png", dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-
-    def draw(t):
-        ax.clear()
-        ax.add_patch(plt.Rectangle((-0.29, -0.14), 0.58, 0.28, fill=False, ec="k"))
-        ax.triplot(rec.x[t][:, 0], rec.x[t][:, 1], rec.faces, lw=0.3, c="0.6")
-        ax.plot(*rec.desired_features[:, :2].T, "go", mfc="none", ms=9, label="goal")
-        ax.plot(*rec.features[t][:, :2].T, "r+", ms=9, label="print points")
-        ax.set_title(f"tick {t}: feature RMSE {rec.rmse[t] * 1000:.1f} mm")
-        ax.set_aspect("equal")
-        ax.set_xlim(-0.6, 0.45)
-        ax.set_ylim(-0.4, 0.4)
-        ax.legend(loc="upper right", fontsize=7)
-
-    anim = FuncAnimation(fig, draw, frames=len(rec.x))
-    anim.save(out / "alignment.gif", writer=PillowWriter(fps=2))
-    plt.close(fig)
+    write_alignment_gif(rec.x, rec.faces, rec.features, rec.desired_features, rec.rmse,
+                        out / "alignment.gif", fps=2)  # fmt: skip
 
 
 def plot(sk, obs, x_raw, x_ref, platen, path) -> None:
@@ -408,6 +394,8 @@ def plot(sk, obs, x_raw, x_ref, platen, path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from s2g_jax.plots import add_skeleton_3d
 
     edges = np.asarray(sk.edges)
     fig = plt.figure(figsize=(13, 5.5))
@@ -419,9 +407,7 @@ def plot(sk, obs, x_raw, x_ref, platen, path) -> None:
         ("raw", x_raw, "r"),
         ("refined", x_ref, "b"),
     ):
-        x = np.asarray(x)
-        for i, (a, b) in enumerate(edges):
-            ax.plot(*x[[a, b]].T, c=c, lw=1, label=name if i == 0 else None)
+        add_skeleton_3d(ax, x, edges, c=c, lw=1, label=name)
     hx, hy = float(platen.length) / 2, float(platen.width) / 2
     ax.plot([-hx, hx, hx, -hx, -hx], [-hy, -hy, hy, hy, -hy], [0] * 5, "k-", lw=1.5)
     ax.set_title("skeleton on the platen (m)")
