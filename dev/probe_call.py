@@ -63,9 +63,25 @@ def alternate(rows: dict, title: str, extra: dict | None = None) -> None:
         print(f"{k:42s} {np.median(v) * 1e3:8.3f} ms   p10 {np.percentile(v, 10) * 1e3:8.3f}")
 
 
+_PACKED = None  # the packed program with the weights as arguments (`_unbaked`), set by main
+
+
+def _unbaked(est):
+    """``f(weights, packed buffer)`` through the program store: the deployed packed
+    program as it was before the weights became its constants (2026-12-24), for the
+    parts that take the weights as arguments apart."""
+    run, n_pts, n_seg = est._run, est.header["num_points"], est.header["num_segments"]
+
+    def packed(w, b):
+        outs = run(w, *_unpack_inputs(b, n_pts, n_seg))
+        return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
+
+    return ps.stored_jit(packed, "probe.packed_unbaked", est.sha256)
+
+
 def rows_part(est, args, host, buf) -> None:
-    packed, w = est._packed_call, est._weights
-    run = est._call._fn  # f(weights, *inputs) -> outputs, as the artifact runs it
+    packed, w = _PACKED, est._weights
+    run = est._run  # f(weights, *inputs) -> outputs, as the artifact runs it
     n_pts, n_seg = est.header["num_points"], est.header["num_segments"]
     shapes = [a.shape for a in w]
     sizes = [int(np.prod(s)) for s in shapes]
@@ -110,7 +126,7 @@ def rows_part(est, args, host, buf) -> None:
 
 
 def store_part(est, args, host, buf) -> None:
-    w, sp = est._weights, est._packed_call
+    w, sp = est._weights, _PACKED
     ((direct, _),) = sp._programs.values()
     leaves = jax.tree.leaves((w, buf))
     fresh, dev = jax.jit(sp._fn), jax.devices()[0]
@@ -133,7 +149,7 @@ STEPS = ("flatten", "platform", "signature", "lookup", "dispatch", "unflatten", 
 
 
 def steps_part(est, args, host, buf) -> None:
-    w, sp = est._weights, est._packed_call
+    w, sp = est._weights, _PACKED
     ((direct, _),) = sp._programs.values()
     direct_leaves = jax.tree.leaves((w, buf))
     steps = {k: [] for k in (*STEPS, "total")}
@@ -169,7 +185,7 @@ def pinned_part(est, args, host, buf) -> None:
     100 s on an H200, 2026-12-23) leaves the earlier table printed."""
     from jax.sharding import SingleDeviceSharding
 
-    w, fn, dev = est._weights, est._packed_call._fn, jax.devices()[0]
+    w, fn, dev = est._weights, _PACKED._fn, jax.devices()[0]
     kinds = [m.kind for m in dev.addressable_memories()]
     if "pinned_host" not in kinds:
         print(f"-- pinned: no pinned_host memory on {dev} ({kinds})")
@@ -221,10 +237,8 @@ def paths_part(est, args, host, buf) -> None:
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
     from _timing import stream_time
 
-    w, call = est._weights, est._packed_call
-
-    # the weights closed over: constants of a one-argument program, not 98 arguments
-    const = jax.jit(lambda b: call._fn(w, b))
+    w, call = est._weights, _PACKED
+    const = est._packed_call  # the weights closed over, as the deployed call has them
 
     def submit(put: bool, queued: bool, baked: bool = False):
         def f(*a):
@@ -274,7 +288,9 @@ def main() -> None:
     args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in zip(INPUT_NAMES, DTYPES, strict=True)]
     host = _pack_inputs(args)
     buf = jax.device_put(host)
-    jax.block_until_ready(est._packed_call(est._weights, buf))  # resolves the stored program
+    global _PACKED
+    _PACKED = _unbaked(est)
+    jax.block_until_ready(_PACKED(est._weights, buf))  # resolves the stored program
     parts = (
         ("rows", rows_part),
         ("store", store_part),

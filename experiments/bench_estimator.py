@@ -181,13 +181,13 @@ def breakdown_rows(cfg: Config, path: str, obs_by_budget: dict, gpu: bool) -> li
     dtypes = list(zip(INPUTS, (np.float32, bool, np.float32, np.int32, bool), strict=True))
     rows = []
     for what, f in programs.items():
-        fj = jax.jit(f)
+        fj = jax.jit(lambda *a, f=f: f(w, *a))  # the weights as constants, as deployed
         for n in (1, cfg.batch):
             args = jax.device_put([np.asarray(obs[k][:n]).astype(dt) for k, dt in dtypes])
-            t = median_time(fj, w, *args, repeats=cfg.repeats)
+            t = median_time(fj, *args, repeats=cfg.repeats)
             rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
             if gpu and n == 1:
-                rows += _device_row(f"{what}, busy", fj, w, *args, repeats=cfg.repeats)
+                rows += _device_row(f"{what}, busy", fj, *args, repeats=cfg.repeats)
     if gpu:  # the deployed call as the default loads it (transfers included)
         auto = _loaded(path)
         args = [np.asarray(obs[k][:1]).astype(dt) for k, dt in dtypes]

@@ -150,15 +150,24 @@ class LoadedEstimator:
 
         n_pts, n_seg = header["num_points"], header["num_segments"]
 
-        def packed(w, buf):  # one buffer in, one out (`_pack_inputs`)
+        # The weights are constants of the compiled programs, not 98 arguments of each
+        # call: on an H100 that took a blocked batch-1 call from 2.07 to 1.71 ms, and a
+        # stream from 1.47 to 0.95 ms a frame (dev/probe_call.py, part "paths").
+        w = self._weights
+
+        def packed(buf):  # one buffer in, one out (`_pack_inputs`)
             outs = run(w, *_unpack_inputs(buf, n_pts, n_seg))
             return jnp.concatenate([o.reshape(o.shape[0], -1).astype(jnp.float32) for o in outs], 1)
+
+        def call(*inputs):
+            return run(w, *inputs)
 
         # compiled once per batch size; kept in the program store when one is set
         # (the artifact's digest and the refinement settings name what they compute)
         context = f"{digest}:{self.program}:interpret={interpret}"
         self._packed_call = stored_jit(packed, "estimator.packed", context)
-        self._call = stored_jit(run, "estimator.call", context)
+        self._call = stored_jit(call, "estimator.call", context)
+        self._run = run  # f(weights, *inputs) -> outputs (benchmarks time it on its own)
         #: batches up to this size travel as one packed buffer each way. On an H100 that
         #: took batch 1 from 2.29 to 1.90 ms, but batch 256 from 12.9 to 14.8 ms (the
         #: host-side copy into one buffer costs more than it saves there).
@@ -200,9 +209,9 @@ class LoadedEstimator:
         # the device once instead of for the program and then for a copy
         with self._runtime_errors():
             if batch > self.pack_max_batch:  # one transfer per array (large batches)
-                out = tuple(self._call(self._weights, *args))
+                out = tuple(self._call(*args))
             else:  # one transfer each way: each array's own cost ~0.04 ms on an H100
-                out = self._packed_call(self._weights, _pack_inputs(args))
+                out = self._packed_call(_pack_inputs(args))
             for o in out if isinstance(out, tuple) else (out,):
                 o.copy_to_host_async()
         return PendingEstimate(self, batch, out)
