@@ -206,7 +206,9 @@ def _timed_rows(what: str, est, obs: dict, cfg: Config) -> list[dict]:
     rows = []
     for n in (1, cfg.batch):
         args = [np.asarray(obs[k][:n]) for k in INPUTS]
-        t = median_time(est, *args, repeats=cfg.repeats)
+        # batch 1 costs ~2 ms a call, so take at least 50: 5 right after compiling caught
+        # the GPU's clock still ramping up (448 Hz, against 576 Hz over 256 frames)
+        t = median_time(est, *args, repeats=max(cfg.repeats, 50) if n == 1 else cfg.repeats)
         rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     return rows
 
