@@ -206,8 +206,8 @@ def _timed_rows(what: str, est, obs: dict, cfg: Config) -> list[dict]:
     rows = []
     for n in (1, cfg.batch):
         args = [np.asarray(obs[k][:n]) for k in INPUTS]
-        # batch 1 costs ~2 ms a call, so take at least 50: 5 right after compiling caught
-        # the GPU's clock still ramping up (448 Hz, against 576 Hz over 256 frames)
+        # batch 1 costs ~2 ms a call, so take at least 50: 5 were too few on an H100
+        # (448 Hz, against 576 Hz over 256 frames in the same run)
         t = median_time(est, *args, repeats=max(cfg.repeats, 50) if n == 1 else cfg.repeats)
         rows.append({"what": what, "batch": n, "ms": 1e3 * t, "frames_s": n / t})
     return rows
