@@ -120,7 +120,8 @@ class LoadedEstimator:
     """A loaded artifact. Call it on a batch (numpy or jax arrays) of observations.
 
     Batches of at most ``pack_max_batch`` (default 16) cross to and from the device as
-    one packed float32 buffer each way; larger ones as one transfer per array.
+    one packed float32 buffer each way; larger ones as one transfer per array. The
+    weights are compiled into its programs as constants (one program per batch size).
     ``refinement`` says which program refines (`load_estimator`); ``program`` what
     it resolved to ("fused" or "exported", the same for every batch size)."""
 
