@@ -191,8 +191,9 @@ class LoadedEstimator:
         and dispatches the program; the outputs stay on the device until
         `PendingEstimate.result`. A camera stream can so submit frame i + 1 while
         frame i is still computing: the host's side of a call and the device's work
-        overlap instead of adding up. Batches over ``pack_max_batch`` may be read in
-        place (no copy, on a CPU), so leave their arrays unchanged until ``result()``.
+        overlap instead of adding up. Batches up to ``pack_max_batch`` are copied here,
+        so their arrays can be reused at once; larger ones may be read in place (no
+        copy, on a CPU), so leave those unchanged until ``result()``.
 
         Example:
             >>> pending = [est.submit(*frame) for frame in frames[:4]]

@@ -282,6 +282,12 @@ def test_submitted_batches_give_the_calls_outputs_in_any_order(exported):
                     np.testing.assert_array_equal(got[k], w[k])
     empty = est.submit(*[f[:0] for f in frames[0]])
     assert empty.batch == 0 and empty.result()["x"].shape == (0, *want[0]["x"].shape[1:])
+    est.pack_max_batch = 16
+    mine = [a.copy() for a in frames[3]]  # the packed path copies its inputs at submit
+    pending = est.submit(*mine)
+    for a in mine:
+        a[...] = 0  # a caller reusing its buffers for the next frame
+    np.testing.assert_array_equal(pending.result()["x"], want[3]["x"])
     with pytest.raises(ArtifactError, match="expected shape"):
         est.submit(*[f[..., None] if i == 0 else f for i, f in enumerate(frames[0])])
 
