@@ -33,20 +33,15 @@ def stream_time(submit, finish, frames: list, depth: int, rounds: int = 3) -> fl
     Example:
         >>> stream_time(jax.jit(f), jax.block_until_ready, [(x,) for x in xs], depth=4)
     """
-    import collections
+    from s2g_jax.loaded_estimator import pipelined
 
     if depth < 1 or not frames:
         raise ValueError(f"need depth >= 1 and at least one frame, got {depth}, {len(frames)}")
 
     def one_round() -> float:
-        queue = collections.deque()
         t = time.perf_counter()
-        for frame in frames:
-            if len(queue) == depth:
-                finish(queue.popleft())
-            queue.append(submit(*frame))
-        while queue:
-            finish(queue.popleft())
+        for _ in pipelined(frames, lambda f: submit(*f), finish, depth):
+            pass
         return (time.perf_counter() - t) / len(frames)
 
     one_round()

@@ -15,7 +15,6 @@ Without ``--data``, training and evaluation use synthetic template-based batches
 from __future__ import annotations
 
 import argparse
-import collections
 import dataclasses
 import json
 import os
@@ -323,7 +322,7 @@ def _observations_from_file(path: str, header: dict):
 
 #: `s2g estimate --artifact` names for the estimators shipped in `s2g_jax.assets`
 SHIPPED_ESTIMATORS = {"shipped": False, "shipped-long": True}
-#: input files `s2g estimate` keeps on the device at once (`LoadedEstimator.submit`)
+#: input files `s2g estimate` keeps on the device at once (`LoadedEstimator.stream`)
 ESTIMATE_IN_FLIGHT = 4
 
 
@@ -335,18 +334,12 @@ def _cmd_estimate(a) -> int:
     if path in SHIPPED_ESTIMATORS:
         path = estimator_asset(long_sleeve=SHIPPED_ESTIMATORS[path])
     est = load_estimator(path, refinement=a.refinement)
-    results, pending = [], collections.deque()
-
-    def finish():  # the oldest file in flight
-        name, p = pending.popleft()
-        results.append({"input": name, **{k: v.tolist() for k, v in p.result().items()}})
-
-    for path in a.inputs:  # the next file is read and sent while the last computes
-        pending.append((path, est.submit(*_observations_from_file(path, est.header))))
-        if len(pending) > ESTIMATE_IN_FLIGHT:
-            finish()
-    while pending:
-        finish()
+    # the next files are read and sent while the earlier ones compute
+    frames = (_observations_from_file(path, est.header) for path in a.inputs)
+    results = [
+        {"input": path, **{k: v.tolist() for k, v in out.items()}}
+        for path, out in zip(a.inputs, est.stream(frames, ESTIMATE_IN_FLIGHT), strict=True)
+    ]
     text = json.dumps(results if len(results) > 1 else results[0])
     if a.out:
         with open(a.out, "w") as f:

@@ -293,5 +293,5 @@ def _fused_finish(edges, rp, num_iters, min_points, interpret, x_raw, p, pm, s, 
 
 
 # the loaded-artifact runtime, imported on first use (it imports this module)
-_LOADED = ("LoadedEstimator", "PendingEstimate", "load_estimator")
+_LOADED = ("LoadedEstimator", "PendingEstimate", "load_estimator", "pipelined")
 __getattr__ = lazy_getattr(__name__, dict.fromkeys(_LOADED, "s2g_jax.loaded_estimator"))

@@ -10,10 +10,11 @@ segments than the artifact takes are padded with masked slots (`_pad_slots`).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 
 import jax
 import jax.numpy as jnp
@@ -92,6 +93,28 @@ def _fused_program(header: dict, network, interpret: bool) -> Callable:
     return f
 
 
+def pipelined(items: Iterable, submit: Callable, finish: Callable, depth: int) -> Iterator:
+    """``finish(submit(item))`` for each item, in order, with at most ``depth``
+    submitted and not yet finished: when the queue is full, the next item is taken,
+    then the oldest finished, then the item submitted; the rest finish at the end.
+    With ``submit`` = `LoadedEstimator.submit` and ``finish`` = `PendingEstimate.result`,
+    the host reads and sends the next frames while the device works on the earlier
+    ones; ``depth`` 1 waits for each before sending the next.
+
+    Example:
+        >>> outs = list(pipelined(frames, lambda f: est.submit(*f), lambda p: p.result(), 4))
+    """
+    if depth < 1:
+        raise ValueError(f"need depth >= 1, got {depth}")
+    queue = collections.deque()
+    for item in items:
+        if len(queue) == depth:
+            yield finish(queue.popleft())
+        queue.append(submit(item))
+    while queue:
+        yield finish(queue.popleft())
+
+
 class PendingEstimate:
     """A batch submitted to a `LoadedEstimator` (`LoadedEstimator.submit`), whose
     outputs may still be computing on the device. ``result()`` waits for them and
@@ -168,7 +191,7 @@ class LoadedEstimator:
         context = f"{digest}:{self.program}:interpret={interpret}"
         self._packed_call = stored_jit(packed, "estimator.packed", context)
         self._call = stored_jit(call, "estimator.call", context)
-        self._run = run  # f(weights, *inputs) -> outputs (benchmarks time it on its own)
+        self._run = run  # f(weights, *inputs) -> outputs (dev/probe_call.py takes it apart)
         #: batches up to this size travel as one packed buffer each way. On an H100 that
         #: took batch 1 from 2.29 to 1.90 ms, but batch 256 from 12.9 to 14.8 ms (the
         #: host-side copy into one buffer costs more than it saves there).
@@ -217,6 +240,19 @@ class LoadedEstimator:
             for o in out if isinstance(out, tuple) else (out,):
                 o.copy_to_host_async()
         return PendingEstimate(self, batch, out)
+
+    def stream(self, frames: Iterable, depth: int = 4) -> Iterator[dict]:
+        """The outputs of each of ``frames`` (tuples of the five inputs, as for a call),
+        in order, with up to ``depth`` batches in flight (`submit`, `pipelined`).
+        ``frames`` is read one frame ahead (the next is taken while the oldest in flight
+        finishes), not all at once, so it may be a generator that grabs frames from a
+        camera or reads them from files.
+
+        Example:
+            >>> for out in est.stream(camera_frames(), depth=4):
+            ...     use(out["x"])
+        """
+        return pipelined(frames, lambda f: self.submit(*f), PendingEstimate.result, depth)
 
     def _checked_inputs(self, points, point_mask, segments, segment_category, segment_mask):
         """(batch, the five inputs as numpy of the artifact's dtypes and slot counts)."""

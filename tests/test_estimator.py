@@ -292,6 +292,29 @@ def test_submitted_batches_give_the_calls_outputs_in_any_order(exported):
         est.submit(*[f[..., None] if i == 0 else f for i, f in enumerate(frames[0])])
 
 
+def test_stream_reads_frames_as_it_sends_them_and_gives_each_calls_outputs(exported):
+    _, _, batch, path = exported
+    est = load_estimator(path)
+    frames = [[np.asarray(batch[k])[i % 3 : i % 3 + 1] for k in INPUT_NAMES] for i in range(5)]
+    want = [est(*f) for f in frames]
+    pulled = []
+
+    def camera():  # a source that logs how many frames were taken from it
+        for i, f in enumerate(frames):
+            pulled.append(i)
+            yield f
+
+    seen = []
+    for out, w in zip(est.stream(camera(), depth=2), want, strict=True):
+        seen.append(len(pulled))
+        for k in w:
+            np.testing.assert_array_equal(out[k], w[k])
+    # two in flight and the next one read before the oldest is waited for; no more
+    assert seen == [3, 4, 5, 5, 5]
+    with pytest.raises(ValueError, match="depth"):
+        next(est.stream(iter(frames), depth=0))
+
+
 def test_a_failure_seen_when_the_result_is_read_says_what_to_do(exported):
     """A device error that surfaces only when a submitted batch's outputs are read
     (as asynchronous dispatch reports it) gets the same advice as one at dispatch."""
