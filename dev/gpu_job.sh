@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -176,6 +176,28 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
            run est_def python3 experiments/bench_estimator.py --batch 256 --repeats 20
            run est_cmdbuf env XLA_FLAGS=$CB python3 experiments/bench_estimator.py --batch 256 --repeats 20
          fi ;;
+  split|split_final) D="python3 -m s2g_jax.cli demo --no-plot"  # the arms on the host, the cloth on the GPU (auto), against the cell on the host
+        [ $step = split ] && run split_probe python3 dev/split_probe.py
+        run demo_split_cold $D --out $R/demo_split_c
+        run demo_cpucell_cold $D --out $R/demo_cpucell_c --sim-device cpu
+        for i in 1 2; do
+          run demo_split_warm$i $D --out $R/demo_split_w$i
+          run demo_cpucell_warm$i $D --out $R/demo_cpucell_w$i --sim-device cpu
+        done
+        if [ $step = split_final ]; then  # and a profile of a warm split run
+          run demo_split_prof python3 -m cProfile -o $R/demo_split.prof -m s2g_jax.cli demo --out $R/demo_split_f --no-plot
+          run demo_split_plot python3 -m s2g_jax.cli demo --out $R/demo_split_p
+        else
+          run demo_split_plot python3 -m s2g_jax.cli demo --out $R/demo_split_p
+          run demo_cpucell_plot python3 -m s2g_jax.cli demo --out $R/demo_cpucell_p --sim-device cpu
+          run demo_cpuonly_cold env JAX_PLATFORMS=cpu $D --out $R/demo_cpuonly_c
+          run demo_cpuonly_warm env JAX_PLATFORMS=cpu $D --out $R/demo_cpuonly_w
+          run demo_cpuonly_plot env JAX_PLATFORMS=cpu python3 -m s2g_jax.cli demo --out $R/demo_cpuonly_p
+        fi ;;
+  demo_final) D="python3 -m s2g_jax.cli demo"  # the default demo, cold then warm, without and with the pictures
+        run demo_final_cold $D --out $R/final_c --no-plot
+        run demo_final_warm $D --out $R/final_w --no-plot
+        run demo_final_plot $D --out $R/final_p ;;
   demo) run demo_default python3 -m s2g_jax.cli demo --out $R/demo_default --no-plot --sim-device default --no-compile-cache
         run demo_auto_cold python3 -m s2g_jax.cli demo --out $R/demo_auto_c1 --no-plot --sim-device auto
         run demo_auto_warm python3 -m s2g_jax.cli demo --out $R/demo_auto_c2 --no-plot --sim-device auto ;;

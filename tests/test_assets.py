@@ -122,9 +122,11 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     with pytest.raises(ValueError, match="printed marks"):
         estimated_servo_loop(est, AlignmentSetup(regions="print"), np.zeros(3), ServoParams())
     setup = tiny_setup(method="global", regions="board")
-    # The cell placed on an explicit device (the host CPU); on a CPU-only machine that
-    # checks the placement plumbing only, not a transfer between devices.
-    run = estimated_trials(est, setup, keep_states=True, sim_device=jax.devices("cpu")[0])
+    # The cell placed on an explicit device (the host CPU), and the arms' half of each
+    # tick on one too; on a CPU-only machine that checks the placement plumbing only,
+    # not a transfer between devices (test_scene checks that the halves are the step).
+    cpu = jax.devices("cpu")[0]
+    run = estimated_trials(est, setup, keep_states=True, sim_device=cpu, arms_device=cpu)
     goal, taught_offset = taught_features(setup)
     moved = np.array([0.02, 0.0, 0.0], np.float32)
     keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)

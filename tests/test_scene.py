@@ -121,6 +121,35 @@ def test_move_is_tracked_and_bad_commands_do_not_move(world, move_once):
     assert not bool(rep.turn_clipped)
 
 
+def test_arms_first_then_cloth_is_the_coupled_step(world, move_once):
+    """The arms never read the cloth: their rollout, then the cloth following the
+    recorded tool points, gives the coupled steps' state (`move_once`'s 160 steps),
+    for each of two worlds under vmap (as the estimator loop runs them)."""
+    _, scene, params, start = world
+    state, _ = start(jax.random.PRNGKey(2))
+    disp = jnp.array([[-0.02, 0.01, 0.0], [-0.01, 0.02, 0.0]])
+    ref, _ = move_once(state, disp)
+
+    def split(s):
+        s, _ = sc.command_move(s, scene, disp, 0.5)
+        arms, tools = sc.arm_rollout(scene, s.replace(cloth=None), 160)
+        cloth = sc.cloth_rollout(scene, params, s.cloth, s.grasp, tools, 4)
+        return arms.replace(cloth=cloth), tools
+
+    two = jax.tree.map(lambda a: jnp.stack([a, a]), state)
+    both, tools = jax.jit(jax.vmap(split))(two)
+    assert tools.shape == (2, 160, 2, 3)
+    for w in range(2):
+        got = jax.tree.map(lambda a, w=w: a[w], both)
+        np.testing.assert_allclose(got.cloth.x, ref.cloth.x, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(got.cloth.v, ref.cloth.v, rtol=0, atol=1e-4)
+        np.testing.assert_allclose(got.data.qpos, ref.data.qpos, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(tools[w, -1], ref.tool_points(scene), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(got.time, ref.time, rtol=0, atol=1e-6)
+    # the tools are the arms' own: the cloth moved along with them
+    assert float(jnp.max(jnp.abs(ref.cloth.x - state.cloth.x))) > 1e-3
+
+
 def test_closed_loop_trial_from_the_taught_state_is_aligned_at_once(world, move_once):
     from s2g_jax.servo import ALIGNED, ServoParams
     from s2g_jax.sim.closed_loop import TrialConfig, servo_trial

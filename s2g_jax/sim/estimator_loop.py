@@ -51,7 +51,7 @@ from s2g_jax.sim.print_metrics import (
     strain_entries,
 )
 from s2g_jax.sim.render import cell_solids, garment_geometry, gripper_solids
-from s2g_jax.sim.scene import command_move, observe, scene_step
+from s2g_jax.sim.scene import arm_rollout, cloth_rollout, command_move, observe
 
 
 @dataclasses.dataclass
@@ -159,34 +159,44 @@ def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
 
         return _over_worlds(one, keys, st)
 
-    @functools.partial(stored_jit, name="estimator_loop.tick", context=context)
-    def tick(servo, st, x_hat, valid, desired, servo_params, config):
+    def command(sv, s, x, ok_est, desired, servo_params, config):
+        """One world's servo update and the move it commands."""
+        if config.print_model is not None:  # the marks, predicted from the estimate
+            marks = predict_marks(config.print_model, x, platen)
+            x = jnp.concatenate([x, jnp.pad(marks, ((0, 0), (0, 1)))])
+        errors, ok = regional_errors(
+            x, desired, skeleton.region_vertices, skeleton.region_mask, platen
+        )
+        tools = s.tool_points(scene)
+        centroids = region_centroids(x, skeleton.region_vertices, skeleton.region_mask, platen)
+        sv, disp, info = servo_update(servo_params, sv, errors, ok, ok_est, tools[:, :2], centroids)
+        disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
+        s, _ = command_move(s, scene, disp3, config.move_duration, config.workspace,
+                            valid=info.reason == MOVING)  # fmt: skip
+        return sv, s, info, errors
+
+    # A tick in two halves, so that the arms and the cloth can run on two devices: the
+    # servo and the arms' steps first (IK, MJX; cloth=None), then the cloth after the
+    # tool points they recorded. The arithmetic of `scene_step`'s coupled steps.
+    @functools.partial(stored_jit, name="estimator_loop.tick_arms", context=context)
+    def tick_arms(servo, st, x_hat, valid, desired, servo_params, config):
         def one(sv, s, x, ok_est):
-            if config.print_model is not None:  # the marks, predicted from the estimate
-                marks = predict_marks(config.print_model, x, platen)
-                x = jnp.concatenate([x, jnp.pad(marks, ((0, 0), (0, 1)))])
-            errors, ok = regional_errors(
-                x, desired, skeleton.region_vertices, skeleton.region_mask, platen
-            )
-            tools = s.tool_points(scene)
-            centroids = region_centroids(x, skeleton.region_vertices, skeleton.region_mask, platen)
-            sv, disp, info = servo_update(
-                servo_params, sv, errors, ok, ok_est, tools[:, :2], centroids
-            )
-            disp3 = jnp.concatenate([disp, jnp.zeros((2, 1), disp.dtype)], axis=1)
-            s, _ = command_move(s, scene, disp3, config.move_duration, config.workspace,
-                                valid=info.reason == MOVING)  # fmt: skip
-            s = jax.lax.fori_loop(
-                0, setup.steps_per_tick,
-                lambda _, q: scene_step(scene, params, q, setup.num_substeps), s,
-            )  # fmt: skip
-            return sv, s, info, errors
+            sv, s, info, errors = command(sv, s, x, ok_est, desired, servo_params, config)
+            s, tools = arm_rollout(scene, s, setup.steps_per_tick)
+            return sv, s, info, errors, tools
 
         return _over_worlds(one, servo, st, x_hat, valid)
 
+    @functools.partial(stored_jit, name="estimator_loop.tick_cloth", context=context)
+    def tick_cloth(cloth, grasp, tools):
+        def one(c, g, t):
+            return cloth_rollout(scene, params, c, g, t, setup.num_substeps)
+
+        return _over_worlds(one, cloth, grasp, tools)
+
     return types.SimpleNamespace(
         mesh=mesh, scene=scene, skeleton=skeleton, platen=platen,
-        start=start, sense=sense, tick=tick,
+        start=start, sense=sense, tick_arms=tick_arms, tick_cloth=tick_cloth,
     )  # fmt: skip
 
 
@@ -197,6 +207,7 @@ def estimated_trials(
     progress: bool = False,
     sim_device: jax.Device | None = None,
     print_model: PrintModel | None = None,
+    arms_device: jax.Device | None = None,
 ):
     """``run(offsets (N, 3), keys (N, 2), servo_params, config) -> dict``, like
     `closed_loop.alignment_trials` but with ``estimator`` in the loop: every tick all N
@@ -226,6 +237,13 @@ def estimated_trials(
     small kernels per cloth step leave it idle, but rendering four views is faster
     on the GPU (see README, "Demo"). The state crosses over once per tick.
 
+    A tick runs in two halves: the servo and the arms' steps (IK, MJX), then the
+    cloth following the tool points they recorded (`scene.arm_rollout`,
+    `scene.cloth_rollout`; the arms never read the cloth). ``arms_device`` runs the
+    first half there and the cloth where the rest of the cell is. On a GPU machine
+    the host CPU runs the arms' many small steps faster, the GPU the cloth (with the
+    fused step kernel); only the arms' state and the tool points cross over.
+
     With ``setup.regions == "print"``, ``print_model`` (`servo.print_model`) predicts
     the 4 printed marks from each estimate, and the servo moves them onto the taught
     state's true marks (the print's place, as taught); the estimate error and both
@@ -248,7 +266,7 @@ def estimated_trials(
     bound_ids, bound_mask = bound_vertices(setup)
     h = estimator.header
     cell = _cell_functions(setup, h["num_points"], h["num_segments"])
-    mesh, start, sense, tick = cell.mesh, cell.start, cell.sense, cell.tick
+    mesh, start, sense = cell.mesh, cell.start, cell.sense
 
     # the estimator runs on the default backend's device, the cell on sim_device
     est_device = None if sim_device is None else jax.devices()[0]
@@ -278,6 +296,27 @@ def estimated_trials(
         return out["x"], out["valid"], truth
 
     goals: dict = {}  # batch size -> (estimated goal, truth of the taught state)
+    cell_device = sim_device or jax.devices()[0]
+
+    def tick(servo, st, arms, x_hat, valid, desired_view, servo_params, config):
+        """One tick; ``arms`` is the arms' half of ``st`` kept on ``arms_device`` from
+        the last tick (None: take it from ``st``), so it crosses over one way only,
+        and ``desired_view`` is already there."""
+        if arms is None:
+            arms = st.replace(cloth=None)
+        inputs = (servo, arms, x_hat, valid)
+        if arms_device is not None:
+            inputs = jax.device_put(inputs, arms_device)
+        with on_device(arms_device):
+            servo, arms, info, errors, tools = cell.tick_arms(
+                *inputs, desired_view, servo_params, config
+            )
+        there = arms
+        if arms_device is not None:
+            there, tools = jax.device_put((arms, tools), cell_device)
+        cloth = cell.tick_cloth(st.cloth, st.grasp, tools)
+        st = there.replace(cloth=cloth)
+        return (*jax.block_until_ready((servo, st, info, errors)), arms)
 
     def run(offsets, keys, servo_params: ServoParams, config: TrialConfig) -> dict:
         with on_sim():  # the cell's arrays live there, the estimator's on the default
@@ -305,7 +344,11 @@ def estimated_trials(
         with timed("start"):
             ids = grasp_vertices(mesh, setup.grasp_offset)
             st = jax.block_until_ready(start(np.asarray(offsets, np.float32), ids))
-        servo = _init_servos(n)
+        servo, arms = _init_servos(n), None
+        # the goal the servo reads, placed with the arms' half once for all ticks
+        desired_arms = desired_view
+        if arms_device is not None:
+            desired_arms = jax.device_put(desired_view, arms_device)
         keys = jnp.asarray(keys)
         fold_in = jax.vmap(jax.random.fold_in, in_axes=(0, None))
         rec: dict[str, list] = {k: [] for k in ("x", "features", "estimates", "truth", "valid")}
@@ -320,8 +363,8 @@ def estimated_trials(
             if t == setup.num_ticks or bool(np.asarray(servo.done).all()):
                 break
             with timed("tick"):
-                servo, st, info, errors = jax.block_until_ready(
-                    tick(servo, st, x_hat, valid, desired_view, servo_params, config)
+                servo, st, info, errors, arms = tick(
+                    servo, st, arms, x_hat, valid, desired_arms, servo_params, config
                 )
             ticks["errors"].append(np.asarray(errors))
             ticks["region"].append(np.asarray(info.region))
@@ -400,6 +443,7 @@ def estimated_servo_loop(
     progress: bool = True,
     sim_device: jax.Device | None = None,
     print_model: PrintModel | None = None,
+    arms_device: jax.Device | None = None,
 ) -> LoopRecord:
     """Servo one shirt dressed at ``offset`` (3,) toward the taught state
     (`closed_loop.taught_state`), with ``estimator`` in the loop (`estimated_trials`
@@ -409,10 +453,11 @@ def estimated_servo_loop(
     ``coarse_to_fine``), regions, mesh spacing and tick counts. The estimator's
     skeleton must match the garment's. Stops when the servo is done or after
     ``setup.num_ticks`` ticks. ``sim_device``, ``print_model`` (needed with the
-    ``print`` regions): see `estimated_trials`.
+    ``print`` regions), ``arms_device``: see `estimated_trials`.
     """
     run = estimated_trials(estimator, setup, keep_states=True, progress=progress,
-                           sim_device=sim_device, print_model=print_model)  # fmt: skip
+                           sim_device=sim_device, print_model=print_model,
+                           arms_device=arms_device)  # fmt: skip
     key = jax.random.PRNGKey(seed)[None]
     r = run(np.asarray(offset, np.float32)[None], key, servo_params,
             TrialConfig(move_duration=move_duration))  # fmt: skip

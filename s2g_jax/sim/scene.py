@@ -263,6 +263,29 @@ def _waypoint(state: SceneState) -> jax.Array:
     return state.move_from + s * (state.move_to - state.move_from)
 
 
+def arm_step(scene: Scene, state: SceneState) -> tuple[SceneState, jax.Array]:
+    """The arms' half of `scene_step`: advance the move, IK, MJX. Returns the state with
+    its cloth untouched (it may be None) and the tool points (2, 3) the cloth follows.
+
+    The arms never read the cloth, so a run of arm steps can go first and the cloth
+    follow the recorded tool points (`arm_rollout`, `cloth_rollout`), even on another
+    device: the same arithmetic as `scene_step`.
+    """
+    dt = scene.layout.timestep
+    st = state.replace(move_time=state.move_time + dt, time=state.time + dt)
+    q_cmd, _ = arm_ik(scene, state.q_cmd, _waypoint(st), scene.ik_iters)
+    data = state.data.replace(ctrl=q_cmd)
+    for _ in range(scene.arm_substeps):
+        data = mjx.step(scene.mjx_model, data)
+    return st.replace(data=data, q_cmd=q_cmd), data.site_xpos[jnp.asarray(scene.tool_sites)]
+
+
+def _cloth_follow(scene: Scene, params: ClothParams, cloth: ClothState, grasp: Grasp,
+                  tool: jax.Array, num_substeps: int) -> ClothState:  # fmt: skip
+    dt = scene.layout.timestep * scene.arm_substeps
+    return cloth_step(scene.cloth, params, cloth, grasp.pins(tool), dt, num_substeps)
+
+
 def scene_step(
     scene: Scene,
     params: ClothParams,
@@ -270,22 +293,33 @@ def scene_step(
     num_substeps: int = 8,
 ) -> SceneState:
     """Advance one world by one timestep of the cell (``scene.layout.timestep``)."""
-    dt = scene.layout.timestep
-    st = state.replace(move_time=state.move_time + dt, time=state.time + dt)
-    q_cmd, _ = arm_ik(scene, state.q_cmd, _waypoint(st), scene.ik_iters)
-    data = state.data.replace(ctrl=q_cmd)
-    for _ in range(scene.arm_substeps):
-        data = mjx.step(scene.mjx_model, data)
-    tool = data.site_xpos[jnp.asarray(scene.tool_sites)]
-    cloth = cloth_step(
-        scene.cloth,
-        params,
-        state.cloth,
-        state.grasp.pins(tool),
-        dt * scene.arm_substeps,
-        num_substeps,
-    )
-    return st.replace(data=data, cloth=cloth, q_cmd=q_cmd)
+    st, tool = arm_step(scene, state)
+    cloth = _cloth_follow(scene, params, state.cloth, state.grasp, tool, num_substeps)
+    return st.replace(cloth=cloth)
+
+
+def arm_rollout(scene: Scene, state: SceneState, num_steps: int) -> tuple[SceneState, jax.Array]:
+    """``num_steps`` (static) `arm_step` calls: the state after them and the tool points
+    of every step (num_steps, 2, 3), for `cloth_rollout`. One world; jit/vmap-safe."""
+    return jax.lax.scan(lambda s, _: arm_step(scene, s), state, None, length=num_steps)
+
+
+def cloth_rollout(
+    scene: Scene,
+    params: ClothParams,
+    cloth: ClothState,
+    grasp: Grasp,
+    tools: jax.Array,
+    num_substeps: int = 8,
+) -> ClothState:
+    """The cloth's half of ``len(tools)`` `scene_step` calls: the held vertices follow
+    the tool points (T, 2, 3) of `arm_rollout`. With the arm rollout first, the pair
+    gives the same cloth as the steps taken together. One world; jit/vmap-safe."""
+
+    def step(c, tool):
+        return _cloth_follow(scene, params, c, grasp, tool, num_substeps), None
+
+    return jax.lax.scan(step, cloth, tools)[0]
 
 
 def observe(scene: Scene, state: SceneState) -> dict[str, jax.Array]:
