@@ -80,10 +80,12 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
     ap.add_argument(
         "--sim-device",
         default="auto",
-        choices=["auto", "cpu", "default"],
-        help="where the one simulated shirt runs: auto (default) puts it on the host CPU "
-        "when the default device is an accelerator (one world of cloth is faster there); "
-        "the estimator runs on the default device either way",
+        choices=["auto", "split", "cpu", "default"],
+        help="where the simulated shirt runs: split puts the cloth on the default device "
+        "and the arms' many small steps on the host CPU; cpu puts the whole cell on the "
+        "host CPU, default all of it on the default device; auto (default) is split when "
+        "the default device is an accelerator (the fastest there, see docs/benchmarks.md) "
+        "and the CPU otherwise; the estimator runs on the default device",
     )
     ap.add_argument(
         "--distance-pass",
@@ -106,7 +108,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         if cell != "gpu":
             ap.error(
                 f"--distance-pass {args.distance_pass} runs a GPU kernel, but the simulated "
-                f"cell would run on {cell}; on a GPU machine add --sim-device default"
+                f"cell would run on {cell}; on a GPU machine use --sim-device split or default"
             )
     if not args.no_compile_cache:
         enable_compilation_cache()
@@ -178,8 +180,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         "regions_valid": [bool(v) for v in np.asarray(valid)],
     }
     if not args.no_sim:
-        args.sim_dev = _sim_device(args.sim_device)
+        args.sim_dev, args.arms_dev = _sim_device(args.sim_device), _arms_device(args.sim_device)
         report["sim_device"] = (args.sim_dev or jax.devices()[0]).platform
+        report["arms_device"] = (args.arms_dev or args.sim_dev or jax.devices()[0]).platform
         report["simulated_cell"] = simulated_cell(args, sk, est)
         report["closed_loop"] = closed_loop(args, est, gains)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
@@ -216,9 +219,14 @@ def _demo_print_model(args):
 
 def _sim_device(choice: str) -> jax.Device | None:
     """The device for the simulated cell (None: the default device)."""
-    if choice == "cpu" or (choice == "auto" and jax.default_backend() != "cpu"):
-        return jax.devices("cpu")[0]
-    return None
+    return jax.devices("cpu")[0] if choice == "cpu" else None
+
+
+def _arms_device(choice: str) -> jax.Device | None:
+    """The device for the arms' half of each servo tick, the host CPU with the cell
+    split (``split``, or ``auto`` on an accelerator); None: the cell's."""
+    split = choice == "split" or (choice == "auto" and jax.default_backend() != "cpu")
+    return jax.devices("cpu")[0] if split else None
 
 
 def simulated_cell(args, sk, est) -> dict:
@@ -235,27 +243,33 @@ def simulated_cell(args, sk, est) -> dict:
     t0 = time.perf_counter()
     mesh = tshirt_mesh(args.size, args.long_sleeve)
     model = build_cloth(mesh.flat, mesh.faces, layer_pairs=mesh.layer_pairs)
+    model = model.replace(distance_pass=args.distance_pass)
     key = jax.random.PRNGKey(args.seed + 1)
     offset = random_offset(key)
     with on_device(args.sim_dev):
         state, _, tool = stored_jit(
             lambda o: dress(model, ClothParams(), mesh, grasp_vertices(mesh, 0.02), o),
-            "demo.dress", f"{args.size};{args.long_sleeve}",
+            "demo.dress", f"{args.size};{args.long_sleeve};{args.distance_pass}",
         )(offset)  # fmt: skip
         state, tool = jax.block_until_ready((state, tool))
         t_dress = time.perf_counter() - t0
+    # With the cell split, the full-size views are rendered on the host: on two H100
+    # machines that compiled in 3.3 s against 9.1-9.7 s for the GPU, and ran as fast
+    # (0.9-1.1 s against 1.0-1.2 s warm; docs/benchmarks.md). The dressing stays on
+    # the GPU (0.3 s against 1.2-1.4 s warm).
+    view_dev = args.arms_dev or args.sim_dev  # the host when split, else the cell's device
+    with on_device(view_dev):
+        x, tool = (state.x, tool) if view_dev is None else jax.device_put((state.x, tool), view_dev)
         geo, rig = garment_geometry(mesh), make_rig()
         t0 = time.perf_counter()
         obs, views = image_observation(  # at the artifact's point and segment capacity
-            jax.random.fold_in(key, 1), rig, state.x, geo, gripper_solids(cell_solids(), tool),
+            jax.random.fold_in(key, 1), rig, x, geo, gripper_solids(cell_solids(), tool),
             Randomization(), int(est.header["num_points"]), int(est.header["num_segments"]), 3,
         )  # fmt: skip
         obs, views = jax.block_until_ready((obs, views))  # else the estimator's time has it
         t_obs = time.perf_counter() - t0
     seen = np.asarray(views.seam_visible).any(0)
-    acc = seam_accuracy(
-        obs, np.asarray(geo.seam_points(state.x)), np.asarray(geo.seam_category), seen
-    )
+    acc = seam_accuracy(obs, np.asarray(geo.seam_points(x)), np.asarray(geo.seam_category), seen)
     x_true = np.asarray(state.x)[mesh.skeleton_ids]
     pm, sm = np.asarray(obs["point_mask"]), np.asarray(obs["segment_mask"])
     estimated, x_est = estimate_skeleton(est, obs, x_true, np.asarray(sk.template))
@@ -312,7 +326,7 @@ def closed_loop(args, est, gains) -> dict:
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
     rec = estimated_servo_loop(est, setup, offset, gains, args.seed, sim_device=args.sim_dev,
-                               print_model=model)  # fmt: skip
+                               print_model=model, arms_device=args.arms_dev)  # fmt: skip
     if not args.no_plot:
         plot_closed_loop(rec, args.out, "marks of the print model" if model else "board regions")
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000

@@ -126,10 +126,9 @@ def write_alignment_gif(
     ax.set_xlim(-0.6, 0.45)
     ax.set_ylim(-0.4, 0.4)
     ax.legend(loc="upper right", fontsize=7)
-    frames = []
+    frames, gaps = [], np.full((len(edges), 1, 2), np.nan)
     for t in range(len(x)):
         ends = x[t][edges][:, :, :2]  # (E, 2, 2)
-        gaps = np.full((len(edges), 1, 2), np.nan)
         mesh.set_data(*np.concatenate([ends, gaps], 1).reshape(-1, 2).T)
         marks.set_data(*features[t][:, :2].T)
         title.set_text(f"tick {t}: feature RMSE {rmse[t] * 1000:.1f} mm")

@@ -1,5 +1,6 @@
 """The s2g command: help for each job, clear errors for what is missing."""
 
+import jax
 import pytest
 
 from s2g_jax.cli import ESTIMATE_IN_FLIGHT, main
@@ -24,8 +25,17 @@ def test_demo_refuses_the_fused_cloth_off_a_gpu(tmp_path, capsys, kernel):
         main(["demo", "--out", str(tmp_path), "--distance-pass", kernel])
     assert e.value.code == 2
     err = capsys.readouterr().err
-    assert "--sim-device default" in err and kernel in err  # the tests run on the CPU
+    assert "--sim-device split or default" in err and kernel in err  # the tests run on the CPU
     assert not any(tmp_path.iterdir())  # refused before anything ran
+
+
+def test_demo_places_the_cell_and_the_arms_as_sim_device_says():
+    from s2g_jax.demo import _arms_device, _sim_device
+
+    cpu = jax.devices("cpu")[0]  # the tests run on the CPU: auto is the CPU for both
+    placed = {c: (_sim_device(c), _arms_device(c)) for c in ("auto", "split", "cpu", "default")}
+    assert placed == {"auto": (None, None), "split": (None, cpu), "cpu": (cpu, None),
+                      "default": (None, None)}  # fmt: skip
 
 
 def test_demo_refuses_bad_estimator_and_gains_files_before_running(tmp_path, capsys):
@@ -230,3 +240,17 @@ def test_a_corrupt_data_set_is_an_error_message_not_a_traceback(tmp_path, capsys
     args[2] = str(tmp_path / "none")
     assert main(args) == 2
     assert "s2g generate" in capsys.readouterr().err
+
+
+def test_demo_geometry_part_writes_its_report_and_picture(tmp_path):
+    """`s2g demo --no-sim`: the geometry part's report and picture."""
+    import json
+
+    from s2g_jax import demo
+
+    out = tmp_path / "demo"
+    report = demo.main(["--out", str(out), "--no-sim", "--no-compile-cache"])
+    assert report == json.loads((out / "report.json").read_text())
+    assert report["energy"][1] < report["energy"][0]
+    assert report["mv2e_to_truth_mm"][1] < report["mv2e_to_truth_mm"][0]
+    assert (out / "skeleton.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
