@@ -10,6 +10,11 @@ prints, per run and class, the median / p95 of the final feature RMSE, the share
 2 and 4 mm, the Mann-Whitney p between the classes and Spearman's rho between the
 start's y x angle and the final RMSE.
 
+It also gives each start's coupled floor (`print_metrics.coupled_floor_xy`): the least
+RMSE of the print marks if x were free and every mm the print travels along y turned
+it by ``--turn-deg-per-mm`` (0.17 measured, docs/paper_results.md), and how the final
+RMSE follows it (Spearman's rho, the median of final minus floor).
+
 Runs are ``FILE[:RUN]``: a record of ``experiments/models/`` with ``runs`` (every run
 without ``:RUN``), a ``print_floor.py`` result, or an ``alignment.py`` result (its rows).
 
@@ -22,10 +27,13 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import jax
 import numpy as np
 from _timing import parse_config, write_json  # experiments/_timing.py
 
+from s2g_jax.sim import tshirt_mesh
 from s2g_jax.sim.closed_loop import trial_starts
+from s2g_jax.sim.print_metrics import coupled_floor_xy
 from s2g_jax.stats import mann_whitney_u, spearman_rho
 
 
@@ -33,6 +41,8 @@ from s2g_jax.stats import mann_whitney_u, spearman_rho
 class Config:
     records: tuple[str, ...] = ("models/print_floor_2cm_100_passes_h200.json",)
     seed: int = 0
+    garment: str = "M-short"  # whose print marks the coupled floor uses
+    turn_deg_per_mm: float = 0.17  # the print's turn per mm it travels sideways
     out: str = ""  # JSON of the table; empty: print only
 
 
@@ -74,8 +84,21 @@ def final_rmse(spec: str) -> tuple[dict[str, np.ndarray], int | None]:
     return got, seed
 
 
-def class_table(rmse: np.ndarray, offsets: np.ndarray) -> dict:
-    """The classes of one run: ``rmse`` (N,) mm against the starts' ``offsets`` (N, 3)."""
+def coupled_floors(offsets: np.ndarray, garment: str, turn_deg_per_mm: float) -> np.ndarray:
+    """(N,) mm: `coupled_floor_xy` of each start (offsets (N, 3), m and rad) for the
+    print marks of ``garment``'s flat pattern."""
+    size, _, sleeves = garment.partition("-")
+    mesh = tshirt_mesh(size, sleeves == "long")
+    marks = 1000 * np.asarray(mesh.feature_points(mesh.flat))[:, :2]
+    k = np.deg2rad(turn_deg_per_mm)
+    mm = np.asarray(offsets, np.float64) * np.array([1000.0, 1000.0, 1.0])
+    floor = jax.vmap(coupled_floor_xy, (0, None, None))(mm, marks, k)
+    return np.asarray(floor, np.float64)
+
+
+def class_table(rmse: np.ndarray, offsets: np.ndarray, floor: np.ndarray) -> dict:
+    """The classes of one run: ``rmse`` (N,) mm against the starts' ``offsets`` (N, 3)
+    and their coupled floors (N,) mm."""
     y, angle = offsets[:, 1], offsets[:, 2]
     same = np.sign(y) == np.sign(angle)
     row = {}
@@ -91,6 +114,8 @@ def class_table(rmse: np.ndarray, offsets: np.ndarray) -> dict:
     both = same.any() and (~same).any()
     row["mann_whitney_p"] = mann_whitney_u(rmse[same], rmse[~same])[1] if both else float("nan")
     row["spearman_rho"], row["spearman_p"] = spearman_rho(y * angle, rmse)
+    row["floor_rho"], row["floor_p"] = spearman_rho(floor, rmse)
+    row["final_minus_floor_median_mm"] = float(np.median(rmse - floor))
     return row
 
 
@@ -103,7 +128,8 @@ def main(cfg: Config) -> dict:
             raise SystemExit(f"{spec}: its trials are of seed {seed}; pass --seed {seed}")
     largest = max(len(v) for v in runs.values())
     offsets = np.asarray(trial_starts(cfg.seed, largest)[0], np.float64)
-    table = {name: class_table(x, offsets[: len(x)]) for name, x in runs.items()}
+    floor = coupled_floors(offsets, cfg.garment, cfg.turn_deg_per_mm)
+    table = {name: class_table(x, offsets[: len(x)], floor[: len(x)]) for name, x in runs.items()}
     print(f"final RMSE by the start's y and turn (seed {cfg.seed}): median / p95 mm, "
           "share < 2 / < 4 mm")  # fmt: skip
     head = "| run | one sign (n) | opposite signs (n) | Mann-Whitney p | rho(y x angle, RMSE) |"
@@ -116,8 +142,18 @@ def main(cfg: Config) -> dict:
         ]
         print(f"| {name} | {cells[0]} | {cells[1]} | {row['mann_whitney_p']:.2g} | "
               f"{row['spearman_rho']:.2f} (p {row['spearman_p']:.1g}) |")  # fmt: skip
+    print(f"\ncoupled floor of the {largest} starts ({cfg.garment}, {cfg.turn_deg_per_mm} deg "
+          f"per mm): median {np.median(floor):.2f}, p95 {np.percentile(floor, 95):.2f}, "
+          f"max {floor.max():.2f} mm; under 2 / 4 mm: {np.mean(floor < 2):.2f} / "
+          f"{np.mean(floor < 4):.2f}")  # fmt: skip
+    print("| run | rho(floor, RMSE) | median of final - floor (mm) |\n|---|---|---|")
+    for name, row in table.items():
+        print(f"| {name} | {row['floor_rho']:.2f} (p {row['floor_p']:.1g}) | "
+              f"{row['final_minus_floor_median_mm']:.2f} |")  # fmt: skip
     if cfg.out:
-        write_json(cfg.out, {"config": dataclasses.asdict(cfg), "table": table})
+        floors = {"per_start_mm": floor.tolist()}
+        write_json(cfg.out, {"config": dataclasses.asdict(cfg), "table": table,
+                             "coupled_floor": floors})  # fmt: skip
     return table
 
 

@@ -26,6 +26,7 @@ from s2g_jax.sim.control_regions import (
     with_global_region,
 )
 from s2g_jax.sim.print_metrics import (
+    coupled_floor_xy,
     feature_rmse_xy,
     print_strain_xy,
     rigid_floor_xy,
@@ -526,3 +527,31 @@ def test_taught_offsets_fill_the_disc():
     assert r.max() <= 0.002 and len(np.unique(np.round(off[:, :2], 9), axis=0)) == 16
     # Even spread: every quadrant holds some.
     assert len({(x > 0, y > 0) for x, y in off[:, :2]}) == 4
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    y=st.floats(-30, 30), angle=st.floats(-0.08, 0.08), k=st.floats(0.0, 0.006),
+    seed=st.integers(0, 2**16),
+)  # fmt: skip
+def test_coupled_floor_is_the_best_coupled_move(y, angle, k, seed):
+    """The closed form against a brute-force search over the y travel, with the marks
+    moved exactly (turned about their centroid, shifted), in float64 NumPy."""
+    rng = np.random.default_rng(seed)
+    marks = rng.uniform(-100, 100, (4, 2))
+    offset = np.array([rng.uniform(-20, 20), y, angle])
+    got = float(coupled_floor_xy(jnp.asarray(offset), jnp.asarray(marks), k))
+    c = marks - marks.mean(0)
+    s = np.linspace(-80, 80, 16001)[:, None]  # y travel, 0.01 steps
+    phi, ey = angle - k * s, y + s  # what is left after the travel (x taken out)
+    cos, sin = np.cos(phi), np.sin(phi)
+    moved_x = cos * c[:, 0] - sin * c[:, 1]
+    moved_y = sin * c[:, 0] + cos * c[:, 1] + ey
+    rmse = np.sqrt(np.mean((moved_x - c[:, 0]) ** 2 + (moved_y - c[:, 1]) ** 2, axis=1))
+    # small-angle closed form: within 0.5 % (and the grid's step) of the exact minimum
+    assert abs(got - rmse.min()) <= 5e-3 * rmse.min() + 2e-3, (got, rmse.min())
+    if k == 0.0:  # uncoupled: the travel takes y out, the turn stays
+        r = np.sqrt(np.mean(np.sum(c**2, 1)))
+        np.testing.assert_allclose(got, r * abs(angle), rtol=1e-5, atol=1e-6)
+    jitted = float(jax.jit(coupled_floor_xy)(jnp.asarray(offset), jnp.asarray(marks), k))
+    np.testing.assert_allclose(jitted, got, rtol=1e-6)

@@ -330,3 +330,15 @@ def test_start_classes_splits_trials_by_the_starts_sign_and_reads_every_record(
     with pytest.raises(SystemExit, match="pass --seed 3"):
         start_classes.main(start_classes.Config(records=(str(other),)))
     assert start_classes.main(start_classes.Config(records=(str(other),), seed=3))
+    # a run that ends 0.5 mm above each start's coupled floor follows it exactly
+    floors = start_classes.coupled_floors(o, "M-short", 0.17)
+    assert floors.shape == (40,) and np.all(floors >= 0)
+    tracked = tmp_path / "tracked.json"
+    tracked.write_text(
+        json.dumps({"runs": {"t": {"per_trial": {"rmse_mm": (floors + 0.5).tolist()}}}})
+    )
+    row = start_classes.main(start_classes.Config(records=(str(tracked),)))["t"]
+    assert row["floor_rho"] > 0.999 and abs(row["final_minus_floor_median_mm"] - 0.5) < 1e-6
+    # with no coupling the travel takes y out and the turn is left: r |angle|
+    flat = start_classes.coupled_floors(o, "M-short", 0.0)
+    np.testing.assert_allclose(flat / np.abs(o[:, 2]), 113.137, rtol=1e-4)

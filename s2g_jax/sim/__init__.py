@@ -61,6 +61,7 @@ _LAZY = {
     "MoveReport": "s2g_jax.sim.scene",
     "Scene": "s2g_jax.sim.scene",
     "SceneState": "s2g_jax.sim.scene",
+    "coupled_floor_xy": "s2g_jax.sim.print_metrics",
     "feature_rmse_xy": "s2g_jax.sim.print_metrics",
     "print_strain_xy": "s2g_jax.sim.print_metrics",
     "rigid_floor_xy": "s2g_jax.sim.print_metrics",

@@ -122,3 +122,24 @@ def rigid_offset_xy(features: jax.Array, desired: jax.Array) -> jax.Array:
     fit = kabsch_2d(cur, des)
     turn = jnp.arctan2(fit.R[1, 0], fit.R[0, 0])
     return jnp.concatenate([des.mean(0) - cur.mean(0), turn[None]])
+
+
+def coupled_floor_xy(
+    offset: jax.Array, marks: jax.Array, turn_per_travel: jax.Array | float
+) -> jax.Array:
+    """The least feature RMSE (same units as ``marks``) that moves of a print coupled
+    like the hem grasps' can leave from a start ``offset`` (3,): (x, y, angle) of the
+    print against its goal (lengths in ``marks``' units, angle in rad).
+
+    The model behind it (docs/paper_results.md, "Which starts end in the tail"): x is
+    free, and travel ``s`` along y turns the print by ``-turn_per_travel * s`` (rad per
+    unit length), so y and the turn cannot be set apart. Over ``s`` it minimises
+    ``(y + s)**2 + r**2 * (angle - k s)**2``, the RMSE of ``marks`` (4, 2) about their
+    centroid (radius of gyration ``r``) under a small residual turn. 0 turn per travel:
+    the rigid floor, 0.
+    """
+    c = marks - jnp.mean(marks, axis=0)
+    r2 = jnp.mean(jnp.sum(c * c, axis=-1))
+    y, angle, k = offset[1], offset[2], jnp.asarray(turn_per_travel, offset.dtype)
+    s = (r2 * k * angle - y) / (1.0 + r2 * k * k)
+    return jnp.sqrt((y + s) ** 2 + r2 * (angle - k * s) ** 2)
