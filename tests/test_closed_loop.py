@@ -501,6 +501,33 @@ def test_a_trial_does_not_depend_on_how_trials_are_batched(taught_features, tiny
     # ... dressed at one of `taught_offsets`, the one `taught_offset` reports
     np.testing.assert_allclose(taught_offset(setup), offset, rtol=0, atol=1e-9)
     assert np.min(np.abs(taught_offsets(16, 0.002) - offset).sum(1)) < 1e-8
+    # A setup that only servos otherwise shares that taught state: not dressed again.
+    from s2g_jax.sim.closed_loop import taught_state
+
+    other = dataclasses.replace(setup, method="open_loop", regions="print", num_ticks=5)
+    assert taught_state(other) is taught_state(setup)
+    np.testing.assert_array_equal(taught_offset(other), taught_offset(setup))
+
+
+def test_dressing_setup_keeps_every_dressing_field():
+    from s2g_jax.sim.closed_loop import SERVO_FIELDS, AlignmentSetup, dressing_setup
+
+    base = AlignmentSetup()
+    changed = {"garment": "L-long", "spacing": 0.05, "num_substeps": 3, "free_steps": 7,
+               "held_steps": 9, "pull": 0.03, "friction": 0.2, "side_friction": 0.5,
+               "distance_pass": "fused", "distance_passes": 2}  # fmt: skip
+    servo = {"method": "global", "regions": "board", "grasp_offset": 0.02, "num_ticks": 3,
+             "steps_per_tick": 11}  # fmt: skip
+    assert set(servo) == set(SERVO_FIELDS)
+    fields = {f.name for f in dataclasses.fields(AlignmentSetup)}
+    assert fields == set(changed) | set(servo) | {"shear_compliance"}
+    # the servo's fields fall back to their defaults, each dressing field is kept
+    assert dressing_setup(dataclasses.replace(base, **servo)) == base
+    for name, value in changed.items():
+        kept = dressing_setup(dataclasses.replace(base, **servo, **{name: value}))
+        assert getattr(kept, name) == value and kept == dataclasses.replace(base, **{name: value})
+    shear = dataclasses.replace(base, shear_compliance=1e-3)
+    assert dressing_setup(shear) == shear
 
 
 @settings(deadline=None, max_examples=25)

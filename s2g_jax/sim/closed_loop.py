@@ -292,6 +292,24 @@ class AlignmentSetup:
         )  # fmt: skip
 
 
+#: the fields of an `AlignmentSetup` that do not change how its shirts are dressed
+SERVO_FIELDS = ("method", "regions", "grasp_offset", "num_ticks", "steps_per_tick")
+
+
+def dressing_setup(setup: AlignmentSetup) -> AlignmentSetup:
+    """``setup`` with its servo-only fields (`SERVO_FIELDS`: the method, regions,
+    grasp offset and tick counts) at their defaults. Setups that dress alike map to
+    one value, so they can share one taught state and one dressing program.
+
+    Example:
+        >>> a = AlignmentSetup(method="global", num_ticks=4)
+        >>> dressing_setup(a) == dressing_setup(AlignmentSetup(regions="board"))
+        True
+    """
+    defaults = AlignmentSetup()
+    return dataclasses.replace(setup, **{f: getattr(defaults, f) for f in SERVO_FIELDS})
+
+
 def dressed_start(setup: AlignmentSetup, mesh, scene: Scene, params: ClothParams):
     """``start(offset (3,), grasp_ids) -> SceneState``: the shirt dressed at offset
     with ``setup``'s dressing settings and the arms posed at the grasps (jit-able)."""
@@ -401,14 +419,17 @@ def _taught(setup: AlignmentSetup, device: jax.Device, folder: Path | None):
 def taught_state(setup: AlignmentSetup, device: jax.Device | None = None) -> SceneState:
     """The taught state for ``setup`` (its garment, mesh and dressing settings): read
     from the taught-state file of the setup if there is one (`taught_store`), else
-    `dress_taught`'s. Once per process for each setup and device (None: the default
-    device), shared by the ground-truth and the estimator-in-the-loop runners."""
-    return _taught(setup, _placement(device), taught_dir())[0]
+    `dress_taught`'s. Once per process for each device (None: the default device) and
+    each way of dressing (`dressing_setup`: setups that differ only in how they servo
+    share it), for the ground-truth and the estimator-in-the-loop runners alike."""
+    return _taught(dressing_setup(setup), _placement(device), taught_dir())[0]
 
 
 def taught_offset(setup: AlignmentSetup, device: jax.Device | None = None) -> np.ndarray:
     """(3,) the offset (m, m, rad) that `taught_state`'s shirt was dressed at."""
-    return np.asarray(_taught(setup, _placement(device), taught_dir())[1], np.float64)
+    return np.asarray(
+        _taught(dressing_setup(setup), _placement(device), taught_dir())[1], np.float64
+    )
 
 
 def _placement(device: jax.Device | None) -> jax.Device:

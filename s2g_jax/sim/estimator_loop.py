@@ -38,6 +38,7 @@ from s2g_jax.sim.cameras import SensorModel, make_rig
 from s2g_jax.sim.closed_loop import (
     AlignmentSetup,
     TrialConfig,
+    dressing_setup,
     setup_cell,
     taught_state,
 )
@@ -132,18 +133,26 @@ def _init_servos(n: int):
 
 
 @functools.lru_cache(maxsize=8)
+def _start_program(dressing: AlignmentSetup):
+    """The stored program dressing a batch of shirts, ``start(offsets (N, 3),
+    grasp_ids) -> SceneState``, one for all setups with this `dressing_setup`."""
+    one_start = setup_cell(dressing)[3]
+    return stored_jit(
+        lambda offsets, ids: _over_worlds(lambda o: one_start(o, ids), offsets),
+        "estimator_loop.start", repr(dressing),
+    )  # fmt: skip
+
+
+@functools.lru_cache(maxsize=8)
 def _cell_functions(setup: AlignmentSetup, num_points: int, num_segments: int):
     """The jitted pieces of the loop for ``setup`` and one observation size, cached
     so that several estimators run on one setup compile the cell only once."""
     skeleton = servo_skeleton(setup)
-    mesh, scene, params, one_start = setup_cell(setup)
+    mesh, scene, params, _ = setup_cell(setup)
     platen = params.platen
     # stored programs: a warm process reads them back instead of tracing (`program_store`)
     context = f"{setup!r};{num_points};{num_segments}"
-    start = stored_jit(
-        lambda offsets, ids: _over_worlds(lambda o: one_start(o, ids), offsets),
-        "estimator_loop.start", context,
-    )  # fmt: skip
+    start = _start_program(dressing_setup(setup))
     geo, rig, base = garment_geometry(mesh), make_rig(scale=0.5), cell_solids()
     # Per-frame sensor and detector noise; no crops or occluders in this loop.
     rand = Randomization(clip_prob=0.0, occluder_prob=0.0,
