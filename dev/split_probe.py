@@ -18,11 +18,11 @@ import numpy as np
 from s2g_jax.sim.closed_loop import AlignmentSetup, setup_cell, taught_state
 from s2g_jax.sim.scene import arm_rollout, cloth_rollout, command_move, scene_step
 
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+from _timing import median_time  # experiments/_timing.py
+
 
 def _ms(f, *a, n: int) -> float:
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
-    from _timing import median_time
-
     return 1000 * median_time(f, *a, repeats=n)
 
 
