@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags sense_split demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -199,7 +199,20 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run cold_at0 env S2G_CACHE_DIR=/tmp/cB XLA_FLAGS=--xla_gpu_autotune_level=0 $D --out $R/cB_c
         run warm_default env S2G_CACHE_DIR=/tmp/cA $D --out $R/cA_w
         run warm_at0 env S2G_CACHE_DIR=/tmp/cB XLA_FLAGS=--xla_gpu_autotune_level=0 $D --out $R/cB_w
+        run warm_prof env S2G_CACHE_DIR=/tmp/cA python3 -m cProfile -o $R/warm_default.prof -m s2g_jax.cli demo --no-plot --out $R/cA_p
         run cold_cpuonly env S2G_CACHE_DIR=/tmp/cC JAX_PLATFORMS=cpu $D --out $R/cC_c ;;
+  sense_split) D="python3 -m s2g_jax.cli demo --no-plot"  # split with the sense on the host and the exported refinement (new) against b73fb21's split (old, a copy in _old/), first runs then warm, and the host alone
+        O="cd _old && PYTHONPATH=/tmp/site python3 -m s2g_jax.cli demo --no-plot"
+        run probe_held0 python3 dev/probe_compile.py --rows fused-held0_const
+        run old_cold env S2G_CACHE_DIR=/tmp/cO bash -c "$O --out $R/cO_c"
+        run new_cold env S2G_CACHE_DIR=/tmp/cN $D --out $R/cN_c
+        for i in 1 2; do
+          run old_warm$i env S2G_CACHE_DIR=/tmp/cO bash -c "$O --out $R/cO_w$i"
+          run new_warm$i env S2G_CACHE_DIR=/tmp/cN $D --out $R/cN_w$i
+        done
+        run host_cold env S2G_CACHE_DIR=/tmp/cH JAX_PLATFORMS=cpu $D --out $R/cH_c
+        run host_warm env S2G_CACHE_DIR=/tmp/cH JAX_PLATFORMS=cpu $D --out $R/cH_w
+        run new_plot env S2G_CACHE_DIR=/tmp/cN python3 -m s2g_jax.cli demo --out $R/cN_p ;;
   demo_final) D="python3 -m s2g_jax.cli demo"  # the default demo, cold then warm, without and with the pictures
         run demo_final_cold $D --out $R/final_c --no-plot
         run demo_final_warm $D --out $R/final_w --no-plot

@@ -82,10 +82,20 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         default="auto",
         choices=["auto", "split", "cpu", "default"],
         help="where the simulated shirt runs: split puts the cloth on the default device "
-        "and the arms' many small steps on the host CPU; cpu puts the whole cell on the "
-        "host CPU, default all of it on the default device; auto (default) is split when "
-        "the default device is an accelerator (the fastest there, see docs/benchmarks.md) "
-        "and the CPU otherwise; the estimator runs on the default device",
+        "and the arms' many small steps, the rendering and the seam detector on the host "
+        "CPU; cpu puts the whole cell on the host CPU, default all of it on the default "
+        "device; auto (default) is split when the default device is an accelerator (the "
+        "fastest there, see docs/benchmarks.md) and the CPU otherwise; the estimator runs "
+        "on the default device",
+    )
+    ap.add_argument(
+        "--refinement",
+        default="exported",
+        choices=["exported", "fused", "auto"],
+        help="how the estimator refines (`load_estimator`): exported (default), the "
+        "artifact's own program; fused, the one-kernel refinement (GPU only), faster per "
+        "call but its first compile took 66 s on an H200, far more than the few dozen "
+        "calls of the demo save; auto, fused on a GPU",
     )
     ap.add_argument(
         "--distance-pass",
@@ -122,7 +132,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         args.gains = args.gains or asset_path(SERVO_GAINS)
         try:
             # one estimator for both parts, on the default device (a GPU where there is one)
-            est = load_estimator(args.estimator or estimator_asset(args.long_sleeve))
+            est = load_estimator(
+                args.estimator or estimator_asset(args.long_sleeve), refinement=args.refinement
+            )
             gains = load_gains(args.gains)
             if args.print_model:
                 if args.print_model == "shipped":
@@ -183,6 +195,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         args.sim_dev, args.arms_dev = _sim_device(args.sim_device), _arms_device(args.sim_device)
         report["sim_device"] = (args.sim_dev or jax.devices()[0]).platform
         report["arms_device"] = (args.arms_dev or args.sim_dev or jax.devices()[0]).platform
+        report["sense_device"] = (args.arms_dev or jax.devices()[0]).platform
+        report["estimator_program"] = est.program
         report["simulated_cell"] = simulated_cell(args, sk, est)
         report["closed_loop"] = closed_loop(args, est, gains)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
@@ -326,7 +340,8 @@ def closed_loop(args, est, gains) -> dict:
     )  # fmt: skip
     offset = np.asarray(random_start_offset(jax.random.PRNGKey(args.seed + 2)))
     rec = estimated_servo_loop(est, setup, offset, gains, args.seed, sim_device=args.sim_dev,
-                               print_model=model, arms_device=args.arms_dev)  # fmt: skip
+                               print_model=model, arms_device=args.arms_dev,
+                               sense_device=args.arms_dev)  # fmt: skip
     if not args.no_plot:
         plot_closed_loop(rec, args.out, "marks of the print model" if model else "board regions")
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000

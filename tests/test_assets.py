@@ -123,10 +123,12 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
         estimated_servo_loop(est, AlignmentSetup(regions="print"), np.zeros(3), ServoParams())
     setup = tiny_setup(method="global", regions="board")
     # The cell placed on an explicit device (the host CPU), and the arms' half of each
-    # tick on one too; on a CPU-only machine that checks the placement plumbing only,
-    # not a transfer between devices (test_scene checks that the halves are the step).
+    # tick and the sensing on one too (the sense then reads the arms' half kept for the
+    # next tick); on a CPU-only machine that checks the placement plumbing only, not a
+    # transfer between devices (test_scene checks that the halves are the step).
     cpu = jax.devices("cpu")[0]
-    run = estimated_trials(est, setup, keep_states=True, sim_device=cpu, arms_device=cpu)
+    run = estimated_trials(est, setup, keep_states=True, sim_device=cpu, arms_device=cpu,
+                           sense_device=cpu)  # fmt: skip
     goal, taught_offset = taught_features(setup)
     moved = np.array([0.02, 0.0, 0.0], np.float32)
     keys = np.stack([np.asarray(jax.random.PRNGKey(0))] * 2)
@@ -141,8 +143,10 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     np.testing.assert_allclose(res["desired_features"], goal, rtol=0, atol=1e-6)
     # Trials do not interact: the same two in the other order swap their results
     # (the same compiled program; the cloth's batch-size independence is checked in
-    # test_cloth, the estimator's in test_estimator).
-    swapped = run(np.stack([taught_offset, moved]).astype(np.float32), keys, ServoParams(),
+    # test_cloth, the estimator's in test_estimator). This runner senses the state the
+    # tick returns whole, so the two also agree on what each way of sensing saw.
+    plain = estimated_trials(est, setup, keep_states=True, sim_device=cpu, arms_device=cpu)
+    swapped = plain(np.stack([taught_offset, moved]).astype(np.float32), keys, ServoParams(),
                   TrialConfig())  # fmt: skip
     assert res["skeleton_bound"].shape == (2,) and np.all(np.isfinite(res["skeleton_bound"]))
     for k in ("initial_rmse", "rmse", "rmse_per_tick", "loops", "skeleton_bound"):

@@ -29,6 +29,16 @@ def test_demo_refuses_the_fused_cloth_off_a_gpu(tmp_path, capsys, kernel):
     assert not any(tmp_path.iterdir())  # refused before anything ran
 
 
+def test_demo_refuses_the_fused_refinement_off_a_gpu(tmp_path, capsys):
+    out = tmp_path / "demo"
+    with pytest.raises(SystemExit) as e:
+        main(["demo", "--out", str(out), "--refinement", "fused"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "needs a GPU" in err and "interpret" in err  # the tests run on the CPU
+    assert not out.exists()  # refused before anything ran
+
+
 def test_demo_places_the_cell_and_the_arms_as_sim_device_says():
     from s2g_jax.demo import _arms_device, _sim_device
 

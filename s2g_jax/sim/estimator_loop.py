@@ -217,6 +217,7 @@ def estimated_trials(
     sim_device: jax.Device | None = None,
     print_model: PrintModel | None = None,
     arms_device: jax.Device | None = None,
+    sense_device: jax.Device | None = None,
 ):
     """``run(offsets (N, 3), keys (N, 2), servo_params, config) -> dict``, like
     `closed_loop.alignment_trials` but with ``estimator`` in the loop: every tick all N
@@ -253,6 +254,11 @@ def estimated_trials(
     the host CPU runs the arms' many small steps faster, the GPU the cloth (with the
     fused step kernel); only the arms' state and the tool points cross over.
 
+    ``sense_device`` renders the views and detects the seams there (None: with the
+    estimator, on the default device). With ``sense_device`` = ``arms_device`` (the
+    host) only the cloth's vertices cross over to be seen: at batch 1 the host
+    renders as fast as a GPU and compiles its programs three times faster.
+
     With ``setup.regions == "print"``, ``print_model`` (`servo.print_model`) predicts
     the 4 printed marks from each estimate, and the servo moves them onto the taught
     state's true marks (the print's place, as taught); the estimate error and both
@@ -281,6 +287,9 @@ def estimated_trials(
     est_device = None if sim_device is None else jax.devices()[0]
     on_sim = functools.partial(on_device, sim_device)
     on_estimator = functools.partial(on_device, est_device)
+    sense_dev = est_device if sense_device is None else sense_device
+    # with the sense on the arms' device, the arms' half is read where it already is
+    sense_with_arms = arms_device is not None and sense_device == arms_device
 
     # Wall-clock seconds per phase over every call of ``run`` (compiles included):
     # where a closed loop spends its time, on whatever device it runs.
@@ -292,12 +301,14 @@ def estimated_trials(
         yield
         seconds[phase] += time.perf_counter() - t0
 
-    def estimate(keys, st):
-        # Rendering and the seam detector are image-sized work: they run with the
-        # estimator (on a GPU when there is one), not with the one-world cloth.
-        with on_estimator(), timed("sense"):
-            if est_device is not None:
-                keys, st = jax.device_put((keys, st), est_device)
+    def estimate(keys, st, arms=None):
+        # Rendering and the seam detector are image-sized work: by default they run
+        # with the estimator (on a GPU when there is one), not with the one-world cloth.
+        with on_device(sense_dev), timed("sense"):
+            if arms is not None and sense_with_arms:
+                st = arms.replace(cloth=st.cloth)
+            if sense_dev is not None:
+                keys, st = jax.device_put((keys, st), sense_dev)
             obs, truth = sense(keys, st)
             inputs = [np.asarray(obs[k]) for k in INPUT_NAMES]
         with on_estimator(), timed("estimate"):
@@ -363,7 +374,7 @@ def estimated_trials(
         rec: dict[str, list] = {k: [] for k in ("x", "features", "estimates", "truth", "valid")}
         ticks: dict[str, list] = {"errors": [], "region": [], "reason": []}
         for t in tqdm(range(setup.num_ticks + 1), desc="servo", disable=not progress):
-            x_hat, valid, truth = estimate(fold_in(keys, t), st)
+            x_hat, valid, truth = estimate(fold_in(keys, t), st, arms)
             rec["x"].append(np.asarray(st.cloth.x))
             rec["features"].append(np.asarray(truth["features"]))
             rec["estimates"].append(np.asarray(x_hat))
@@ -453,6 +464,7 @@ def estimated_servo_loop(
     sim_device: jax.Device | None = None,
     print_model: PrintModel | None = None,
     arms_device: jax.Device | None = None,
+    sense_device: jax.Device | None = None,
 ) -> LoopRecord:
     """Servo one shirt dressed at ``offset`` (3,) toward the taught state
     (`closed_loop.taught_state`), with ``estimator`` in the loop (`estimated_trials`
@@ -462,11 +474,11 @@ def estimated_servo_loop(
     ``coarse_to_fine``), regions, mesh spacing and tick counts. The estimator's
     skeleton must match the garment's. Stops when the servo is done or after
     ``setup.num_ticks`` ticks. ``sim_device``, ``print_model`` (needed with the
-    ``print`` regions), ``arms_device``: see `estimated_trials`.
+    ``print`` regions), ``arms_device``, ``sense_device``: see `estimated_trials`.
     """
     run = estimated_trials(estimator, setup, keep_states=True, progress=progress,
                            sim_device=sim_device, print_model=print_model,
-                           arms_device=arms_device)  # fmt: skip
+                           arms_device=arms_device, sense_device=sense_device)  # fmt: skip
     key = jax.random.PRNGKey(seed)[None]
     r = run(np.asarray(offset, np.float32)[None], key, servo_params,
             TrialConfig(move_duration=move_duration))  # fmt: skip
