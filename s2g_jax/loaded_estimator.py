@@ -337,7 +337,10 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
     run (a GPU, or ``interpret``, and an artifact with its network program), else
     ``"exported"``. Until 2026-12-21 auto kept the exported program for batches up
     to 16, where the kernel at 4 warps was slower; at 8 warps (now the kernel's
-    default for small batches) it is faster at batch 1 too (docs/benchmarks.md).
+    default for small batches) it is faster at batch 1 too (docs/benchmarks.md). The
+    kernel compiles slowly: a batch-1 program took 71 s on an H200 against 5.8 s for
+    the exported one (`dev/probe_compile.py`), so a short run that calls the estimator
+    a few times in a fresh process is faster with ``"exported"``.
 
     Example:
         >>> est = load_estimator("s2g_jax/assets/tshirt_short_full.s2g")
