@@ -13,6 +13,7 @@ the fused kernel with N chunks of slots held in registers (default `HELD_CHUNKS`
     python dev/probe_compile.py --rows fused_const,fused-held0_const
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -86,7 +87,7 @@ def one(variant: str, batch: int = 1) -> dict:
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] != "--rows":
-        print(repr(one(sys.argv[1])))
+        print(json.dumps(one(sys.argv[1])))
         return
     import jax
 
@@ -114,7 +115,7 @@ def main() -> None:
         if out.returncode != 0:
             print(f"{row:<24} failed: {out.stderr.strip().splitlines()[-1][:100]}")
             continue
-        r = eval(out.stdout.strip().splitlines()[-1])
+        r = json.loads(out.stdout.strip().splitlines()[-1])
         print(
             f"{row:<24}{r['trace_s']:9.2f}{r['lower_s']:9.2f}{r['compile_s']:11.2f}"
             f"{r['first_run_s']:11.2f}{r['hlo_kchars']:9.0f}",

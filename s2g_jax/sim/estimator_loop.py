@@ -256,8 +256,9 @@ def estimated_trials(
 
     ``sense_device`` renders the views and detects the seams there (None: with the
     estimator, on the default device). With ``sense_device`` = ``arms_device`` (the
-    host) only the cloth's vertices cross over to be seen: at batch 1 the host
-    renders as fast as a GPU and compiles its programs three times faster.
+    host) only the cloth's vertices cross over to be seen. At batch 1 the host renders
+    as fast as a GPU and compiles those programs much sooner (2.9 against 19.2 s for
+    the demo's first run on an H200 machine).
 
     With ``setup.regions == "print"``, ``print_model`` (`servo.print_model`) predicts
     the 4 printed marks from each estimate, and the servo moves them onto the taught
