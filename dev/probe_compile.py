@@ -1,5 +1,6 @@
 """Dev probe (not shipped): how long the shipped estimator's programs take to trace,
-lower and compile, each variant in a fresh process with no compile cache.
+lower and compile, and the median of 200 blocked calls after that, each variant in a fresh
+process with no compile cache.
 
 Variants: the artifact's network program alone (``network``), its whole exported
 program (``exported``) and the network followed by the fused refinement kernel
@@ -51,13 +52,16 @@ def one(variant: str, batch: int = 1) -> dict:
         z = read_npz(asset_path(ESTIMATOR))
         net = jax.export.deserialize(bytearray(z["exported_network"].tobytes()))
         run = _fused_program(h, net, interpret=False)
-    n, m = h["num_points"], h["num_segments"]
-    inputs = (
-        jnp.zeros((batch, n, 3)),
-        jnp.ones((batch, n), bool),
-        jnp.zeros((batch, m, 2, 3)),
-        jnp.zeros((batch, m), jnp.int32),
-        jnp.ones((batch, m), bool),
+    # one rendered observation (the refinement's work depends on what it sees)
+    from s2g_jax.estimator import INPUT_NAMES
+    from s2g_jax.sim.batches import simulated_observations
+
+    with jax.default_device(jax.devices("cpu")[0]):  # made on the host: no GPU compile
+        obs = simulated_observations(2, 0, num_segments=int(h["num_segments"]))
+    dtypes = (np.float32, bool, np.float32, np.int32, bool)
+    inputs = tuple(
+        jnp.asarray(np.asarray(obs[k][:batch]).astype(dt))
+        for k, dt in zip(INPUT_NAMES, dtypes, strict=True)
     )
     w = est._weights
     if how == "const":
@@ -73,12 +77,18 @@ def one(variant: str, batch: int = 1) -> dict:
     t3 = time.perf_counter()
     jax.block_until_ready(compiled(*args))
     t4 = time.perf_counter()
+    calls = []
+    for _ in range(200):  # blocked calls on device-resident inputs
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        calls.append(time.perf_counter() - t)
     hlo = lowered.as_text()
     return {
         "trace_s": t1 - t0,
         "lower_s": t2 - t1,
         "compile_s": t3 - t2,
         "first_run_s": t4 - t3,
+        "call_ms": 1e3 * float(np.median(calls)),
         "hlo_kchars": len(hlo) / 1000,
         "weights_mb": sum(np.asarray(a).nbytes for a in w) / 1e6,
         "backend": jax.default_backend(),
@@ -100,7 +110,7 @@ def main() -> None:
     env0["S2G_NO_COMPILE_CACHE"] = "1"
     print(
         f"{'variant':<24}{'trace s':>9}{'lower s':>9}{'compile s':>11}{'1st run s':>11}"
-        f"{'HLO kB':>9}  ({jax.default_backend()})"
+        f"{'HLO kB':>9}{'call ms':>9}  ({jax.default_backend()})"
     )
     for row in rows:
         variant, _, flag = row.partition("+")
@@ -118,7 +128,7 @@ def main() -> None:
         r = json.loads(out.stdout.strip().splitlines()[-1])
         print(
             f"{row:<24}{r['trace_s']:9.2f}{r['lower_s']:9.2f}{r['compile_s']:11.2f}"
-            f"{r['first_run_s']:11.2f}{r['hlo_kchars']:9.0f}",
+            f"{r['first_run_s']:11.2f}{r['hlo_kchars']:9.0f}{r['call_ms']:9.3f}",
             flush=True,
         )
 
