@@ -35,7 +35,7 @@ def test_demo_refuses_the_fused_refinement_off_a_gpu(tmp_path, capsys):
         main(["demo", "--out", str(out), "--refinement", "fused"])
     assert e.value.code == 2
     err = capsys.readouterr().err
-    assert "needs a GPU" in err and "interpret" in err  # the tests run on the CPU
+    assert "needs a GPU" in err and "--refinement exported" in err  # the tests run on the CPU
     assert not out.exists()  # refused before anything ran
 
 
