@@ -177,3 +177,51 @@ def test_estimator_in_the_loop_runs_and_refuses_a_mismatched_skeleton(taught_fea
     # every phase of the loop was timed
     assert set(rec.seconds) == {"taught", "start", "sense", "estimate", "tick"}
     assert all(v > 0 for v in rec.seconds.values()), rec.seconds
+
+
+TWO_DEVICE_LOOP = """
+import json
+import jax, numpy as np
+from s2g_jax.assets import ESTIMATOR, asset_path
+from s2g_jax.estimator import load_estimator
+from s2g_jax.servo import ServoParams
+from s2g_jax.sim.closed_loop import AlignmentSetup, TrialConfig
+from s2g_jax.sim.estimator_loop import estimated_trials
+
+est = load_estimator(asset_path(ESTIMATOR))
+setup = AlignmentSetup(spacing=0.08, num_ticks=2, steps_per_tick=8, num_substeps=2,
+                       free_steps=8, held_steps=8, method="global", regions="board")
+offsets = np.array([[0.02, 0.0, 0.0], [0.0, 0.01, 0.02]], np.float32)
+keys = np.stack([np.asarray(jax.random.PRNGKey(i)) for i in range(2)])
+second = jax.devices()[1]
+runs = [estimated_trials(est, setup, keep_states=True, arms_device=second, sense_device=second),
+        estimated_trials(est, setup, keep_states=True)]
+a, b = (run(offsets, keys, ServoParams(), TrialConfig()) for run in runs)
+diff = {k: float(np.max(np.abs(np.asarray(a[k], float) - np.asarray(b[k], float))))
+        for k in ("rmse", "rmse_per_tick", "estimates", "x", "loops")}
+print(json.dumps({"devices": len(jax.devices()), "diff": diff}))
+"""
+
+
+@pytest.mark.slow
+def test_the_split_cell_on_two_devices_gives_the_one_device_result():
+    """The split cell across two real devices (two host devices here): the arms' half
+    of each tick and the sensing on the second, the cloth and the estimator on the
+    first. Every transfer between them is real, and the trials end as on one device.
+    About 70 s on 2 cores, so kept out of the default run."""
+    import subprocess
+    import sys
+    import tempfile
+
+    env = dict(
+        os.environ,
+        XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2",
+        JAX_PLATFORMS="cpu",
+        JAX_COMPILATION_CACHE_DIR=os.path.join(tempfile.gettempdir(), "s2g_jax_test_cache"),
+    )
+    res = subprocess.run([sys.executable, "-c", TWO_DEVICE_LOOP], capture_output=True,
+                         text=True, env=env, check=True)  # fmt: skip
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2
+    for k, d in out["diff"].items():
+        assert d <= 1e-6, (k, d)
