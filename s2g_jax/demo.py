@@ -120,11 +120,6 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
                 f"--distance-pass {args.distance_pass} runs a GPU kernel, but the simulated "
                 f"cell would run on {cell}; on a GPU machine use --sim-device split or default"
             )
-    if args.refinement == "fused" and not args.no_sim and jax.default_backend() != "gpu":
-        ap.error(
-            "--refinement fused runs a Triton kernel and needs a GPU, but the default "
-            f"device is {jax.default_backend()}; use --refinement exported (the default)"
-        )
     if not args.no_compile_cache:
         enable_compilation_cache()
     est = gains = None

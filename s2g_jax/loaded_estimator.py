@@ -359,7 +359,8 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
     if refinement == "fused" and not interpret and jax.default_backend() != "gpu":
         raise ValueError(
             "refinement='fused' runs a Triton kernel and needs a GPU; this jax's default "
-            f"backend is {jax.default_backend()!r} (interpret=True runs it here, slowly)"
+            f"backend is {jax.default_backend()!r}; use refinement='exported' "
+            "(`--refinement exported`), or interpret=True to run it here, slowly"
         )
     if not os.path.exists(path):
         raise FileNotFoundError(

@@ -319,10 +319,12 @@ def estimated_trials(
     goals: dict = {}  # batch size -> (estimated goal, truth of the taught state)
     cell_device = sim_device or jax.devices()[0]
 
-    def tick(servo, st, arms, x_hat, valid, desired_view, servo_params, config):
+    def tick(servo, st, arms, grasp, x_hat, valid, desired_view, servo_params, config):
         """One tick; ``arms`` is the arms' half of ``st`` kept on ``arms_device`` from
         the last tick (None: take it from ``st``), so it crosses over one way only,
-        and ``desired_view`` is already there."""
+        and ``desired_view`` is already there; ``grasp`` (fixed for the trial) is on
+        the cell's device. With the sense on ``arms_device`` the returned state's arms'
+        half stays there (nothing on the cell's device reads it)."""
         if arms is None:
             arms = st.replace(cloth=None)
         inputs = (servo, arms, x_hat, valid)
@@ -334,8 +336,10 @@ def estimated_trials(
             )
         there = arms
         if arms_device is not None:
-            there, tools = jax.device_put((arms, tools), cell_device)
-        cloth = cell.tick_cloth(st.cloth, st.grasp, tools)
+            tools = jax.device_put(tools, cell_device)
+            if not sense_with_arms:  # the sense reads the whole state on its device
+                there = jax.device_put(arms, cell_device)
+        cloth = cell.tick_cloth(st.cloth, grasp, tools)
         st = there.replace(cloth=cloth)
         return (*jax.block_until_ready((servo, st, info, errors)), arms)
 
@@ -365,7 +369,7 @@ def estimated_trials(
         with timed("start"):
             ids = grasp_vertices(mesh, setup.grasp_offset)
             st = jax.block_until_ready(start(np.asarray(offsets, np.float32), ids))
-        servo, arms = _init_servos(n), None
+        servo, arms, grasp = _init_servos(n), None, st.grasp
         # the goal the servo reads, placed with the arms' half once for all ticks
         desired_arms = desired_view
         if arms_device is not None:
@@ -385,7 +389,7 @@ def estimated_trials(
                 break
             with timed("tick"):
                 servo, st, info, errors, arms = tick(
-                    servo, st, arms, x_hat, valid, desired_arms, servo_params, config
+                    servo, st, arms, grasp, x_hat, valid, desired_arms, servo_params, config
                 )
             ticks["errors"].append(np.asarray(errors))
             ticks["region"].append(np.asarray(info.region))

@@ -136,7 +136,7 @@ def coupled_floor_xy(
     unit length), so y and the turn cannot be set apart. Over ``s`` it minimises
     ``(y + s)**2 + r**2 * (angle - k s)**2``, the RMSE of ``marks`` (4, 2) about their
     centroid (radius of gyration ``r``) under a small residual turn. 0 turn per travel:
-    the rigid floor, 0.
+    y is free but the turn cannot be reached, r |angle|.
     """
     c = marks - jnp.mean(marks, axis=0)
     r2 = jnp.mean(jnp.sum(c * c, axis=-1))
