@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags sense_split demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: held_kernel held_b data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags sense_split demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -143,6 +143,10 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
           run geo_iters$n python3 experiments/bench_geometry.py --batch 256 --repeats 10 --unrolls 1 \
             --fused on --fused-settings ${FUSED_SETTINGS:-default,8/128} --num-iters $n
         done ;;
+  held_kernel) B="python3 experiments/bench_geometry.py --batch 16 --repeats 20 --unrolls 1 --fused on"  # the kernel alone with 4, 2 and 0 chunks held, then again in another order
+        run held_a $B --fused-settings 4/64/4,4/64/0,4/64/2
+        run held_b $B --fused-settings 4/64/0,4/64/4 ;;
+  held_b) run held_b python3 experiments/bench_geometry.py --batch 16 --repeats 20 --unrolls 1 --fused on --fused-settings 4/64/0,4/64/4 ;;
   fused_geo) run fused python3 experiments/bench_geometry.py --batch 256 --repeats 20 --unrolls 1 ;;
   fused_tune) run fused_tune python3 experiments/bench_geometry.py --batch 256 --repeats 10 --unrolls 1 \
         --fused on --fused-settings ${FUSED_SETTINGS:-4/128,8/128,16/128,4/64,8/64,2/32,4/32,8/32} ;;

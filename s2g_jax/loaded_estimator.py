@@ -338,8 +338,9 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
     ``"exported"``. Until 2026-12-21 auto kept the exported program for batches up
     to 16, where the kernel at 4 warps was slower; at 8 warps (now the kernel's
     default for small batches) it is faster at batch 1 too (docs/benchmarks.md). The
-    kernel compiles slowly: a batch-1 program took 71 s on an H200 against 5.8 s for
-    the exported one (`dev/probe_compile.py`), so a short run that calls the estimator
+    kernel compiles more slowly: a batch-1 program took 14-18 s on an H200 against
+    5.8 s for the exported one (`dev/probe_compile.py`; 71 s before 2026-12-25, when
+    the kernel kept slot data in registers), so a short run that calls the estimator
     a few times in a fresh process is faster with ``"exported"``.
 
     Example:

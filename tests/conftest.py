@@ -6,7 +6,10 @@ import tempfile
 # Most of the suite's time is XLA compiling small programs that then run for
 # milliseconds. LLVM's optimisation passes are the slow part of a CPU compile, and the
 # HLO (what the tests check) is the same without them: the suite runs in about two
-# thirds of the time. The subprocesses the tests start inherit the flag.
+# thirds of the time. The subprocesses the tests start inherit the flag. (Tried on
+# jaxlib 0.10.2 with an empty cache, 2 cores: --xla_llvm_disable_expensive_passes on
+# top, 664 against 650-666 s; --xla_cpu_use_fusion_emitters=false, 604 s, but it
+# changes rounding between programs that tests expect to agree bit for bit.)
 # S2G_TEST_FULL_OPT=1 runs the suite with XLA's default code generation instead.
 if os.environ.get("S2G_TEST_FULL_OPT") != "1":
     os.environ["XLA_FLAGS"] = " ".join(

@@ -43,13 +43,15 @@ DENSE_CHUNK = 64  # observed points per step of the dense pass that finds Omega
 #: then has one program per skeleton on an SM of its own, so its latency is the time)
 SMALL_BATCH = 16
 #: small-batch defaults: slots per chunk, and chunks of slots whose data stay in
-#: registers through the loop (4 chunks of 64 hold the T-shirts' usual 150-230
-#: slots). One H100, batch 1, 50 iterations, 4 alternating rounds: 4 warps / chunk 64
-#: / 4 held 0.51-0.55 ms, 8 warps / 128 / 2 held 0.57-0.63, 16 warps 0.66-0.77, the
-#: XLA loop 0.85-0.92; a second H100: 0.64-0.68, 0.72-0.74 and 0.92-0.97 ms
-#: (docs/benchmarks.md). Larger batches: 4 warps, CHUNK, none held.
+#: registers through the loop. One H100, batch 1, 50 iterations, 4 alternating
+#: rounds: 4 warps / chunk 64 / 4 held 0.51-0.55 ms, 8 warps / 128 / 2 held
+#: 0.57-0.63, 16 warps 0.66-0.77, the XLA loop 0.85-0.92. On an H200 (2026-12-25) 4 /
+#: 64 with none held was as fast or faster than 4 or 2 held (0.26 against 0.29 ms on
+#: the device, rendered inputs) and compiled in 14 instead of 66 s, so none are held
+#: by default; ``held_chunks`` keeps the option (docs/benchmarks.md). Larger
+#: batches: 4 warps, CHUNK, none held.
 SMALL_CHUNK = 64
-HELD_CHUNKS = 4
+HELD_CHUNKS = 0
 PRE_BLOCK = 64  # items (seam endpoints, then observed points) per pre-pass program
 _NPAR = 4  # lambda_seg, lambda_pcd, lambda_len / E, delta ** 2; then the schedule
 SCAN = 2048  # points (or endpoints) placed by one prefix sum in the compaction
