@@ -448,8 +448,9 @@ def main(argv: list[str] | None = None) -> int:
         "--refinement", choices=("auto", "exported", "fused"), default="auto",
         help="exported: the artifact's own program (any machine); fused: its network, "
         "then the one-kernel refinement (GPU only; faster than exported at batch 1 and "
-        "256 on an H100, but its first compile took 14-18 s on an H200 against 6 s, kept in "
-        "the compile cache after that); auto (default): fused on a GPU, else exported",
+        "256 on an H100, but its first compile took 13-18 s on an H100 or H200 against "
+        "6-7 s, kept in the compile cache after that); auto (default): fused on a GPU, "
+        "else exported",
     )  # fmt: skip
     m.add_argument("--out", default="", help="write the JSON result here (default: stdout)")
     m.add_argument("inputs", nargs="+", help="observation or frame files")

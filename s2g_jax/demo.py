@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         choices=["exported", "fused", "auto"],
         help="how the estimator refines (`load_estimator`): exported (default), the "
         "artifact's own program; fused, the one-kernel refinement (GPU only), faster per "
-        "call but its first compile took 14-18 s on an H200 against 6 s, more than the "
+        "call but its first compile took 13-18 s on an H100 or H200 against 6-7 s, more than the "
         "demo's few dozen calls save; auto, fused on a GPU",
     )
     ap.add_argument(

@@ -336,12 +336,13 @@ def load_estimator(path: str, refinement: str = "auto", interpret: bool = False)
     the order of floating-point sums. ``"auto"`` (default): ``"fused"`` where it can
     run (a GPU, or ``interpret``, and an artifact with its network program), else
     ``"exported"``. Until 2026-12-21 auto kept the exported program for batches up
-    to 16, where the kernel at 4 warps was slower; at 8 warps (now the kernel's
-    default for small batches) it is faster at batch 1 too (docs/benchmarks.md). The
-    kernel compiles more slowly: a batch-1 program took 14-18 s on an H200 against
-    5.8 s for the exported one (`dev/probe_compile.py`; 71 s before 2026-12-25, when
-    the kernel kept slot data in registers), so a short run that calls the estimator
-    a few times in a fresh process is faster with ``"exported"``.
+    to 16, where the kernel at 4 warps was slower; with the small-batch settings of
+    `refine_fused` since then it is faster at batch 1 too (0.81 against 1.10 ms per
+    call on an H100, docs/benchmarks.md). The kernel compiles more slowly: a batch-1
+    program took 13-18 s on an H100 or H200 against 6-7 s for the exported one
+    (`dev/probe_compile.py`; 65-71 s before 2026-12-25, when the kernel kept slot
+    data in registers), so a short run that calls the estimator a few times in a
+    fresh process is faster with ``"exported"``.
 
     Example:
         >>> est = load_estimator("s2g_jax/assets/tshirt_short_full.s2g")
