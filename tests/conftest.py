@@ -26,7 +26,10 @@ jax.config.update("jax_platforms", "cpu")
 # compiled programs on disk for the session.
 CACHE_DIR = os.path.join(tempfile.gettempdir(), "s2g_jax_test_cache")
 jax.config.update("jax_compilation_cache_dir", CACHE_DIR)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+# Every program, however small: the workers and later runs then read the suite's
+# ~5,000 eager-op and tiny programs back instead of compiling each again (2 cores,
+# jaxlib 0.10.2: cold 590 against 650-666 s, warm 293 against 395 s; ~70 MB on disk).
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 settings.register_profile("ci", max_examples=20, deadline=None, derandomize=True)
 settings.load_profile("ci")
