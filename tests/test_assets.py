@@ -211,13 +211,12 @@ def test_the_split_cell_on_two_devices_gives_the_one_device_result():
     About 70 s on 2 cores, so kept out of the default run."""
     import subprocess
     import sys
-    import tempfile
 
     env = dict(
         os.environ,
         XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2",
         JAX_PLATFORMS="cpu",
-        JAX_COMPILATION_CACHE_DIR=os.path.join(tempfile.gettempdir(), "s2g_jax_test_cache"),
+        JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir,  # the suite's
     )
     res = subprocess.run([sys.executable, "-c", TWO_DEVICE_LOOP], capture_output=True,
                          text=True, env=env, check=True)  # fmt: skip
