@@ -3,12 +3,12 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: held_kernel held_b data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags sense_split demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: demo_fine held_kernel held_b data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags sense_split demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
 log() { echo "[$(date +%T)] $*" >> $R/job.log; }
-run() { local name=$1; shift; log "start $name"; local t=$(date +%s); "$@" > $R/$name.log 2>&1; log "done $name rc=$? $(( $(date +%s) - t ))s"; }
+run() { local name=$1; shift; log "start $name"; local t=$(date +%s.%N); "$@" > $R/$name.log 2>&1; local rc=$?; log "done $name rc=$rc $(awk "BEGIN{printf \"%.1f\", $(date +%s.%N) - $t}")s"; }
 nvidia-smi -L >> $R/job.log 2>&1
 python3 -c "import jax, mujoco; print(jax.__version__, jax.devices(), mujoco.__version__)" >> $R/job.log 2>&1
 for step in ${STEPS:-tune40 demo_auto align_est}; do
@@ -217,6 +217,17 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run host_cold env S2G_CACHE_DIR=/tmp/cH JAX_PLATFORMS=cpu $D --out $R/cH_c
         run host_warm env S2G_CACHE_DIR=/tmp/cH JAX_PLATFORMS=cpu $D --out $R/cH_w
         run new_plot env S2G_CACHE_DIR=/tmp/cN python3 -m s2g_jax.cli demo --out $R/cN_p ;;
+  demo_fine) D="python3 -m s2g_jax.cli demo --no-plot"  # the 2 cm demo (default since 2026-12-25): first runs then warm, split (auto), the host alone, all on the GPU, and the 5 cm mesh
+        run fine_cold env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_c
+        run fine_warm1 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w1
+        run fine_cpu_cold env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_c
+        run fine_warm2 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w2
+        run fine_cpu_warm env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_w
+        run fine_gpu_cold env S2G_CACHE_DIR=/tmp/cF $D --sim-device default --out $R/cG_c
+        run fine_gpu_warm env S2G_CACHE_DIR=/tmp/cF $D --sim-device default --out $R/cG_w
+        run coarse_cold env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_c
+        run coarse_warm env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_w
+        run fine_plot env S2G_CACHE_DIR=/tmp/cF python3 -m s2g_jax.cli demo --out $R/cF_p ;;
   demo_final) D="python3 -m s2g_jax.cli demo"  # the default demo, cold then warm, without and with the pictures
         run demo_final_cold $D --out $R/final_c --no-plot
         run demo_final_warm $D --out $R/final_w --no-plot

@@ -8,10 +8,11 @@
    Eq. 2-4, with their accuracy against the true seams; then the shipped estimator
    (an exported Seam-to-Graph network + refinement) reconstructs the skeleton.
 3. Closed loop: the servo, with the shipped tuned gains and the shipped estimator in
-   the loop, aligns a coarse simulated shirt from a random start toward the taught
-   state (whose estimate is the goal), with pictures and an animation. With
+   the loop, aligns a simulated shirt (a 2 cm mesh) from a random start toward the
+   taught state (whose estimate is the goal), with pictures and an animation. With
    ``--print-model`` it servos on the print marks predicted from each estimate by a
-   fitted print model instead of on the skeleton (beyond the paper).
+   fitted print model instead of on the skeleton (beyond the paper), on the mesh the
+   model was fitted on (5 cm for the shipped one).
 
 Writes ``report.json`` and pictures to ``--out``.
 
@@ -42,8 +43,10 @@ from s2g_jax.geometry.synthetic import refinement_problem
 from s2g_jax.program_store import stored_jit
 from s2g_jax.servo import regional_errors
 
-#: cloth mesh spacing of the closed loop's coarse shirt (m), and its steps per tick
-DEMO_SPACING = 0.05
+#: cloth mesh spacing of the closed loop's shirt (m), and its steps per tick. At 2 cm
+#: the servo ends 5-11 mm off on seeds 0-3 (2 CPU cores); a 5 cm mesh, the default
+#: before 2026-12-25, catches on the board's end and ends 2-3 cm off (README, "Demo").
+DEMO_SPACING = 0.02
 DEMO_STEPS_PER_TICK = 150
 DEMO_TICKS = 12  # the default of --ticks
 
@@ -67,6 +70,15 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         help="servo (default global: it aligned better in simulation, see README)",
     )
     ap.add_argument("--ticks", type=int, default=DEMO_TICKS, help="servo ticks at most")
+    ap.add_argument(
+        "--spacing",
+        type=float,
+        default=None,
+        help=f"cloth mesh edge length of the closed loop's shirt (m; default {DEMO_SPACING}, "
+        "or with --print-model the spacing the model was fitted at); a coarser mesh runs "
+        'faster but aligns worse (README, "Demo"); spacings without a shipped taught state '
+        "dress their own goal first",
+    )
     ap.add_argument(
         "--print-model",
         nargs="?",
@@ -111,6 +123,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
         help="do not keep compiled programs on disk (see s2g_jax/compile_cache.py)",
     )
     args = ap.parse_args(argv)
+    if args.spacing is not None and not 0.015 <= args.spacing <= 0.1:
+        ap.error(f"--spacing must be between 0.015 and 0.1 m, got {args.spacing}")
     cell = (_sim_device(args.sim_device) or jax.devices()[0]).platform
     if args.distance_pass == "auto":
         args.distance_pass = "fused" if cell == "gpu" else "xla"
@@ -142,6 +156,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
                 args.print_model_loaded = _demo_print_model(args)
         except (OSError, ValueError, ArtifactError) as e:
             ap.error(str(e))
+    if args.spacing is None:
+        args.spacing = DEMO_SPACING
     args.out.mkdir(parents=True, exist_ok=True)
 
     platen = Platen()
@@ -214,19 +230,22 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> dict:
 
 def _demo_print_model(args):
     """The print model of ``args.print_model``, checked against the demo's closed loop
-    (garment, mesh spacing and horizon); ValueError if it was fitted on another setup."""
-    from s2g_jax.servo.print_model import load_print_model
+    (garment, mesh spacing and horizon); ValueError if it was fitted on another setup.
+    Without ``--spacing`` the loop takes the spacing the model was fitted at."""
+    from s2g_jax.servo.print_model import load_print_model, print_model_meta
 
     garment = f"{args.size}-{'long' if args.long_sleeve else 'short'}"
+    if args.spacing is None:
+        args.spacing = float(print_model_meta(args.print_model).get("spacing", DEMO_SPACING))
     try:
-        return load_print_model(args.print_model, garment=garment, spacing=DEMO_SPACING,
+        return load_print_model(args.print_model, garment=garment, spacing=args.spacing,
                                 ticks=args.ticks, steps_per_tick=DEMO_STEPS_PER_TICK)  # fmt: skip
     except ValueError as e:
         if "does not fit" not in str(e):
             raise
         raise ValueError(
             f"{e} (fit one with experiments/print_model.py --garment {garment} --spacing "
-            f"{DEMO_SPACING} --ticks {args.ticks} --steps-per-tick {DEMO_STEPS_PER_TICK} "
+            f"{args.spacing} --ticks {args.ticks} --steps-per-tick {DEMO_STEPS_PER_TICK} "
             "--estimator ...)"
         ) from None
 
@@ -324,7 +343,7 @@ def estimate_skeleton(est, obs, x_true, template) -> tuple[dict, np.ndarray]:
 
 
 def closed_loop(args, est, gains) -> dict:
-    """Servo a coarse simulated shirt from a random start with ``est`` (the shipped
+    """Servo a simulated shirt (``args.spacing`` mesh) from a random start with ``est`` (the shipped
     estimator unless ``--estimator``) in the loop and ``gains`` (read from
     ``args.gains``, the shipped tuned gains by default); pictures of the run."""
     from s2g_jax.sim.closed_loop import AlignmentSetup, random_start_offset
@@ -334,7 +353,7 @@ def closed_loop(args, est, gains) -> dict:
     sleeves = "long" if args.long_sleeve else "short"
     model = args.print_model_loaded
     setup = AlignmentSetup(
-        garment=f"{args.size}-{sleeves}", method=args.method, spacing=DEMO_SPACING,
+        garment=f"{args.size}-{sleeves}", method=args.method, spacing=args.spacing,
         regions="board" if model is None else "print",
         num_ticks=args.ticks, steps_per_tick=DEMO_STEPS_PER_TICK, distance_pass=args.distance_pass,
     )  # fmt: skip
@@ -353,7 +372,7 @@ def closed_loop(args, est, gains) -> dict:
         "gains": args.gains,
         "setup": f"{args.method} PBVS on "
         + ("the board regions" if model is None else "the print marks of the print model")
-        + ", 5 cm mesh, estimator in the loop",
+        + f", {args.spacing * 100:g} cm mesh, estimator in the loop",
         "print_model": args.print_model or None,
         "distance_pass": args.distance_pass,
         "start_offset_m_m_rad": np.round(offset, 4).tolist(),

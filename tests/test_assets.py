@@ -27,15 +27,16 @@ def test_shipped_gains_load():
 
 def test_shipped_demo_print_model_fits_the_demo_and_its_record():
     """The demo's print model was fitted on the demo's own closed loop (what
-    `demo --print-model` checks), and its file holds the model its record chose."""
+    `demo --print-model` checks; the loop then runs on the mesh the model was fitted
+    on), and its file holds the model its record chose."""
     from s2g_jax.assets import DEMO_PRINT_MODEL
-    from s2g_jax.demo import DEMO_SPACING, DEMO_STEPS_PER_TICK, DEMO_TICKS
+    from s2g_jax.demo import DEMO_STEPS_PER_TICK, DEMO_TICKS
     from s2g_jax.geometry import Platen
     from s2g_jax.servo.print_model import load_print_model, predict_marks, print_model_meta
 
     path = asset_path(DEMO_PRINT_MODEL)
     meta = print_model_meta(path)
-    demo = {"spacing": DEMO_SPACING, "ticks": DEMO_TICKS, "steps_per_tick": DEMO_STEPS_PER_TICK}
+    demo = {"spacing": meta["spacing"], "ticks": DEMO_TICKS, "steps_per_tick": DEMO_STEPS_PER_TICK}
     model = load_print_model(path, garment="M-short", **demo)  # raises on another setup
     with open(os.path.splitext(path)[0] + ".json") as f:
         record = json.load(f)

@@ -1,5 +1,7 @@
 """The s2g command: help for each job, clear errors for what is missing."""
 
+import types
+
 import jax
 import pytest
 
@@ -80,18 +82,30 @@ def test_demo_refuses_a_print_model_of_another_setup_before_running(tmp_path, ca
     save_print_model(str(paths["fine"]), model, garment="M-short", **fitted | {"spacing": 0.04})
     paths["junk"].write_bytes(b"not a zip")
     out = tmp_path / "demo"
-    for name, says in [
-        ("long", "fitted on garment M-long, not M-short"),
-        ("fine", "fitted on spacing 0.04, not 0.05"),
-        ("junk", "zip"),
-        ("none", "none.npz"),
+    for name, extra, says in [
+        ("long", [], "fitted on garment M-long, not M-short"),
+        ("fine", ["--spacing", "0.05"], "fitted on spacing 0.04, not 0.05"),
+        ("long", ["--ticks", "8"], "ticks 12, not 8"),
+        ("junk", [], "zip"),
+        ("none", [], "none.npz"),
     ]:
         with pytest.raises(SystemExit) as e:
-            main(["demo", "--out", str(out), "--print-model", str(paths[name])])
+            main(["demo", "--out", str(out), "--print-model", str(paths[name]), *extra])
         assert e.value.code == 2
         err = capsys.readouterr().err
         assert says in err, err
         assert not out.exists()  # refused before anything ran
+    # without --spacing the closed loop takes the spacing the model was fitted at
+    from s2g_jax.demo import DEMO_SPACING, DEMO_TICKS, _demo_print_model
+
+    for spacing, want in [(None, 0.04), (0.04, 0.04)]:
+        args = types.SimpleNamespace(size="M", long_sleeve=False, spacing=spacing,
+                                     ticks=DEMO_TICKS, print_model=str(paths["fine"]))  # fmt: skip
+        assert _demo_print_model(args) is not None and args.spacing == want
+    assert DEMO_SPACING != 0.04
+    with pytest.raises(SystemExit) as e:
+        main(["demo", "--out", str(out), "--spacing", "0.5"])
+    assert e.value.code == 2 and "--spacing must be between" in capsys.readouterr().err
 
 
 def test_unknown_command_is_refused():
