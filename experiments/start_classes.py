@@ -10,7 +10,9 @@ prints, per run and class, the median / p95 of the final feature RMSE, the share
 2 and 4 mm, the Mann-Whitney p between the classes and Spearman's rho between the
 start's y x angle and the final RMSE.
 
-It also gives each start's coupled floor (`print_metrics.coupled_floor_xy`): the least
+It also splits the trials by how far into the start range their start lies
+(`start_sizes`: within 0.75 or 0.5 of the range on every axis), and gives each
+start's coupled floor (`print_metrics.coupled_floor_xy`): the least
 RMSE of the print marks if x were free and every mm the print travels along y turned
 it by ``--turn-deg-per-mm`` (0.17 measured, docs/paper_results.md), and how the final
 RMSE follows it (Spearman's rho, the median of final minus floor).
@@ -25,6 +27,7 @@ without ``:RUN``), a ``print_floor.py`` result, or an ``alignment.py`` result (i
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 
 import jax
@@ -32,7 +35,7 @@ import numpy as np
 from _timing import parse_config, write_json  # experiments/_timing.py
 
 from s2g_jax.sim import tshirt_mesh
-from s2g_jax.sim.closed_loop import trial_starts
+from s2g_jax.sim.closed_loop import random_start_offset, trial_starts
 from s2g_jax.sim.print_metrics import coupled_floor_xy
 from s2g_jax.stats import mann_whitney_u, spearman_rho
 
@@ -96,6 +99,33 @@ def coupled_floors(offsets: np.ndarray, garment: str, turn_deg_per_mm: float) ->
     return np.asarray(floor, np.float64)
 
 
+#: the fractions of the start range `start_size_table` splits the trials at
+SIZE_LIMITS = (1.0, 0.75, 0.5)
+
+
+def start_sizes(offsets: np.ndarray) -> np.ndarray:
+    """(N,) how far into `random_start_offset`'s range each start (N, 3) lies: the
+    largest of x / max_shift_x, |y| / max_shift_y and |angle| / max_angle (1 at the
+    range's edge on some axis)."""
+    ranges = [inspect.signature(random_start_offset).parameters[k].default
+              for k in ("max_shift_x", "max_shift_y", "max_angle")]  # fmt: skip
+    return np.max(np.abs(np.asarray(offsets, np.float64)) / np.asarray(ranges), axis=1)
+
+
+def start_size_table(rmse: np.ndarray, sizes: np.ndarray) -> dict:
+    """Median / p95 of ``rmse`` (N,) mm over the starts whose `start_sizes` are at most
+    each of `SIZE_LIMITS`: does a smaller start end nearer the goal?"""
+    out = {}
+    for lim in SIZE_LIMITS:
+        x = rmse[sizes <= lim]
+        out[f"{lim:g}"] = {
+            "trials": int(x.size),
+            "median_mm": float(np.median(x)) if x.size else float("nan"),
+            "p95_mm": float(np.percentile(x, 95)) if x.size else float("nan"),
+        }
+    return out
+
+
 def class_table(rmse: np.ndarray, offsets: np.ndarray, floor: np.ndarray) -> dict:
     """The classes of one run: ``rmse`` (N,) mm against the starts' ``offsets`` (N, 3)
     and their coupled floors (N,) mm."""
@@ -116,6 +146,7 @@ def class_table(rmse: np.ndarray, offsets: np.ndarray, floor: np.ndarray) -> dic
     row["spearman_rho"], row["spearman_p"] = spearman_rho(y * angle, rmse)
     row["floor_rho"], row["floor_p"] = spearman_rho(floor, rmse)
     row["final_minus_floor_median_mm"] = float(np.median(rmse - floor))
+    row["by_start_size"] = start_size_table(rmse, start_sizes(offsets))
     return row
 
 
@@ -150,6 +181,14 @@ def main(cfg: Config) -> dict:
     for name, row in table.items():
         print(f"| {name} | {row['floor_rho']:.2f} (p {row['floor_p']:.1g}) | "
               f"{row['final_minus_floor_median_mm']:.2f} |")  # fmt: skip
+    print("\nfinal RMSE of the starts within a share of the start range on every axis "
+          "(`start_sizes`): median / p95 mm (n)")  # fmt: skip
+    print("| run | " + " | ".join(f"within {lim:g}" for lim in SIZE_LIMITS) + " |")
+    print("|---|" + "---|" * len(SIZE_LIMITS))
+    for name, row in table.items():
+        cells = [f"{c['median_mm']:.2f} / {c['p95_mm']:.2f} ({c['trials']})"
+                 for c in row["by_start_size"].values()]  # fmt: skip
+        print(f"| {name} | " + " | ".join(cells) + " |")
     if cfg.out:
         floors = {"per_start_mm": floor.tolist()}
         write_json(cfg.out, {"config": dataclasses.asdict(cfg), "table": table,

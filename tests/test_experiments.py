@@ -318,6 +318,14 @@ def test_start_classes_splits_trials_by_the_starts_sign_and_reads_every_record(
     assert row["opposite signs"]["under_2mm"] == 1.0 and row["same sign"]["under_4mm"] == 0.0
     assert row["mann_whitney_p"] < 1e-4 and row["spearman_rho"] > 0
     assert str(floor) in table  # the reversed run is read as its own
+    # by start size: a start at the range's edge on one axis is 1, half-way in is 0.5
+    sizes = start_classes.start_sizes(np.array([[0.03, 0.0, 0.0], [0.0, -0.01, 0.03]]))
+    np.testing.assert_allclose(sizes, [1.0, 0.5])
+    by_size = row["by_start_size"]
+    counts = [by_size[f"{lim:g}"]["trials"] for lim in start_classes.SIZE_LIMITS]
+    assert counts[0] == 40 and counts == sorted(counts, reverse=True) and counts[-1] > 0
+    inner = start_classes.start_sizes(o) <= 0.5
+    assert by_size["0.5"]["median_mm"] == pytest.approx(np.median(rmse[inner]))
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"runs": {"a": {"per_trial": {}}}}))
     with pytest.raises(SystemExit, match="no per-trial RMSE"):
