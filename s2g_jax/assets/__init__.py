@@ -7,9 +7,10 @@
   long-sleeve shirts only (``tshirt_long_full.train.json``, ``tshirt_long_full.table1.json``).
 - ``servo_gains.json``: gains chosen by ``s2g tune`` (see the file for how).
 - ``print_model_demo_M-short.npz``: a print model (`s2g_jax.servo.print_model`) for the
-  demo's closed loop (M short, 5 cm mesh, 12 ticks, the shipped estimator in the loop),
-  written by ``experiments/print_model.py`` with the command and held-out errors in
-  ``print_model_demo_M-short.json``; ``s2g demo --print-model`` servos on its marks.
+  demo's closed loop (M short, 2 cm mesh, 12 ticks of 150 steps, the shipped estimator
+  in the loop), written by ``experiments/print_model.py`` with the command and held-out
+  errors in ``print_model_demo_M-short.json``; ``s2g demo --print-model`` servos on its
+  marks. The 5 cm model shipped before 2026-12-25 is in ``experiments/models/``.
 """
 
 from __future__ import annotations
