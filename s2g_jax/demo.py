@@ -374,6 +374,7 @@ def closed_loop(args, est, gains) -> dict:
         + ("the board regions" if model is None else "the print marks of the print model")
         + f", {args.spacing * 100:g} cm mesh, estimator in the loop",
         "print_model": args.print_model or None,
+        "mesh_spacing_m": args.spacing,
         "distance_pass": args.distance_pass,
         "start_offset_m_m_rad": np.round(offset, 4).tolist(),
         "start_rmse_mm": round(float(rec.rmse[0] * 1000), 1),
