@@ -3,7 +3,7 @@
 # Meant to run detached (setsid nohup bash dev/gpu_job.sh &) on a rented GPU machine
 # whose calls are limited in length; dev/gpu_collect.sh waits for it and packs /tmp/res.
 # Needs PYTHONPATH with mujoco/mujoco-mjx installed at /tmp/site (wheels: dev/fetch_wheels.sh).
-# Steps: demo_fine demo2cm_pm held_kernel held_b data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags sense_split demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
+# Steps: demo_fine demo_fine_b demo2cm_pm held_kernel held_b data probe probe_combos probe_held probe_call probe_pinned probe_paths probe_devtime probe_mini probe_split split split_final cold_flags sense_split demo_final probe_final probe_head probe_rest ncu pass geo_iters sim_fused stream stream_e est_break demo_fused demo_cmp fused fused_geo fused_tune fused_quick long long_abl long128 seg128 seg128_70k align128 align_pm pm_sizes pm_rows spacing cell2cm swing2 tol2 passes turnb turng pfsizes shear teach4 p4rows p4split tune2 tune_h tune_g tune40 sim geo est estd bench demo demo_auto demo_dev align_est align_gains (estd: est without command buffers).
 cd "$(dirname "$0")/.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -228,6 +228,12 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run coarse_cold env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_c
         run coarse_warm env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_w
         run fine_plot env S2G_CACHE_DIR=/tmp/cF python3 -m s2g_jax.cli demo --out $R/cF_p ;;
+  demo_fine_b) D="python3 -m s2g_jax.cli demo --no-plot"  # demo_fine's split and host-alone rows only (a second card)
+        run fine_cold env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_c
+        run fine_warm1 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w1
+        run fine_cpu_cold env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_c
+        run fine_warm2 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w2
+        run fine_cpu_warm env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_w ;;
   demo2cm_pm) G=../s2g_jax/assets/servo_gains.json; E=../s2g_jax/assets/tshirt_short_full.s2g  # the demo's 2 cm setup: a print model fitted on Full's estimates, then 100 trials board against predicted marks
         S="--spacing 0.02 --ticks 12 --steps-per-tick 150 --gains $G"
         export XLA_PYTHON_CLIENT_PREALLOCATE=false
