@@ -12,7 +12,7 @@
    taught state (whose estimate is the goal), with pictures and an animation. With
    ``--print-model`` it servos on the print marks predicted from each estimate by a
    fitted print model instead of on the skeleton (beyond the paper), on the mesh the
-   model was fitted on (5 cm for the shipped one).
+   model was fitted on (the shipped one: the demo's own 2 cm setup).
 
 Writes ``report.json`` and pictures to ``--out``.
 
@@ -343,9 +343,9 @@ def estimate_skeleton(est, obs, x_true, template) -> tuple[dict, np.ndarray]:
 
 
 def closed_loop(args, est, gains) -> dict:
-    """Servo a simulated shirt (``args.spacing`` mesh) from a random start with ``est`` (the shipped
-    estimator unless ``--estimator``) in the loop and ``gains`` (read from
-    ``args.gains``, the shipped tuned gains by default); pictures of the run."""
+    """Servo a simulated shirt (an ``args.spacing`` mesh) from a random start with
+    ``est`` (the shipped estimator unless ``--estimator``) in the loop and ``gains``
+    (read from ``args.gains``, the shipped tuned gains by default); pictures of the run."""
     from s2g_jax.sim.closed_loop import AlignmentSetup, random_start_offset
     from s2g_jax.sim.estimator_loop import estimated_servo_loop
 
