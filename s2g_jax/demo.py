@@ -364,6 +364,8 @@ def closed_loop(args, est, gains) -> dict:
     if not args.no_plot:
         plot_closed_loop(rec, args.out, "marks of the print model" if model else "board regions")
     est_err = np.linalg.norm(rec.estimates - rec.truth, axis=-1) * 1000
+    # float64 before rounding, so that the JSON holds 24.5, not 24.500000953674316
+    per_tick = np.round(np.asarray(rec.rmse, np.float64) * 1000, 1).tolist()
     extra = {}
     if rec.predicted_marks is not None:  # how far the servo's last view of the print was off
         off = np.linalg.norm(rec.predicted_marks[-1] - rec.features[-1][:, :2], axis=-1)
@@ -376,13 +378,13 @@ def closed_loop(args, est, gains) -> dict:
         "print_model": args.print_model or None,
         "mesh_spacing_m": args.spacing,
         "distance_pass": args.distance_pass,
-        "start_offset_m_m_rad": np.round(offset, 4).tolist(),
-        "start_rmse_mm": round(float(rec.rmse[0] * 1000), 1),
-        "final_rmse_mm": round(float(rec.rmse[-1] * 1000), 1),
+        "start_offset_m_m_rad": np.round(np.asarray(offset, np.float64), 4).tolist(),
+        "start_rmse_mm": per_tick[0],
+        "final_rmse_mm": per_tick[-1],
         # what would be left if the true skeleton were moved exactly onto the taught one
         "skeleton_bound_mm": round(rec.skeleton_bound * 1000, 1),
         "estimate_bound_mm": round(rec.estimate_bound * 1000, 1),
-        "rmse_per_tick_mm": np.round(rec.rmse * 1000, 1).tolist(),
+        "rmse_per_tick_mm": per_tick,
         "regional_loops": rec.loops,
         "ticks": len(rec.reasons),
         "stop": rec.reasons[-1] if rec.reasons else "none",

@@ -278,3 +278,25 @@ def test_demo_geometry_part_writes_its_report_and_picture(tmp_path):
     assert report["energy"][1] < report["energy"][0]
     assert report["mv2e_to_truth_mm"][1] < report["mv2e_to_truth_mm"][0]
     assert (out / "skeleton.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("spacing", [None, 0.05])
+def test_the_whole_demo_runs_and_reports_its_closed_loop(tmp_path, spacing):
+    """`s2g demo --no-plot --ticks 2` end to end (slow, out of CI): every part reports,
+    and the closed loop runs on the mesh asked for (the default 2 cm without one)."""
+    import json
+
+    from s2g_jax import demo
+
+    out = tmp_path / "demo"
+    extra = [] if spacing is None else ["--spacing", str(spacing)]
+    report = demo.main(["--out", str(out), "--no-plot", "--ticks", "2", *extra])
+    assert report == json.loads((out / "report.json").read_text())
+    loop = report["closed_loop"]
+    want = demo.DEMO_SPACING if spacing is None else spacing
+    assert loop["mesh_spacing_m"] == want and f"{want * 100:g} cm mesh" in loop["setup"]
+    assert 1 <= loop["ticks"] <= 2 and len(loop["rmse_per_tick_mm"]) == loop["ticks"] + 1
+    assert all(v >= 0 for v in loop["rmse_per_tick_mm"])  # finite, in mm
+    assert loop["final_rmse_mm"] == loop["rmse_per_tick_mm"][-1]  # both rounded to 0.1 mm
+    assert report["simulated_cell"]["estimator"]["valid"]
