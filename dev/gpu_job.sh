@@ -217,23 +217,19 @@ for step in ${STEPS:-tune40 demo_auto align_est}; do
         run host_cold env S2G_CACHE_DIR=/tmp/cH JAX_PLATFORMS=cpu $D --out $R/cH_c
         run host_warm env S2G_CACHE_DIR=/tmp/cH JAX_PLATFORMS=cpu $D --out $R/cH_w
         run new_plot env S2G_CACHE_DIR=/tmp/cN python3 -m s2g_jax.cli demo --out $R/cN_p ;;
-  demo_fine) D="python3 -m s2g_jax.cli demo --no-plot"  # the 2 cm demo (default since 2026-12-25): first runs then warm, split (auto), the host alone, all on the GPU, and the 5 cm mesh
+  demo_fine|demo_fine_b) D="python3 -m s2g_jax.cli demo --no-plot"  # the 2 cm demo (default since 2026-12-25): first runs then warm, split (auto) and the host alone; demo_fine adds all on the GPU, the 5 cm mesh and the pictures (demo_fine_b: a second card)
         run fine_cold env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_c
         run fine_warm1 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w1
         run fine_cpu_cold env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_c
         run fine_warm2 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w2
         run fine_cpu_warm env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_w
-        run fine_gpu_cold env S2G_CACHE_DIR=/tmp/cF $D --sim-device default --out $R/cG_c
-        run fine_gpu_warm env S2G_CACHE_DIR=/tmp/cF $D --sim-device default --out $R/cG_w
-        run coarse_cold env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_c
-        run coarse_warm env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_w
-        run fine_plot env S2G_CACHE_DIR=/tmp/cF python3 -m s2g_jax.cli demo --out $R/cF_p ;;
-  demo_fine_b) D="python3 -m s2g_jax.cli demo --no-plot"  # demo_fine's split and host-alone rows only (a second card)
-        run fine_cold env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_c
-        run fine_warm1 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w1
-        run fine_cpu_cold env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_c
-        run fine_warm2 env S2G_CACHE_DIR=/tmp/cF $D --out $R/cF_w2
-        run fine_cpu_warm env S2G_CACHE_DIR=/tmp/cP JAX_PLATFORMS=cpu $D --out $R/cP_w ;;
+        if [ $step = demo_fine ]; then
+          run fine_gpu_cold env S2G_CACHE_DIR=/tmp/cF $D --sim-device default --out $R/cG_c
+          run fine_gpu_warm env S2G_CACHE_DIR=/tmp/cF $D --sim-device default --out $R/cG_w
+          run coarse_cold env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_c
+          run coarse_warm env S2G_CACHE_DIR=/tmp/cF $D --spacing 0.05 --out $R/cC_w
+          run fine_plot env S2G_CACHE_DIR=/tmp/cF python3 -m s2g_jax.cli demo --out $R/cF_p
+        fi ;;
   demo2cm_pm) G=../s2g_jax/assets/servo_gains.json; E=../s2g_jax/assets/tshirt_short_full.s2g  # the demo's 2 cm setup: a print model fitted on Full's estimates, then 100 trials board against predicted marks
         S="--spacing 0.02 --ticks 12 --steps-per-tick 150 --gains $G"
         export XLA_PYTHON_CLIENT_PREALLOCATE=false

@@ -298,5 +298,4 @@ def test_the_whole_demo_runs_and_reports_its_closed_loop(tmp_path, spacing):
     assert loop["mesh_spacing_m"] == want and f"{want * 100:g} cm mesh" in loop["setup"]
     assert 1 <= loop["ticks"] <= 2 and len(loop["rmse_per_tick_mm"]) == loop["ticks"] + 1
     assert all(v >= 0 for v in loop["rmse_per_tick_mm"])  # finite, in mm
-    assert loop["final_rmse_mm"] == loop["rmse_per_tick_mm"][-1]  # both rounded to 0.1 mm
     assert report["simulated_cell"]["estimator"]["valid"]

@@ -324,7 +324,7 @@ def test_start_classes_splits_trials_by_the_starts_sign_and_reads_every_record(
     by_size = row["by_start_size"]
     counts = [by_size[f"{lim:g}"]["trials"] for lim in start_classes.SIZE_LIMITS]
     assert counts[0] == 40 and counts == sorted(counts, reverse=True) and counts[-1] > 0
-    inner = start_classes.start_sizes(o) <= 0.5
+    inner = np.all(np.abs(o) <= 0.5 * np.array([0.03, 0.02, 0.06]), axis=1)  # half the range
     assert by_size["0.5"]["median_mm"] == pytest.approx(np.median(rmse[inner]))
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"runs": {"a": {"per_trial": {}}}}))
